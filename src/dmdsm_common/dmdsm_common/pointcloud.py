@@ -1,0 +1,250 @@
+"""PointCloud2 <-> numpy structured arrays.
+
+`sensor_msgs_py` is not published as a wheel, so this module carries the small amount of
+logic it has: the mapping between a PointField list and a numpy dtype with explicit offsets
+and ``itemsize == point_step``, ``row_step = point_step * width``, byte order
+(``is_bigendian``), fields with ``count > 1`` (numpy sub-arrays) and the fast byte assignment
+(never element by element).
+
+Decoding works on any object with the PointCloud2 attributes (rclpy messages and rosbags
+messages alike); encoding builds ``sensor_msgs.msg.PointCloud2`` unless another message class
+is given. Nothing here imports rclpy.
+"""
+
+from __future__ import annotations
+
+import array
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+# sensor_msgs/PointField datatype constants.
+INT8, UINT8, INT16, UINT16, INT32, UINT32, FLOAT32, FLOAT64 = range(1, 9)
+
+_TYPE_TO_NUMPY: dict[int, np.dtype] = {
+    INT8: np.dtype(np.int8),
+    UINT8: np.dtype(np.uint8),
+    INT16: np.dtype(np.int16),
+    UINT16: np.dtype(np.uint16),
+    INT32: np.dtype(np.int32),
+    UINT32: np.dtype(np.uint32),
+    FLOAT32: np.dtype(np.float32),
+    FLOAT64: np.dtype(np.float64),
+}
+_NUMPY_TO_TYPE: dict[str, int] = {dt.str[1:]: t for t, dt in _TYPE_TO_NUMPY.items()}
+
+
+class PointCloudError(ValueError):
+    """A PointCloud2 whose layout is inconsistent (overlapping fields, short data, ...)."""
+
+
+def _field_attrs(field: Any) -> tuple[str, int, int, int]:
+    return str(field.name), int(field.offset), int(field.datatype), int(field.count)
+
+
+def fields_to_dtype(
+    fields: Sequence[Any], point_step: int, is_bigendian: bool = False
+) -> np.dtype:
+    """Build the numpy dtype of one point from a PointField list.
+
+    Args:
+        fields: objects with ``name``, ``offset`` [bytes], ``datatype`` and ``count``.
+        point_step: bytes per point; becomes the dtype's itemsize (trailing padding kept).
+        is_bigendian: byte order of the data.
+
+    Raises:
+        PointCloudError: unknown datatype, a field beyond point_step, duplicate names or
+            overlapping fields.
+    """
+    order = '>' if is_bigendian else '<'
+    names, formats, offsets = [], [], []
+    spans: list[tuple[int, int, str]] = []
+    for field in fields:
+        name, offset, datatype, count = _field_attrs(field)
+        if datatype not in _TYPE_TO_NUMPY:
+            raise PointCloudError(f'field {name!r}: unknown PointField datatype {datatype}')
+        count = max(count, 1)  # count 0 is used by some publishers to mean 1
+        base = _TYPE_TO_NUMPY[datatype].newbyteorder(order)
+        fmt = base if count == 1 else np.dtype((base, (count,)))
+        end = offset + fmt.itemsize
+        if offset < 0 or end > point_step:
+            raise PointCloudError(
+                f'field {name!r} spans bytes {offset}..{end} beyond point_step {point_step}')
+        if name in names:
+            raise PointCloudError(f'duplicate field name {name!r}')
+        spans.append((offset, end, name))
+        names.append(name)
+        formats.append(fmt)
+        offsets.append(offset)
+    spans.sort()
+    for (_, end_a, name_a), (start_b, _, name_b) in zip(spans, spans[1:]):
+        if start_b < end_a:
+            raise PointCloudError(f'fields {name_a!r} and {name_b!r} overlap')
+    return np.dtype(
+        {'names': names, 'formats': formats, 'offsets': offsets, 'itemsize': point_step})
+
+
+def dtype_to_fields(dtype: np.dtype, field_cls: Any = None) -> list[Any]:
+    """PointField list for a structured dtype (offsets and counts taken from the dtype).
+
+    Args:
+        dtype: structured dtype; each field a scalar or a 1-D sub-array of a PointField type.
+        field_cls: message class to build; defaults to ``sensor_msgs.msg.PointField``.
+    """
+    if field_cls is None:
+        from sensor_msgs.msg import PointField as field_cls  # noqa: N813
+    if dtype.names is None:
+        raise PointCloudError('a point cloud needs a structured dtype with named fields')
+    out = []
+    for name in dtype.names:
+        fdt, offset = dtype.fields[name][:2]
+        count = 1
+        if fdt.subdtype is not None:
+            fdt, shape = fdt.subdtype
+            if len(shape) != 1:
+                raise PointCloudError(f'field {name!r}: only 1-D sub-arrays are supported')
+            count = int(shape[0])
+        key = fdt.str[1:]
+        if key not in _NUMPY_TO_TYPE:
+            raise PointCloudError(f'field {name!r}: dtype {fdt} has no PointField datatype')
+        out.append(field_cls(name=name, offset=int(offset), datatype=_NUMPY_TO_TYPE[key],
+                             count=count))
+    return out
+
+
+def to_array(msg: Any, keep_organized: bool = False) -> np.ndarray:
+    """Decode a PointCloud2 into a structured array (a view on a copy of its data).
+
+    Args:
+        msg: a PointCloud2 (rclpy or rosbags message).
+        keep_organized: return shape (height, width) instead of (height * width,).
+
+    Returns:
+        Structured array with one field per PointField, in the message's byte order.
+        Padding bytes between rows (``row_step > point_step * width``) are skipped.
+    """
+    height, width = int(msg.height), int(msg.width)
+    point_step, row_step = int(msg.point_step), int(msg.row_step)
+    dtype = fields_to_dtype(msg.fields, point_step, bool(msg.is_bigendian))
+    raw = np.frombuffer(bytes(msg.data) if not isinstance(msg.data, np.ndarray)
+                        else msg.data.tobytes(), dtype=np.uint8)
+    if height * width == 0:
+        out = np.zeros(0, dtype=dtype)
+        return out.reshape(height, width) if keep_organized else out
+    if row_step < point_step * width:
+        raise PointCloudError(f'row_step {row_step} < point_step {point_step} * width {width}')
+    if raw.size < row_step * (height - 1) + point_step * width:
+        raise PointCloudError(
+            f'data holds {raw.size} bytes, layout needs {row_step * height}')
+    if row_step == point_step * width:
+        out = raw[: row_step * height].view(dtype).copy()
+    else:
+        rows = np.lib.stride_tricks.as_strided(
+            raw, shape=(height, point_step * width), strides=(row_step, 1))
+        out = np.ascontiguousarray(rows).view(dtype).reshape(-1)
+    return out.reshape(height, width) if keep_organized else out
+
+
+def from_array(
+    points: np.ndarray,
+    frame_id: str = '',
+    stamp: Any = None,
+    *,
+    is_dense: bool | None = None,
+    msg_cls: Any = None,
+) -> Any:
+    """Build a PointCloud2 from a structured array.
+
+    Args:
+        points: structured array, shape (n,) for an unorganised or (h, w) for an organised
+            cloud. Its dtype (offsets, itemsize, byte order of the fields) is kept as is.
+        frame_id: header.frame_id.
+        stamp: header.stamp (a builtin_interfaces Time); default zero.
+        is_dense: default True iff no float field holds NaN/Inf.
+        msg_cls: PointCloud2 class to build; default ``sensor_msgs.msg.PointCloud2``.
+    """
+    if msg_cls is None:
+        from sensor_msgs.msg import PointCloud2 as msg_cls  # noqa: N813
+    from sensor_msgs.msg import PointField
+
+    if points.ndim == 1:
+        height, width = 1, points.shape[0]
+    elif points.ndim == 2:
+        height, width = points.shape
+    else:
+        raise PointCloudError('points must be 1-D or 2-D')
+    dtype = points.dtype
+    native = '>' if sys.byteorder == 'big' else '<'
+    endian = {native if b == '=' else b
+              for b in (dtype.fields[n][0].base.byteorder for n in dtype.names or ())
+              if b != '|'}
+    if len(endian) > 1:
+        raise PointCloudError('all fields must share one byte order')
+    is_bigendian = endian == {'>'}
+    if is_dense is None:
+        is_dense = True
+        for name in dtype.names or ():
+            if dtype.fields[name][0].base.kind == 'f' and not np.isfinite(points[name]).all():
+                is_dense = False
+                break
+    msg = msg_cls()
+    if stamp is not None:
+        msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    msg.height, msg.width = int(height), int(width)
+    msg.fields = dtype_to_fields(dtype, PointField)
+    msg.is_bigendian = bool(is_bigendian)
+    msg.point_step = int(dtype.itemsize)
+    msg.row_step = int(dtype.itemsize * width)
+    msg.is_dense = bool(is_dense)
+    msg.data = array.array('B', np.ascontiguousarray(points).tobytes())
+    return msg
+
+
+def make_dtype(fields: Sequence[tuple[str, Any] | tuple[str, Any, int]],
+               align: int = 1) -> np.dtype:
+    """Packed little-endian structured dtype from ``(name, numpy type[, count])`` tuples.
+
+    Args:
+        fields: in order; a count > 1 makes a sub-array field.
+        align: round point_step up to a multiple of this (e.g. 4 or 8); default packed.
+    """
+    names, formats, offsets = [], [], []
+    offset = 0
+    for spec in fields:
+        name, typ = spec[0], np.dtype(spec[1]).newbyteorder('<')
+        count = spec[2] if len(spec) > 2 else 1
+        fmt = typ if count == 1 else np.dtype((typ, (count,)))
+        names.append(name)
+        formats.append(fmt)
+        offsets.append(offset)
+        offset += fmt.itemsize
+    itemsize = -(-offset // align) * align
+    return np.dtype({'names': names, 'formats': formats, 'offsets': offsets,
+                     'itemsize': itemsize})
+
+
+COV_FIELDS = ('cov_xx', 'cov_xy', 'cov_xz', 'cov_yy', 'cov_yz', 'cov_zz')
+_COV_INDEX = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+
+
+def pack_covariance(points: np.ndarray, cov: np.ndarray) -> None:
+    """Write the upper triangle of ``cov`` (n, 3, 3) [m^2] into the cov_* fields of points."""
+    for name, (i, j) in zip(COV_FIELDS, _COV_INDEX):
+        points[name] = cov[:, i, j]
+
+
+def unpack_covariance(points: np.ndarray) -> np.ndarray:
+    """Symmetric (n, 3, 3) covariance [m^2] from the cov_* fields of a decoded cloud."""
+    cov = np.empty((points.shape[0], 3, 3), dtype=np.float64)
+    for name, (i, j) in zip(COV_FIELDS, _COV_INDEX):
+        cov[:, i, j] = points[name]
+        cov[:, j, i] = points[name]
+    return cov
+
+
+def xyz(points: np.ndarray) -> np.ndarray:
+    """(n, 3) float64 positions [m] from the x, y, z fields."""
+    return np.stack([points['x'], points['y'], points['z']], axis=-1).astype(np.float64)

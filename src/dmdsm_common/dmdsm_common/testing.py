@@ -1,0 +1,315 @@
+"""Multi-process test harness for graph-level tests.
+
+Starts nodes as separate processes from the installed console scripts
+(``install/<pkg>/lib/<pkg>/<exe>``, what ``ros2 run`` would start), waits for discovery by
+publisher / subscriber counts with timeouts (never fixed sleeps), collects messages in a probe
+node spun in a background thread, and ends only the processes it started, by pid, also when a
+test fails. A process that exits while the harness waits on it raises :class:`ProcessDied`
+with the tail of its output, so a crashed node is reported instead of hung on.
+
+Every process runs with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and the harness's
+``ROS_DOMAIN_ID``: traffic stays on 127.0.0.1.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import tempfile
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+LOCALHOST_ENV = {'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'}
+
+
+class HarnessError(RuntimeError):
+    """The harness could not do what a test asked (timeout, missing executable)."""
+
+
+class ProcessDied(HarnessError):
+    """A process started by the harness exited while it was expected to run."""
+
+
+def loopback_env(domain_id: int | None = None) -> dict[str, str]:
+    """Environment for a ROS process: this one's, loopback-only discovery, a domain id."""
+    env = dict(os.environ)
+    env.update(LOCALHOST_ENV)
+    if domain_id is not None:
+        env['ROS_DOMAIN_ID'] = str(domain_id)
+    env.setdefault('PYTHONUNBUFFERED', '1')
+    return env
+
+
+def pick_domain_id() -> int:
+    """A domain id for this test session: $ROS_DOMAIN_ID if set, else one derived from the pid
+    (1..200), so that concurrent test sessions on one machine do not see each other."""
+    if os.environ.get('ROS_DOMAIN_ID'):
+        return int(os.environ['ROS_DOMAIN_ID'])
+    return 1 + os.getpid() % 200
+
+
+def executable(package: str, name: str) -> Path:
+    """Path of an installed console script of ``package`` (ament index lookup)."""
+    from ament_index_python.packages import PackageNotFoundError, get_package_prefix
+
+    try:
+        prefix = Path(get_package_prefix(package))
+    except PackageNotFoundError as exc:
+        raise HarnessError(f'package {package!r} is not installed; run `make setup`') from exc
+    path = prefix / 'lib' / package / name
+    if not path.exists():
+        raise HarnessError(f'no executable {name!r} in {path.parent}; rebuild with `make setup`')
+    return path
+
+
+@dataclass
+class NodeProcess:
+    """One process started by the harness; output goes to a temp file."""
+
+    name: str
+    argv: list[str]
+    popen: subprocess.Popen
+    log_path: Path
+
+    @property
+    def pid(self) -> int:
+        return self.popen.pid
+
+    def alive(self) -> bool:
+        return self.popen.poll() is None
+
+    def output(self, tail: int = 4000) -> str:
+        """The last ``tail`` characters of the process's stdout + stderr."""
+        try:
+            text = self.log_path.read_text(errors='replace')
+        except OSError:
+            return ''
+        return text[-tail:]
+
+    def check_alive(self) -> None:
+        """Raise ProcessDied (with its output) if the process has exited."""
+        rc = self.popen.poll()
+        if rc is not None:
+            raise ProcessDied(f'{self.name} (pid {self.pid}) exited with code {rc}:\n'
+                              f'{self.output()}')
+
+    def stop(self, timeout: float = 5.0) -> int | None:
+        """SIGINT, then SIGTERM, then SIGKILL, each after ``timeout``; returns the exit code.
+
+        Signals go to this pid only (and its own process group, which the harness created
+        for it with ``start_new_session``), never to anything else.
+        """
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+            if self.popen.poll() is not None:
+                break
+            try:
+                os.killpg(self.pid, sig)
+            except ProcessLookupError:
+                break
+            try:
+                self.popen.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                continue
+        return self.popen.poll()
+
+
+@dataclass
+class Collector:
+    """Messages received on one topic by the probe node."""
+
+    topic: str
+    messages: list[Any] = field(default_factory=list)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    event: threading.Condition = field(default=None)  # type: ignore[assignment]
+
+    def __post_init__(self) -> None:
+        self.event = threading.Condition(self.lock)
+
+    def add(self, msg: Any) -> None:
+        with self.event:
+            self.messages.append(msg)
+            self.event.notify_all()
+
+    def snapshot(self) -> list[Any]:
+        with self.lock:
+            return list(self.messages)
+
+    def __len__(self) -> int:
+        with self.lock:
+            return len(self.messages)
+
+
+class Graph:
+    """A probe node plus the node processes of one test. Use as a context manager.
+
+    Example::
+
+        with Graph() as g:
+            tof = g.start('dmdsm_tof', 'tof_node', params={'debug_echo': True})
+            pub = g.publisher('/dmdsm/raw', RawScan)
+            out = g.collect('/dmdsm/tof/debug/raw', RawScan)
+            g.wait_for_subscribers(pub, 1, processes=[tof])
+            ...
+            g.wait_for_count(out, 200, timeout=30)
+    """
+
+    def __init__(self, domain_id: int | None = None, name: str = 'dmdsm_test_probe') -> None:
+        self.domain_id = pick_domain_id() if domain_id is None else domain_id
+        self._name = name
+        self.processes: list[NodeProcess] = []
+        self._tmp = tempfile.TemporaryDirectory(prefix='dmdsm_graph_')
+        self._context = None
+        self.node = None
+        self._executor = None
+        self._thread: threading.Thread | None = None
+
+    # -- lifecycle ---------------------------------------------------------------------------
+    def __enter__(self) -> Graph:
+        import rclpy
+        from rclpy.executors import MultiThreadedExecutor
+
+        os.environ.update(LOCALHOST_ENV)
+        os.environ['ROS_DOMAIN_ID'] = str(self.domain_id)
+        self._context = rclpy.Context()
+        rclpy.init(context=self._context, domain_id=self.domain_id)
+        self.node = rclpy.create_node(self._name, context=self._context)
+        self._executor = MultiThreadedExecutor(num_threads=2, context=self._context)
+        self._executor.add_node(self.node)
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+        return self
+
+    def _spin(self) -> None:
+        from rclpy.executors import ExternalShutdownException
+
+        with contextlib.suppress(ExternalShutdownException):
+            self._executor.spin()
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Stop every process this harness started (by pid), then the probe node."""
+        for proc in reversed(self.processes):
+            proc.stop()
+        if self._executor is not None:
+            self._executor.shutdown(timeout_sec=2.0)
+        if self.node is not None:
+            self.node.destroy_node()
+        if self._context is not None:
+            import rclpy
+
+            if self._context.ok():
+                rclpy.shutdown(context=self._context)
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+        self._tmp.cleanup()
+        self.node = None
+        self._context = None
+
+    # -- processes ---------------------------------------------------------------------------
+    def start(self, package: str, exe: str, args: Sequence[str] = (),
+              params: dict[str, Any] | None = None, name: str | None = None,
+              ros_args: Sequence[str] = ()) -> NodeProcess:
+        """Start an installed console script as a separate process.
+
+        Args:
+            package, exe: what ``ros2 run package exe`` would start.
+            args: plain arguments before ``--ros-args``.
+            params: parameter overrides (``-p name:=value``, values YAML-formatted).
+            name: label for error messages (default ``exe``).
+            ros_args: further ROS arguments (remaps, ``--params-file``...).
+        """
+        argv = [str(executable(package, exe)), *args]
+        extra = list(ros_args)
+        for key, value in (params or {}).items():
+            extra += ['-p', f'{key}:={_yaml_value(value)}']
+        if extra:
+            argv += ['--ros-args', *extra]
+        return self.start_command(argv, name or exe)
+
+    def start_command(self, argv: Sequence[str], name: str) -> NodeProcess:
+        """Start any command as a separate process with the loopback ROS environment."""
+        log_path = Path(self._tmp.name) / f'{name}-{len(self.processes)}.log'
+        log = open(log_path, 'wb')  # noqa: SIM115 - handed to the child, closed below
+        try:
+            popen = subprocess.Popen(list(argv), stdout=log, stderr=subprocess.STDOUT,
+                                     stdin=subprocess.DEVNULL, env=loopback_env(self.domain_id),
+                                     start_new_session=True)
+        finally:
+            log.close()
+        proc = NodeProcess(name=name, argv=list(argv), popen=popen, log_path=log_path)
+        self.processes.append(proc)
+        return proc
+
+    # -- probe endpoints ---------------------------------------------------------------------
+    def publisher(self, topic: str, msg_type: Any, qos: Any = None) -> Any:
+        from dmdsm_common.qos import reliable_keep_all
+
+        return self.node.create_publisher(msg_type, topic, qos or reliable_keep_all())
+
+    def collect(self, topic: str, msg_type: Any, qos: Any = None, raw: bool = False) -> Collector:
+        """Subscribe the probe node to ``topic`` and collect every message."""
+        from dmdsm_common.qos import reliable_keep_all
+
+        col = Collector(topic)
+        sub = self.node.create_subscription(msg_type, topic, col.add, qos or reliable_keep_all(),
+                                            raw=raw)
+        col.subscription = sub  # type: ignore[attr-defined]
+        return col
+
+    # -- waiting -----------------------------------------------------------------------------
+    def _wait(self, predicate: Callable[[], bool], timeout: float, what: str,
+              processes: Sequence[NodeProcess] | None) -> None:
+        deadline = time.monotonic() + timeout
+        watched = self.processes if processes is None else processes
+        while True:
+            if predicate():
+                return
+            for proc in watched:
+                proc.check_alive()
+            if time.monotonic() > deadline:
+                logs = '\n'.join(f'--- {p.name}:\n{p.output(1500)}' for p in watched)
+                raise HarnessError(f'timed out after {timeout:.1f} s waiting for {what}\n{logs}')
+            time.sleep(0.01)
+
+    def wait_for_subscribers(self, publisher: Any, count: int = 1, timeout: float = 20.0,
+                             processes: Sequence[NodeProcess] | None = None) -> None:
+        """Wait until ``publisher`` has at least ``count`` matched subscriptions."""
+        self._wait(lambda: publisher.get_subscription_count() >= count, timeout,
+                   f'{count} subscriber(s) on {publisher.topic_name}', processes)
+
+    def wait_for_publishers(self, collector: Collector, count: int = 1, timeout: float = 20.0,
+                            processes: Sequence[NodeProcess] | None = None) -> None:
+        """Wait until the collector's topic has at least ``count`` matched publishers."""
+        sub = collector.subscription  # type: ignore[attr-defined]
+        self._wait(lambda: sub.get_publisher_count() >= count, timeout,
+                   f'{count} publisher(s) on {collector.topic}', processes)
+
+    def wait_for_count(self, collector: Collector, count: int, timeout: float = 30.0,
+                       processes: Sequence[NodeProcess] | None = None) -> list[Any]:
+        """Wait until ``count`` messages arrived on the collector; returns a snapshot."""
+        self._wait(lambda: len(collector) >= count, timeout,
+                   f'{count} messages on {collector.topic} (have {len(collector)})', processes)
+        return collector.snapshot()
+
+    def wait_until(self, predicate: Callable[[], bool], timeout: float, what: str,
+                   processes: Sequence[NodeProcess] | None = None) -> None:
+        """Wait for any condition, failing early if a watched process dies."""
+        self._wait(predicate, timeout, what, processes)
+
+
+def _yaml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    if isinstance(value, (list, tuple)):
+        return '[' + ','.join(_yaml_value(v) for v in value) + ']'
+    if isinstance(value, str):
+        return "'" + value.replace("'", "''") + "'"
+    return repr(value)

@@ -1,0 +1,133 @@
+"""PointCloud2 <-> numpy: layouts, byte order, sub-arrays, and decoding by rosbags."""
+
+import numpy as np
+import pytest
+from sensor_msgs.msg import PointCloud2, PointField
+
+from dmdsm_common import pointcloud as pc
+
+TYPES = [np.int8, np.uint8, np.int16, np.uint16, np.int32, np.uint32, np.float32, np.float64]
+
+
+def _twenty_field_dtype(order: str = '<') -> np.dtype:
+    specs = []
+    for i in range(20):
+        typ = np.dtype(TYPES[i % len(TYPES)]).newbyteorder(order)
+        count = 3 if i % 7 == 3 else 1
+        specs.append((f'f{i}', typ, count))
+    names, formats, offsets, off = [], [], [], 0
+    for name, typ, count in specs:
+        fmt = typ if count == 1 else np.dtype((typ, (count,)))
+        names.append(name)
+        formats.append(fmt)
+        offsets.append(off)
+        off += fmt.itemsize + 1  # one padding byte after every field
+    return np.dtype({'names': names, 'formats': formats, 'offsets': offsets,
+                     'itemsize': off + 5})
+
+
+def _random_points(dtype: np.dtype, n: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    raw = rng.integers(0, 256, size=n * dtype.itemsize, dtype=np.uint8)
+    return raw.view(dtype).copy()
+
+
+@pytest.mark.parametrize('order', ['<', '>'])
+def test_round_trip_100k_points_20_fields_bit_exact(order):
+    dtype = _twenty_field_dtype(order)
+    pts = _random_points(dtype, 100_000)
+    msg = pc.from_array(pts, 'base')
+    assert msg.width == 100_000 and msg.height == 1
+    assert msg.point_step == dtype.itemsize
+    assert msg.row_step == dtype.itemsize * 100_000
+    assert msg.is_bigendian == (order == '>')
+    assert len(msg.fields) == 20
+    back = pc.to_array(msg)
+    # bit-exact: compare the raw bytes, NaN payloads included
+    assert back.tobytes() == pts.tobytes()
+    assert back.dtype == pts.dtype
+
+
+def test_offsets_and_datatypes_match_hand_computation():
+    dtype = pc.make_dtype([('x', np.float32), ('y', np.float32), ('z', np.float32),
+                           ('modality', np.uint8), ('tof', np.float64), ('seq', np.uint32),
+                           ('rgb', np.uint8, 3)], align=8)
+    msg = pc.from_array(np.zeros(4, dtype), 'base')
+    got = [(f.name, f.offset, f.datatype, f.count) for f in msg.fields]
+    # x 0..4, y 4..8, z 8..12, modality 12, tof 13..21, seq 21..25, rgb 25..28, step 32
+    assert got == [('x', 0, PointField.FLOAT32, 1), ('y', 4, PointField.FLOAT32, 1),
+                   ('z', 8, PointField.FLOAT32, 1), ('modality', 12, PointField.UINT8, 1),
+                   ('tof', 13, PointField.FLOAT64, 1), ('seq', 21, PointField.UINT32, 1),
+                   ('rgb', 25, PointField.UINT8, 3)]
+    assert msg.point_step == 32
+    assert msg.row_step == 128
+
+
+def test_decodes_a_hand_built_message_with_row_padding():
+    msg = PointCloud2()
+    msg.height, msg.width = 2, 2
+    msg.fields = [PointField(name='x', offset=0, datatype=PointField.FLOAT32, count=1),
+                  PointField(name='i', offset=4, datatype=PointField.UINT16, count=1)]
+    msg.point_step = 8
+    msg.row_step = 20  # 4 bytes of padding at the end of each row
+    rows = []
+    for r in range(2):
+        row = np.zeros(2, np.dtype({'names': ['x', 'i'], 'formats': ['<f4', '<u2'],
+                                    'offsets': [0, 4], 'itemsize': 8}))
+        row['x'] = [r + 0.5, r + 1.5]
+        row['i'] = [10 * r, 10 * r + 1]
+        rows.append(row.tobytes() + b'\xff' * 4)
+    msg.data = b''.join(rows)
+    out = pc.to_array(msg, keep_organized=True)
+    assert out.shape == (2, 2)
+    np.testing.assert_array_equal(out['x'], [[0.5, 1.5], [1.5, 2.5]])
+    np.testing.assert_array_equal(out['i'], [[0, 1], [10, 11]])
+
+
+def test_is_dense_reflects_nan():
+    dtype = pc.make_dtype([('x', np.float32), ('y', np.float32), ('z', np.float32)])
+    pts = np.zeros(3, dtype)
+    assert pc.from_array(pts).is_dense
+    pts['y'][1] = np.nan
+    assert not pc.from_array(pts).is_dense
+
+
+def test_bad_layouts_are_rejected():
+    with pytest.raises(pc.PointCloudError, match='beyond point_step'):
+        pc.fields_to_dtype([PointField(name='x', offset=2, datatype=7, count=1)], 4)
+    with pytest.raises(pc.PointCloudError, match='overlap'):
+        pc.fields_to_dtype([PointField(name='a', offset=0, datatype=7, count=1),
+                            PointField(name='b', offset=2, datatype=7, count=1)], 8)
+    with pytest.raises(pc.PointCloudError, match='unknown PointField datatype'):
+        pc.fields_to_dtype([PointField(name='a', offset=0, datatype=9, count=1)], 8)
+    msg = pc.from_array(np.zeros(10, pc.make_dtype([('x', np.float32)])))
+    msg.data = msg.data[:-1]
+    with pytest.raises(pc.PointCloudError, match='data holds'):
+        pc.to_array(msg)
+
+
+def test_covariance_pack_unpack():
+    dtype = pc.make_dtype([(n, np.float64) for n in ('x', 'y', 'z', *pc.COV_FIELDS)])
+    rng = np.random.default_rng(1)
+    a = rng.normal(size=(5, 3, 3))
+    cov = a @ a.transpose(0, 2, 1)
+    pts = np.zeros(5, dtype)
+    pc.pack_covariance(pts, cov)
+    np.testing.assert_array_equal(pc.unpack_covariance(pts), cov)
+
+
+def test_cloud_is_decoded_by_rosbags():
+    from rclpy.serialization import serialize_message
+    from rosbags.typesys import Stores, get_typestore
+
+    dtype = pc.make_dtype([('x', np.float32), ('y', np.float32), ('z', np.float32),
+                           ('label', np.uint32), ('prob', np.float32, 2), ('tof', np.float64)])
+    pts = _random_points(dtype, 1000, seed=3)
+    msg = pc.from_array(pts, 'base')
+    store = get_typestore(Stores.ROS2_KILTED)
+    decoded = store.deserialize_cdr(serialize_message(msg), 'sensor_msgs/msg/PointCloud2')
+    assert decoded.header.frame_id == 'base'
+    assert decoded.width == 1000
+    assert [f.name for f in decoded.fields] == list(dtype.names)
+    back = pc.to_array(decoded)  # rosbags message objects decode through the same module
+    assert back.tobytes() == pts.tobytes()
