@@ -15,4 +15,9 @@ if [ -f "$_dmdsm_root/install/setup.bash" ]; then
   # shellcheck disable=SC1091
   . "$_dmdsm_root/install/setup.bash"
 fi
-unset _dmdsm_root
+# The console scripts (dmdsm, the nodes) on PATH, as `ros2 run` would find them.
+for _d in "$_dmdsm_root"/install/*/lib/dmdsm_*; do
+  case ":$PATH:" in *":$_d:"*) ;; *) [ -d "$_d" ] && PATH="$_d:$PATH" ;; esac
+done
+export PATH
+unset _dmdsm_root _d

@@ -70,3 +70,82 @@ def enforce_choices(node: Any) -> None:
         return SetParametersResult(successful=True)
 
     node.add_on_set_parameters_callback(check)
+
+
+# -- parameter tables shared by a node and the offline pipeline --------------------------------
+class ParamSpec:
+    """One parameter: default (its type fixes the parameter type), description with units,
+    and a range or choices. Tables of these are declared by nodes (:func:`declare_table`) and
+    validated identically by ``dmdsm process`` (:func:`resolve_table`)."""
+
+    def __init__(self, default: Any, description: str, lo: float | None = None,
+                 hi: float | None = None, choices: tuple[str, ...] | None = None,
+                 read_only: bool = False) -> None:
+        self.default = default
+        self.description = description
+        self.lo, self.hi, self.choices, self.read_only = lo, hi, choices, read_only
+
+    def check(self, name: str, value: Any) -> Any:
+        """Validate ``value`` for this parameter; returns it converted to the default's type.
+
+        Raises:
+            ValueError: wrong type, out of range, or not one of the choices.
+        """
+        typ = type(self.default)
+        if typ is float and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        if typ is list:
+            if not isinstance(value, (list, tuple)):
+                raise ValueError(f'parameter {name!r} must be a list, got {value!r}')
+            value = list(value)
+        elif not isinstance(value, typ) or (typ is not bool and isinstance(value, bool)):
+            raise ValueError(f'parameter {name!r} must be {typ.__name__}, got {value!r}')
+        if self.lo is not None and self.hi is not None and not self.lo <= value <= self.hi:
+            raise ValueError(f'parameter {name!r} = {value!r} outside [{self.lo}, {self.hi}]')
+        if self.choices is not None and value not in self.choices:
+            raise ValueError(f'parameter {name!r} must be one of {self.choices}, got {value!r}')
+        return value
+
+
+def declare_table(node: Any, table: dict[str, ParamSpec]) -> dict[str, Any]:
+    """Declare every parameter of ``table`` on ``node``; returns name -> value."""
+    values = {}
+    for name, spec in table.items():
+        value = declare(node, name, spec.default, spec.description, lo=spec.lo, hi=spec.hi,
+                        choices=spec.choices, read_only=spec.read_only)
+        values[name] = spec.check(name, value)
+    enforce_choices(node)
+    return values
+
+
+def resolve_table(table: dict[str, ParamSpec], overrides: dict[str, Any] | None = None,
+                  ignore_unknown: tuple[str, ...] = ()) -> dict[str, Any]:
+    """Defaults of ``table`` with ``overrides`` applied and validated like a node would.
+
+    Raises:
+        ValueError: an unknown parameter name (not in ``ignore_unknown``) or a bad value.
+    """
+    values = {name: spec.default for name, spec in table.items()}
+    for name, value in (overrides or {}).items():
+        if name not in table:
+            if name in ignore_unknown:
+                continue
+            raise ValueError(f'unknown parameter {name!r} (known: {", ".join(sorted(table))})')
+        values[name] = table[name].check(name, value)
+    return values
+
+
+def load_params_file(path: str, node_name: str) -> dict[str, Any]:
+    """``ros__parameters`` of ``node_name`` (or of ``/**``) from a ROS 2 parameter file."""
+    import yaml
+
+    with open(path) as f:
+        data = yaml.safe_load(f) or {}
+    if not isinstance(data, dict):
+        raise ValueError(f'{path}: not a ROS 2 parameter file (expected a mapping)')
+    out: dict[str, Any] = {}
+    for key in ('/**', node_name, '/' + node_name):
+        section = data.get(key)
+        if isinstance(section, dict):
+            out.update(section.get('ros__parameters', {}) or {})
+    return out

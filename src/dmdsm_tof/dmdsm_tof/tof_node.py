@@ -1,9 +1,11 @@
-"""tof_node: RawScan -> /dmdsm/tof/points (thin adapter).
+"""tof_node: RawScan -> /dmdsm/tof/points (thin adapter around :mod:`dmdsm_tof.stage`).
 
-Subscriptions are handled by the executor thread, which only enqueues; a worker thread takes
-messages off the queue in order and does the work, so a slow pulse never blocks discovery or
-the diagnostics timer. With ``debug_echo`` the node republishes every RawScan it received on
-``/dmdsm/tof/debug/raw`` unchanged (used by the transport test of the foundation).
+The subscription callback only enqueues; a worker thread drains the queue in order, in
+batches of up to ``batch_max`` pulses (vectorised; results do not depend on the batching),
+and publishes one PointCloud2 per accepted pulse with 0, 1 or 2 points (OA, US) and the
+pulse's header (trigger stamp, frame {B}). A bad RawScan is rejected: no output, a warning
+with the reason, and a ``rejected.<reason>`` counter on /diagnostics. The node keeps going.
+With ``debug_echo`` every received RawScan is republished unchanged on /dmdsm/tof/debug/raw.
 """
 
 from __future__ import annotations
@@ -14,11 +16,27 @@ import threading
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from sensor_msgs.msg import PointCloud2
 
 from dmdsm_common.diagnostics import Diagnostics
-from dmdsm_common.params import declare, enforce_choices
+from dmdsm_common.params import ParamSpec, declare_table
+from dmdsm_common.pointcloud import from_array
 from dmdsm_common.qos import QOS_CHOICES, stream_profile
 from dmdsm_msgs.msg import RawScan
+from dmdsm_tof.params import TABLE, estimator_config
+from dmdsm_tof.stage import TOF_DTYPE, ToFStage, reason_key
+
+NODE_TABLE = {
+    **TABLE,
+    'qos': ParamSpec('reliable', 'QoS of the per-pulse topics', choices=QOS_CHOICES,
+                     read_only=True),
+    'debug_echo': ParamSpec(False, 'republish every received RawScan on /dmdsm/tof/debug/raw'),
+    'batch_max': ParamSpec(256, 'most pulses the worker processes in one vectorised batch',
+                           1, 100_000),
+    'queue_limit': ParamSpec(1_000_000, 'most pulses waiting for the worker; beyond it a '
+                             'pulse is rejected and counted, never silently dropped', 1,
+                             100_000_000, read_only=True),
+}
 
 
 class ToFNode(Node):
@@ -26,46 +44,58 @@ class ToFNode(Node):
 
     def __init__(self) -> None:
         super().__init__('tof_node')
-        qos_name = declare(self, 'qos', 'reliable',
-                           'QoS of the per-pulse topics', choices=QOS_CHOICES, read_only=True)
-        self.debug_echo = declare(self, 'debug_echo', False,
-                                  'republish every received RawScan on /dmdsm/tof/debug/raw')
-        self.queue_limit = declare(self, 'queue_limit', 100000,
-                                   'maximum pulses waiting for the worker; beyond it a pulse is '
-                                   'rejected and counted (never silently dropped)',
-                                   lo=1, hi=10_000_000, read_only=True)
-        enforce_choices(self)
-        qos = stream_profile(qos_name)
+        self.values = declare_table(self, NODE_TABLE)
+        self.stage = ToFStage(estimator_config(self.values))
+        qos = stream_profile(self.values['qos'])
         self.diag = Diagnostics(self)
         self._queue: queue.Queue = queue.Queue()
+        self._pub = self.create_publisher(PointCloud2, '/dmdsm/tof/points', qos)
         self._echo_pub = self.create_publisher(RawScan, '/dmdsm/tof/debug/raw', qos)
         self._sub = self.create_subscription(RawScan, '/dmdsm/raw', self._on_raw, qos)
         self._stop = threading.Event()
         self._worker = threading.Thread(target=self._work, name='tof_worker', daemon=True)
         self._worker.start()
+        self.get_logger().info(f"ready: method={self.values['method']} "
+                               f"range={self.values['d_min']}..{self.values['d_max']} m")
 
     def _on_raw(self, msg: RawScan) -> None:
         self.diag.count('received')
-        if self._queue.qsize() >= self.queue_limit:
-            self.diag.reject('queue_full', f'worker queue holds {self.queue_limit} pulses')
+        if self._queue.qsize() >= self.values['queue_limit']:
+            self.diag.reject('queue_full', f"worker queue holds {self.values['queue_limit']}")
             return
         self._queue.put(msg)
 
     def _work(self) -> None:
         while not self._stop.is_set():
             try:
-                msg = self._queue.get(timeout=0.1)
+                batch = [self._queue.get(timeout=0.1)]
             except queue.Empty:
                 continue
+            while len(batch) < self.values['batch_max']:
+                try:
+                    batch.append(self._queue.get_nowait())
+                except queue.Empty:
+                    break
             try:
-                self._process(msg)
-            except Exception as exc:  # a bad pulse must never kill the node
-                self.diag.reject('internal_error', f'seq {msg.seq}: {exc!r}')
+                self._process(batch)
+            except Exception as exc:  # noqa: BLE001 - a bad batch must never kill the node
+                for msg in batch:
+                    self.diag.reject('internal_error', f'seq {msg.seq}: {exc!r}')
 
-    def _process(self, msg: RawScan) -> None:
-        if self.debug_echo:
-            self._echo_pub.publish(msg)
-        self.diag.count('processed')
+    def _process(self, batch: list[RawScan]) -> None:
+        if self.values['debug_echo']:
+            for msg in batch:
+                self._echo_pub.publish(msg)
+        for msg, (rows, reason) in zip(batch, self.stage.process_messages(batch)):
+            if rows is None:
+                self.diag.reject(reason_key(reason), f'seq {msg.seq}: {reason}')
+                continue
+            cloud = from_array(rows.astype(TOF_DTYPE, copy=False), msg.header.frame_id,
+                               msg.header.stamp)
+            self._pub.publish(cloud)
+            self.diag.count('published')
+            self.diag.count('echo.oa', int((rows['modality'] == 1).sum()))
+            self.diag.count('echo.us', int((rows['modality'] == 2).sum()))
 
     def destroy_node(self) -> None:
         self._stop.set()

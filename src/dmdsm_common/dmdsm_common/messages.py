@@ -1,0 +1,166 @@
+"""RawScan / GroundTruth messages <-> numpy arrays.
+
+The one place where pulses cross between messages and arrays: the simulator's bags, the
+driver, the nodes and the offline pipeline all convert here, so the live graph and
+``dmdsm process`` see the same numbers. Builds rclpy message objects (``dmdsm_msgs.msg``);
+decodes any object with the RawScan attributes (rclpy or rosbags). No rclpy node involved.
+"""
+
+from __future__ import annotations
+
+import array
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+
+@dataclass
+class RawArrays:
+    """N pulses as arrays (frame {B}, SI units)."""
+
+    frame_id: list[str]
+    stamp_ns: np.ndarray        # (N,) int64, laser trigger time
+    seq: np.ndarray             # (N,) uint64
+    scan_id: np.ndarray         # (N,) uint32
+    sample_rate: np.ndarray     # (N,) float64 [Hz]
+    voltage: np.ndarray         # (N, M) float32 [V]; all pulses of a batch share M
+    position: np.ndarray        # (N, 3) [m]
+    position_cov: np.ndarray    # (N, 3, 3) [m^2]
+    direction: np.ndarray       # (N, 3)
+    direction_cov: np.ndarray   # (N, 3, 3)
+
+    def __len__(self) -> int:
+        return int(self.seq.shape[0])
+
+
+def stamp_to_ns(stamp: Any) -> int:
+    """builtin_interfaces/Time -> integer nanoseconds."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def ns_to_stamp(t_ns: int, stamp: Any) -> Any:
+    """Fill a builtin_interfaces/Time from integer nanoseconds (t_ns >= 0)."""
+    stamp.sec, stamp.nanosec = divmod(int(t_ns), 1_000_000_000)
+    return stamp
+
+
+def _floats(values: Any) -> np.ndarray:
+    if isinstance(values, array.array):
+        return np.frombuffer(values, dtype=np.float32)
+    return np.asarray(values, dtype=np.float32)
+
+
+def raw_to_arrays(msgs: list[Any]) -> RawArrays:
+    """Stack RawScan messages into arrays.
+
+    Raises:
+        ValueError: the messages have different sample counts (stack them in groups).
+    """
+    n = len(msgs)
+    lengths = {len(m.voltage) for m in msgs}
+    if len(lengths) > 1:
+        raise ValueError(f'RawScans of one batch must share M, got lengths {sorted(lengths)}')
+    m_len = lengths.pop() if lengths else 0
+    voltage = np.empty((n, m_len), dtype=np.float32)
+    for i, m in enumerate(msgs):
+        voltage[i] = _floats(m.voltage)
+    return RawArrays(
+        frame_id=[m.header.frame_id for m in msgs],
+        stamp_ns=np.array([stamp_to_ns(m.header.stamp) for m in msgs], dtype=np.int64),
+        seq=np.array([m.seq for m in msgs], dtype=np.uint64),
+        scan_id=np.array([m.scan_id for m in msgs], dtype=np.uint32),
+        sample_rate=np.array([m.sample_rate for m in msgs], dtype=np.float64),
+        voltage=voltage,
+        position=np.array([[m.position.x, m.position.y, m.position.z] for m in msgs],
+                          dtype=np.float64).reshape(n, 3),
+        position_cov=np.array([np.asarray(m.position_covariance, np.float64) for m in msgs],
+                              dtype=np.float64).reshape(n, 3, 3),
+        direction=np.array([[m.direction.x, m.direction.y, m.direction.z] for m in msgs],
+                           dtype=np.float64).reshape(n, 3),
+        direction_cov=np.array([np.asarray(m.direction_covariance, np.float64) for m in msgs],
+                               dtype=np.float64).reshape(n, 3, 3),
+    )
+
+
+def make_raw(frame_id: str, stamp_ns: int, seq: int, scan_id: int, sample_rate: float,
+             voltage: np.ndarray, position: np.ndarray, position_cov: np.ndarray,
+             direction: np.ndarray, direction_cov: np.ndarray) -> Any:
+    """One ``dmdsm_msgs/RawScan`` (rclpy message) from arrays (SI units, frame {B})."""
+    from dmdsm_msgs.msg import RawScan
+
+    msg = RawScan()
+    msg.header.frame_id = frame_id
+    ns_to_stamp(stamp_ns, msg.header.stamp)
+    msg.seq = int(seq)
+    msg.scan_id = int(scan_id)
+    msg.sample_rate = float(sample_rate)
+    msg.voltage = array.array('f', np.ascontiguousarray(voltage, dtype=np.float32).tobytes())
+    msg.position.x, msg.position.y, msg.position.z = (float(v) for v in position)
+    msg.position_covariance = np.asarray(position_cov, dtype=np.float64).reshape(9)
+    msg.direction.x, msg.direction.y, msg.direction.z = (float(v) for v in direction)
+    msg.direction_covariance = np.asarray(direction_cov, dtype=np.float64).reshape(9)
+    return msg
+
+
+def batch_to_raw(batch: Any) -> list[Any]:
+    """RawScan messages of a simulator PulseBatch (measured pose, as a rig would report)."""
+    return [make_raw(batch.frame_id, int(batch.stamp_ns[i]), int(batch.seq[i]),
+                     int(batch.scan_id[i]), batch.sample_rate, batch.voltage[i],
+                     batch.position[i], batch.position_cov[i], batch.direction[i],
+                     batch.direction_cov[i]) for i in range(len(batch))]
+
+
+def batch_to_truth(batch: Any) -> list[Any]:
+    """GroundTruth messages of a simulator PulseBatch."""
+    from dmdsm_msgs.msg import GroundTruth
+
+    out = []
+    names = batch.class_names
+    for i in range(len(batch)):
+        msg = GroundTruth()
+        msg.header.frame_id = batch.frame_id
+        ns_to_stamp(int(batch.stamp_ns[i]), msg.header.stamp)
+        msg.seq = int(batch.seq[i])
+        sp = batch.surface_point[i]
+        msg.surface_point.x, msg.surface_point.y, msg.surface_point.z = (float(v) for v in sp)
+        msg.hit = bool(batch.hit[i])
+        msg.label = int(batch.label[i])
+        msg.label_name = names[int(batch.label[i])] if batch.hit[i] else ''
+        msg.tof_oa = float(batch.tof_oa[i])
+        msg.tof_us = float(batch.tof_us[i])
+        msg.distance = float(batch.distance[i])
+        msg.in_range = bool(batch.in_range[i])
+        msg.scan_id = int(batch.scan_id[i])
+        out.append(msg)
+    return out
+
+
+@dataclass
+class TruthArrays:
+    """Ground truth of N pulses."""
+
+    seq: np.ndarray            # (N,) uint64
+    surface_point: np.ndarray  # (N, 3) [m], NaN where no hit
+    hit: np.ndarray            # (N,) bool
+    label: np.ndarray          # (N,) uint32
+    label_name: list[str]
+    tof_oa: np.ndarray         # (N,) s
+    tof_us: np.ndarray         # (N,) s
+    in_range: np.ndarray       # (N,) bool
+
+
+def truth_to_arrays(msgs: list[Any]) -> TruthArrays:
+    """Stack GroundTruth messages (rclpy or rosbags objects) into arrays."""
+    n = len(msgs)
+    return TruthArrays(
+        seq=np.array([m.seq for m in msgs], dtype=np.uint64),
+        surface_point=np.array([[m.surface_point.x, m.surface_point.y, m.surface_point.z]
+                                for m in msgs], dtype=np.float64).reshape(n, 3),
+        hit=np.array([m.hit for m in msgs], dtype=bool),
+        label=np.array([m.label for m in msgs], dtype=np.uint32),
+        label_name=[m.label_name for m in msgs],
+        tof_oa=np.array([m.tof_oa for m in msgs], dtype=np.float64),
+        tof_us=np.array([m.tof_us for m in msgs], dtype=np.float64),
+        in_range=np.array([getattr(m, 'in_range', True) for m in msgs], dtype=bool),
+    )

@@ -1,0 +1,160 @@
+"""fusion_node: /dmdsm/tof/points -> /dmdsm/fusion/points + /dmdsm/fusion/contour.
+
+Per pulse, the OA and US points are fused (eq. 5-6, :func:`dmdsm_fusion.stage.fuse_rows`)
+and published as one PointCloud2 with the fused point (empty if the pulse had no echo, so
+every pulse yields exactly one message). The fused points accumulate in a contour model; a
+separate thread recomputes the GP contour at most ``contour_rate`` times a second when new
+points arrived and publishes the whole contour (scan + interpolated points). The service
+``/dmdsm/fusion/reset`` (std_srvs/Trigger) clears the contour for a new object.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+
+import numpy as np
+import rclpy
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from sensor_msgs.msg import PointCloud2
+from std_srvs.srv import Trigger
+
+from dmdsm_common.diagnostics import Diagnostics
+from dmdsm_common.params import ParamSpec, declare_table
+from dmdsm_common.pointcloud import PointCloudError, from_array, to_array
+from dmdsm_common.qos import QOS_CHOICES, stream_profile, throttled
+from dmdsm_fusion.contour import ContourModel
+from dmdsm_fusion.params import TABLE, contour_config
+from dmdsm_fusion.stage import CONTOUR_DTYPE, FUSED_DTYPE, add_fused, contour_rows, fuse_rows
+
+NODE_TABLE = {
+    **TABLE,
+    'qos': ParamSpec('reliable', 'QoS of the per-pulse topics', choices=QOS_CHOICES,
+                     read_only=True),
+    'contour_rate': ParamSpec(2.0, 'most contour recomputations per second [Hz]; 0 disables '
+                              'the contour', 0.0, 100.0),
+}
+REQUIRED_FIELDS = ('x', 'y', 'z', 'cov_xx', 'cov_xy', 'cov_xz', 'cov_yy', 'cov_yz', 'cov_zz',
+                   'vx', 'vy', 'vz', 'modality', 'seq', 'scan_id')
+
+
+class FusionNode(Node):
+    """Fuses per-modality points and maintains the GP contour."""
+
+    def __init__(self) -> None:
+        super().__init__('fusion_node')
+        self.values = declare_table(self, NODE_TABLE)
+        qos = stream_profile(self.values['qos'])
+        self.diag = Diagnostics(self)
+        self.model = ContourModel(contour_config(self.values))
+        self._lock = threading.Lock()
+        self._dirty = False
+        self._frame_id = ''
+        self._stamp = None
+        self._queue: queue.Queue = queue.Queue()
+        self._points_pub = self.create_publisher(PointCloud2, '/dmdsm/fusion/points', qos)
+        self._contour_pub = self.create_publisher(PointCloud2, '/dmdsm/fusion/contour',
+                                                  throttled())
+        self._sub = self.create_subscription(PointCloud2, '/dmdsm/tof/points', self._on_points,
+                                             qos)
+        self._srv = self.create_service(Trigger, '/dmdsm/fusion/reset', self._on_reset)
+        self._stop = threading.Event()
+        self._worker = threading.Thread(target=self._work, name='fusion_worker', daemon=True)
+        self._worker.start()
+        self._contour_thread = threading.Thread(target=self._contour_loop, daemon=True,
+                                                name='contour')
+        self._contour_thread.start()
+        self.get_logger().info('ready')
+
+    def _on_points(self, msg: PointCloud2) -> None:
+        self.diag.count('received')
+        self._queue.put(msg)
+
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response
+                  ) -> Trigger.Response:
+        with self._lock:
+            n = len(self.model)
+            self.model.reset()
+            self._dirty = True
+        self.diag.count('resets')
+        response.success = True
+        response.message = f'contour cleared ({n} points)'
+        return response
+
+    def _work(self) -> None:
+        while not self._stop.is_set():
+            try:
+                msg = self._queue.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            try:
+                self._process(msg)
+            except Exception as exc:  # noqa: BLE001 - a bad message must never kill the node
+                self.diag.reject('internal_error', repr(exc))
+
+    def _process(self, msg: PointCloud2) -> None:
+        try:
+            rows = to_array(msg)
+        except PointCloudError as exc:
+            self.diag.reject('bad_cloud', str(exc))
+            return
+        missing = [f for f in REQUIRED_FIELDS if f not in (rows.dtype.names or ())]
+        if missing:
+            self.diag.reject('missing_fields', f"cloud lacks fields {', '.join(missing)}")
+            return
+        fused = fuse_rows(rows)
+        out = from_array(fused.astype(FUSED_DTYPE, copy=False), msg.header.frame_id,
+                         msg.header.stamp)
+        self._points_pub.publish(out)
+        self.diag.count('published')
+        if fused.size:
+            with self._lock:
+                add_fused(self.model, fused)
+                self._dirty = True
+                self._frame_id, self._stamp = msg.header.frame_id, msg.header.stamp
+
+    def _contour_loop(self) -> None:
+        rate = self.values['contour_rate']
+        if rate <= 0:
+            return
+        while not self._stop.wait(1.0 / rate):
+            with self._lock:
+                if not self._dirty:
+                    continue
+                self._dirty = False
+                try:
+                    rows = contour_rows(self.model) if len(self.model) else None
+                except Exception as exc:  # noqa: BLE001
+                    self.diag.reject('contour_failed', repr(exc))
+                    continue
+                frame_id, stamp = self._frame_id, self._stamp
+            if rows is None:
+                rows = np.zeros(0, dtype=CONTOUR_DTYPE)
+            self._contour_pub.publish(from_array(rows, frame_id, stamp))
+            self.diag.count('contours')
+            self.diag.set('contour_points', len(rows))
+
+    def destroy_node(self) -> None:
+        self._stop.set()
+        self._worker.join(timeout=2.0)
+        self._contour_thread.join(timeout=5.0)
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> None:
+    try:
+        with rclpy.init(args=args):
+            node = FusionNode()
+            executor = MultiThreadedExecutor(num_threads=2)
+            executor.add_node(node)
+            try:
+                executor.spin()
+            finally:
+                node.destroy_node()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+
+
+if __name__ == '__main__':
+    main()

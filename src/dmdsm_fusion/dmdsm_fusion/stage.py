@@ -1,0 +1,96 @@
+"""The fusion stage: /dmdsm/tof/points rows -> one fused point per pulse (eq. 5-6).
+
+Shared by ``fusion_node`` and ``dmdsm process``: both feed the decoded tof rows (TOF_DTYPE,
+float32 positions as carried by the PointCloud2) to :func:`fuse_rows`, so the live graph and
+the offline path fuse identical inputs. No rclpy.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dmdsm_common.pointcloud import COV_FIELDS, make_dtype, pack_covariance, unpack_covariance, xyz
+from dmdsm_fusion.contour import ContourModel
+from dmdsm_fusion.mle import fuse
+
+OA, US = 1, 2
+
+_COMMON = [('x', np.float32), ('y', np.float32), ('z', np.float32),
+           *((name, np.float32) for name in COV_FIELDS),
+           ('vx', np.float32), ('vy', np.float32), ('vz', np.float32),
+           ('modality', np.uint8), ('seq', np.uint32), ('scan_id', np.uint32)]
+#: Fields of /dmdsm/fusion/points (SPEC §5 plus the beam direction vx, vy, vz).
+FUSED_DTYPE = make_dtype(_COMMON)
+#: Fields of /dmdsm/fusion/contour: FUSED_DTYPE plus ``band`` (95 % half-width of the contour
+#: along its normal [m]), ``gp_variance`` (GP posterior variance of f [m^2]) and the unit
+#: outward normal nx, ny, nz. Interpolated points have modality 0 and the beam direction of
+#: their first neighbouring scan point.
+CONTOUR_DTYPE = make_dtype([*_COMMON, ('band', np.float32), ('gp_variance', np.float32),
+                            ('nx', np.float32), ('ny', np.float32), ('nz', np.float32)])
+
+
+def fuse_rows(rows: np.ndarray) -> np.ndarray:
+    """Fuse the OA and US rows of each pulse (rows grouped by ``seq``, any order).
+
+    Returns one FUSED_DTYPE row per seq that has at least one modality, in order of first
+    appearance; modality 1 OA only, 2 US only, 3 fused.
+    """
+    if rows.size == 0:
+        return np.zeros(0, FUSED_DTYPE)
+    seqs, first = np.unique(rows['seq'], return_index=True)
+    order = np.argsort(first)
+    seqs = seqs[order]
+    n = seqs.size
+    pos = {int(s): k for k, s in enumerate(seqs)}
+    k = np.array([pos[int(s)] for s in rows['seq']], dtype=np.int64)
+    x_all, cov_all = xyz(rows), unpack_covariance(rows)
+    x_o = np.zeros((n, 3))
+    x_u = np.zeros((n, 3))
+    c_o = np.tile(np.eye(3), (n, 1, 1))
+    c_u = np.tile(np.eye(3), (n, 1, 1))
+    f_o = np.zeros(n, bool)
+    f_u = np.zeros(n, bool)
+    scan = np.zeros(n, np.uint32)
+    beam = np.zeros((n, 3), np.float32)
+    is_oa = rows['modality'] == OA
+    is_us = rows['modality'] == US
+    x_o[k[is_oa]], c_o[k[is_oa]], f_o[k[is_oa]] = x_all[is_oa], cov_all[is_oa], True
+    x_u[k[is_us]], c_u[k[is_us]], f_u[k[is_us]] = x_all[is_us], cov_all[is_us], True
+    scan[k] = rows['scan_id']
+    beam[k] = np.stack([rows['vx'], rows['vy'], rows['vz']], axis=-1)
+    x, cov, mod = fuse(x_o, c_o, f_o, x_u, c_u, f_u)
+    keep = mod > 0
+    out = np.zeros(int(keep.sum()), FUSED_DTYPE)
+    out['x'], out['y'], out['z'] = x[keep, 0], x[keep, 1], x[keep, 2]
+    pack_covariance(out, cov[keep])
+    out['vx'], out['vy'], out['vz'] = beam[keep, 0], beam[keep, 1], beam[keep, 2]
+    out['modality'] = mod[keep]
+    out['seq'] = seqs[keep]
+    out['scan_id'] = scan[keep]
+    return out
+
+
+def contour_rows(model: ContourModel) -> np.ndarray:
+    """The whole contour so far (scan points, then interpolated ones) as CONTOUR_DTYPE rows."""
+    c = model.compute()
+    out = np.zeros(len(c), CONTOUR_DTYPE)
+    out['x'], out['y'], out['z'] = (c.positions[:, i] for i in range(3))
+    pack_covariance(out, c.cov)
+    direction = getattr(c, 'direction', None)  # beam of the (first neighbouring) scan point
+    if direction is not None:
+        out['vx'], out['vy'], out['vz'] = (direction[:, i] for i in range(3))
+    out['modality'] = c.modality
+    out['seq'] = c.seq.astype(np.uint32)
+    out['scan_id'] = c.scan_id
+    out['band'] = c.band
+    out['gp_variance'] = c.variance
+    out['nx'], out['ny'], out['nz'] = (c.normal[:, i] for i in range(3))
+    return out
+
+
+def add_fused(model: ContourModel, rows: np.ndarray) -> None:
+    """Add FUSED_DTYPE rows (as decoded from /dmdsm/fusion/points) to a contour model."""
+    if rows.size:
+        model.add(xyz(rows), unpack_covariance(rows), rows['scan_id'], rows['seq'],
+                  direction=np.stack([rows['vx'], rows['vy'], rows['vz']], axis=-1),
+                  modality=rows['modality'])

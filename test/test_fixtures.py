@@ -1,0 +1,55 @@
+"""The fixture bags in bags/ are exactly what `dmdsm simulate` makes of the shipped scenes."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dmdsm_bringup.simulate import simulate_to_bag
+from dmdsm_driver.bag import BagReader
+from dmdsm_driver.scene import load_scene, scene_path
+
+ROOT = Path(__file__).resolve().parents[1]
+FIXTURES = {  # name: scan points (SPEC §6)
+    'aluminum_slot': 37, 'water_bottle': 20, 'coke_bottle': 43, 'multi_material_blocks': 98,
+    'wire_cutter': 45, 'conditioner_bottle': 30, 'eraser': 49,
+}
+
+
+def _fields(msg, msgtype: str):
+    if msgtype.endswith('RawScan'):
+        return (msg.header.stamp.sec, msg.header.stamp.nanosec, msg.header.frame_id, msg.seq,
+                msg.scan_id, msg.sample_rate, np.asarray(msg.voltage).tobytes(),
+                (msg.position.x, msg.position.y, msg.position.z),
+                np.asarray(msg.position_covariance).tobytes(),
+                (msg.direction.x, msg.direction.y, msg.direction.z),
+                np.asarray(msg.direction_covariance).tobytes())
+    if msgtype.endswith('GroundTruth'):
+        sp = np.array([msg.surface_point.x, msg.surface_point.y, msg.surface_point.z])
+        return (msg.seq, sp.tobytes(), msg.hit, msg.label, msg.label_name,
+                np.float64(msg.tof_oa).tobytes(), np.float64(msg.tof_us).tobytes(),
+                msg.in_range)
+    return tuple(msg.names)
+
+
+def test_all_fixtures_are_small():
+    total = sum(f.stat().st_size for f in (ROOT / 'bags').rglob('*') if f.is_file())
+    assert 0 < total < 25e6
+
+
+@pytest.mark.parametrize('name', sorted(FIXTURES))
+def test_fixture_regenerates_identically(name, tmp_path):
+    fixture = ROOT / 'bags' / name
+    assert (fixture / 'metadata.yaml').exists(), f'missing fixture bag {fixture}'
+    scene = load_scene(scene_path(name))
+    assert scene.n_points == FIXTURES[name]
+    fresh = tmp_path / name
+    simulate_to_bag(scene, fresh, show_progress=False)
+    with BagReader(fixture) as a, BagReader(fresh) as b:
+        assert {t: i.count for t, i in a.topics.items()} == \
+            {t: i.count for t, i in b.topics.items()}
+        assert a.topics['/dmdsm/raw'].count == FIXTURES[name]
+        for topic, info in a.topics.items():
+            got = [_fields(m, info.msgtype) for m in a.decoded(topic)]
+            want = [_fields(m, info.msgtype) for m in b.decoded(topic)]
+            assert got == want, f'{name}: {topic} differs from a fresh simulation'
