@@ -29,6 +29,8 @@ def _fields(msg, msgtype: str):
         return (msg.seq, sp.tobytes(), msg.hit, msg.label, msg.label_name,
                 np.float64(msg.tof_oa).tobytes(), np.float64(msg.tof_us).tobytes(),
                 msg.in_range)
+    if msgtype.endswith('String'):
+        return msg.data
     return tuple(msg.names)
 
 
@@ -44,7 +46,8 @@ def test_fixture_regenerates_identically(name, tmp_path):
     scene = load_scene(scene_path(name))
     assert scene.n_points == FIXTURES[name]
     fresh = tmp_path / name
-    simulate_to_bag(scene, fresh, show_progress=False)
+    simulate_to_bag(scene, fresh, show_progress=False,
+                    scene_text=scene_path(name).read_text())
     with BagReader(fixture) as a, BagReader(fresh) as b:
         assert {t: i.count for t, i in a.topics.items()} == \
             {t: i.count for t, i in b.topics.items()}

@@ -12,6 +12,7 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', glob('config/*')),
+        ('share/' + package_name + '/scenes', glob('scenes/*.yaml')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
@@ -22,7 +23,10 @@ setup(
     extras_require={'test': ['pytest']},
     entry_points={
         'console_scripts': [
-
+            'driver_node = dmdsm_driver.driver_node:main',
+            'virtual_device = dmdsm_driver.virtual_device:main',
+            'recorder_node = dmdsm_driver.recorder_node:main',
+            'player_node = dmdsm_driver.player_node:main',
         ],
     },
 )

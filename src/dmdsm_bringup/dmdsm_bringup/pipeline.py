@@ -1,0 +1,197 @@
+"""`dmdsm process`: the whole pipeline offline, with the stage code the nodes run.
+
+Reads the RawScans of a bag, runs the ToF stage, the fusion stage and the contour (and the MSM
+stage where available) exactly as ``tof_node`` / ``fusion_node`` / ``msm_node`` do — same
+functions, same parameter tables, same float32 point-cloud rows between stages — and writes
+an output bag holding the input topics and every stage topic, so the live graph and this path
+give identical numbers on the same bag. No DDS is involved.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dmdsm_common.messages import stamp_to_ns, truth_to_arrays
+from dmdsm_common.params import load_params_file, resolve_table
+from dmdsm_common.pointcloud import from_array, xyz
+from dmdsm_driver import bag as bagmod
+from dmdsm_fusion.contour import ContourModel
+from dmdsm_fusion.params import TABLE as FUSION_TABLE
+from dmdsm_fusion.params import contour_config
+from dmdsm_fusion.stage import CONTOUR_DTYPE, FUSED_DTYPE, add_fused, contour_rows, fuse_rows
+from dmdsm_tof.params import TABLE as TOF_TABLE
+from dmdsm_tof.params import estimator_config
+from dmdsm_tof.stage import TOF_DTYPE, ToFStage
+
+SCENE_TOPIC = '/dmdsm/sim/scene'
+CLASSES_TOPIC = '/dmdsm/sim/classes'
+TOF_TOPIC = '/dmdsm/tof/points'
+FUSED_TOPIC = '/dmdsm/fusion/points'
+CONTOUR_TOPIC = '/dmdsm/fusion/contour'
+# Node parameters that only concern transport; accepted in a params file, unused offline.
+TRANSPORT_PARAMS = ('qos', 'debug_echo', 'batch_max', 'queue_limit', 'contour_rate',
+                    'map_rate', 'use_sim_time')
+
+
+class PipelineError(RuntimeError):
+    """The input cannot be processed (no RawScans, bad parameters...)."""
+
+
+@dataclass
+class PulseResult:
+    """Stage outputs of one pulse (rows are None where the pulse was rejected)."""
+
+    msg: Any
+    tof: np.ndarray | None
+    fused: np.ndarray | None
+    reason: str | None = None
+
+
+@dataclass
+class PipelineResult:
+    pulses: list[PulseResult]
+    contour: np.ndarray
+    frame_id: str
+    last_stamp: Any
+    truth: Any = None            # TruthArrays or None
+    scene: Any = None            # Scene or None
+    params: dict[str, dict[str, Any]] = field(default_factory=dict)
+    metrics: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def tof_rows(self) -> np.ndarray:
+        rows = [p.tof for p in self.pulses if p.tof is not None]
+        return np.concatenate(rows) if rows else np.zeros(0, TOF_DTYPE)
+
+    @property
+    def fused_rows(self) -> np.ndarray:
+        rows = [p.fused for p in self.pulses if p.fused is not None]
+        return np.concatenate(rows) if rows else np.zeros(0, FUSED_DTYPE)
+
+
+def node_params(params_file: str | None) -> dict[str, dict[str, Any]]:
+    """Resolved parameters of each stage from a ROS 2 params file (or the defaults)."""
+    tables = {'tof_node': TOF_TABLE, 'fusion_node': FUSION_TABLE}
+    out = {}
+    for node, table in tables.items():
+        overrides = load_params_file(params_file, node) if params_file else {}
+        try:
+            out[node] = resolve_table(table, overrides, ignore_unknown=TRANSPORT_PARAMS)
+        except ValueError as exc:
+            raise PipelineError(f'{params_file}: {node}: {exc}') from exc
+    return out
+
+
+def _read_inputs(reader: bagmod.BagReader) -> tuple[list[Any], Any, Any]:
+    from rclpy.serialization import deserialize_message
+    from std_msgs.msg import String
+
+    from dmdsm_msgs.msg import GroundTruth, RawScan
+
+    raws, truths, scene = [], [], None
+    for rec in reader.records([bagmod.RAW_TOPIC, bagmod.TRUTH_TOPIC, SCENE_TOPIC]):
+        if rec.topic == bagmod.RAW_TOPIC:
+            raws.append(deserialize_message(rec.data, RawScan))
+        elif rec.topic == bagmod.TRUTH_TOPIC:
+            truths.append(deserialize_message(rec.data, GroundTruth))
+        else:
+            scene = deserialize_message(rec.data, String).data
+    return raws, truths, scene
+
+
+def run(bag_path: Path, params_file: str | None = None,
+        progress: Callable[[int], None] | None = None, chunk: int = 256) -> PipelineResult:
+    """Run every stage over the RawScans of ``bag_path`` (in bag order)."""
+    params = node_params(params_file)
+    with bagmod.BagReader(bag_path) as reader:
+        raws, truths, scene_text = _read_inputs(reader)
+    if not raws:
+        raise PipelineError(f'{bag_path} holds no {bagmod.RAW_TOPIC} messages')
+    tof = ToFStage(estimator_config(params['tof_node']))
+    model = ContourModel(contour_config(params['fusion_node']))
+    pulses: list[PulseResult] = []
+    for start in range(0, len(raws), chunk):
+        batch = raws[start:start + chunk]
+        for msg, (rows, reason) in zip(batch, tof.process_messages(batch)):
+            fused = fuse_rows(rows) if rows is not None else None
+            if fused is not None and fused.size:
+                add_fused(model, fused)
+            pulses.append(PulseResult(msg, rows, fused, reason))
+        if progress is not None:
+            progress(len(batch))
+    contour = contour_rows(model) if len(model) else np.zeros(0, CONTOUR_DTYPE)
+    result = PipelineResult(pulses=pulses, contour=contour, frame_id=raws[-1].header.frame_id,
+                            last_stamp=raws[-1].header.stamp, params=params)
+    if truths:
+        result.truth = truth_to_arrays(truths)
+    if scene_text is not None:
+        import yaml
+
+        from dmdsm_driver.scene import scene_from_dict
+
+        result.scene = scene_from_dict(yaml.safe_load(scene_text), check_range=False)
+    result.metrics = metrics(result)
+    return result
+
+
+def _err_stats(err_m: np.ndarray) -> dict[str, float]:
+    err_mm = err_m[np.isfinite(err_m)] * 1e3
+    if err_mm.size == 0:
+        return {'mean': float('nan'), 'std': float('nan'), 'n': 0}
+    return {'mean': float(err_mm.mean()), 'std': float(err_mm.std()), 'n': int(err_mm.size)}
+
+
+def metrics(result: PipelineResult) -> dict[str, Any]:
+    """SPEC §7 metrics where the bag has truth, plus counts."""
+    out: dict[str, Any] = {
+        'n_pulses': len(result.pulses),
+        'n_rejected': sum(1 for p in result.pulses if p.tof is None),
+        'n_scan_points': int(result.fused_rows.size),
+        'n_contour_points': int(result.contour.size),
+    }
+    if result.scene is not None:
+        tof, fused = result.tof_rows, result.fused_rows
+        dist = result.scene.distance_to_surface
+        out['contour_error_mm'] = {
+            'oa': _err_stats(dist(xyz(tof[tof['modality'] == 1]))),
+            'us': _err_stats(dist(xyz(tof[tof['modality'] == 2]))),
+            'fused': _err_stats(dist(xyz(fused))),
+        }
+    return out
+
+
+def write_bag(result: PipelineResult, in_bag: Path, out_bag: Path) -> None:
+    """OUT: the input topics copied unchanged, then every stage topic."""
+    from rclpy.serialization import serialize_message
+
+    with bagmod.BagReader(in_bag) as reader, bagmod.BagWriter(out_bag) as writer:
+        for topic, info in reader.topics.items():
+            writer.add_topic(topic, info.msgtype, info.offered_qos or None,
+                             msgdef=info.msgdef, rihs01=info.rihs01)
+        for rec in reader.records():
+            writer.write(rec.topic, rec.t_ns, rec.data)
+        cloud_type = 'sensor_msgs/msg/PointCloud2'
+        for topic in (TOF_TOPIC, FUSED_TOPIC):
+            writer.add_topic(topic, cloud_type)
+        writer.add_topic(CONTOUR_TOPIC, cloud_type, [bagmod.qos(keep_all=False, depth=2)])
+        for p in result.pulses:
+            if p.tof is None:
+                continue
+            t_ns = stamp_to_ns(p.msg.header.stamp)
+            header = (p.msg.header.frame_id, p.msg.header.stamp)
+            writer.write(TOF_TOPIC, t_ns, serialize_message(from_array(p.tof, *header)))
+            writer.write(FUSED_TOPIC, t_ns, serialize_message(from_array(p.fused, *header)))
+        writer.write(CONTOUR_TOPIC, stamp_to_ns(result.last_stamp),
+                     serialize_message(from_array(result.contour, result.frame_id,
+                                                  result.last_stamp)))
+
+
+def write_metrics(result: PipelineResult, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(result.metrics, indent=2, sort_keys=True) + '\n')

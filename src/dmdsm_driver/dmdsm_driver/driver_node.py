@@ -1,0 +1,212 @@
+"""driver_node: the DMDSM sensor's DAQ over a serial port -> /dmdsm/raw (RawScan).
+
+A :class:`~dmdsm_driver.serial_reader.SerialReader` reads and parses frames in its own worker
+thread (resynchronising after garbage, counting CRC errors, truncated frames, absurd
+lengths, sequence gaps, and reconnecting with backoff when the port vanishes); the node never
+blocks in ``main``. Each good frame becomes one RawScan:
+
+* ``pose_source: encoders`` (rig): the encoder readings latched at the trigger are mapped to
+  p_i, v_i and their covariances through the rig's kinematic parameters
+  (:func:`dmdsm_driver.rig.forward`, parameters ``rig.*``);
+* ``pose_source: topic`` (fingertip on a manipulator): the sensor pose comes from a
+  ``geometry_msgs/PoseWithCovarianceStamped`` topic, interpolated at the trigger time; a
+  pulse with no pose within ``pose_tolerance_s`` is dropped and counted (``dropped.no_pose``).
+
+Stamps: ``header.stamp`` is the trigger time from the frame (device clock, ns) with
+``stamp_source: device`` (default), or the ROS clock at reception with ``ros``. In topic mode
+the pose stamps must be on the same clock as the trigger stamps.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PoseWithCovarianceStamped
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+
+from dmdsm_common.diagnostics import ERROR, OK, WARN, Diagnostics
+from dmdsm_common.messages import make_raw
+from dmdsm_common.params import ParamSpec, declare_table
+from dmdsm_common.qos import QOS_CHOICES, stream_profile
+from dmdsm_driver.pose_interp import Pose, PoseBuffer
+from dmdsm_driver.protocol import MAX_SAMPLES, Frame
+from dmdsm_driver.rig import RigParams, forward
+from dmdsm_driver.serial_reader import SerialReader
+from dmdsm_msgs.msg import RawScan
+
+_DEFAULT_RIG = RigParams()
+
+TABLE: dict[str, ParamSpec] = {
+    'port': ParamSpec('/dev/ttyUSB0', 'serial device (or pty path) of the sensor DAQ',
+                      read_only=True),
+    'baudrate': ParamSpec(3_000_000, 'line rate [baud] (ignored by pseudo-terminals)', 300,
+                          100_000_000, read_only=True),
+    'timeout_s': ParamSpec(0.05, 'serial read timeout [s]', 0.001, 5.0, read_only=True),
+    'reconnect_max_s': ParamSpec(2.0, 'longest wait between reconnect attempts [s]', 0.01,
+                                 60.0, read_only=True),
+    'max_samples': ParamSpec(65536, 'largest sample count a frame may claim', 16, MAX_SAMPLES,
+                             read_only=True),
+    'frame_id': ParamSpec('base', 'base frame {B} of positions and directions',
+                          read_only=True),
+    'stamp_source': ParamSpec('device', 'header.stamp from the frame trigger time (device) or '
+                              'the ROS clock at reception (ros)', choices=('device', 'ros'),
+                              read_only=True),
+    'pose_source': ParamSpec('encoders', 'sensor pose from the latched rig encoders or from a '
+                             'PoseWithCovarianceStamped topic', choices=('encoders', 'topic'),
+                             read_only=True),
+    'pose_topic': ParamSpec('/dmdsm/sensor_pose', 'pose topic (pose_source: topic)',
+                            read_only=True),
+    'pose_tolerance_s': ParamSpec(0.05, 'a pulse needs poses within this of its trigger [s]',
+                                  0.0, 10.0),
+    'pose_buffer': ParamSpec(2000, 'poses kept for interpolation', 2, 1_000_000,
+                             read_only=True),
+    'beam_axis': ParamSpec([0.0, 0.0, 1.0], 'beam direction in the sensor frame (topic mode)',
+                           read_only=True),
+    'rig.axis': ParamSpec([float(v) for v in _DEFAULT_RIG.axis], 'turntable axis point (table '
+                          'plane) in stage coordinates [m]', read_only=True),
+    'rig.mount': ParamSpec([float(v) for v in _DEFAULT_RIG.mount], 'sensor acoustic centre '
+                           'relative to the carriage reference [m]', read_only=True),
+    'rig.beam': ParamSpec([float(v) for v in _DEFAULT_RIG.beam], 'beam direction in the stage '
+                          'frame', read_only=True),
+    'rig.sigma_xyz': ParamSpec([float(v) for v in _DEFAULT_RIG.sigma_xyz], 'stage encoder '
+                               'accuracy per axis, 1 sigma [m]', read_only=True),
+    'rig.sigma_theta': ParamSpec(float(_DEFAULT_RIG.sigma_theta), 'turntable encoder accuracy, '
+                                 '1 sigma [rad]', 0.0, 1.0, read_only=True),
+    'rig.sigma_beam': ParamSpec(float(_DEFAULT_RIG.sigma_beam), 'beam pointing accuracy, '
+                                '1 sigma [rad]', 0.0, 1.0, read_only=True),
+    'qos': ParamSpec('reliable', 'QoS of /dmdsm/raw', choices=QOS_CHOICES, read_only=True),
+}
+
+
+def rig_from_values(values: dict) -> RigParams:
+    """RigParams from resolved ``rig.*`` parameter values.
+
+    Raises:
+        ValueError: a vector parameter without 3 finite entries or a zero beam.
+    """
+    vecs = {}
+    for key in ('axis', 'mount', 'beam', 'sigma_xyz'):
+        v = np.asarray(values['rig.' + key], dtype=np.float64)
+        if v.shape != (3,) or not np.all(np.isfinite(v)):
+            raise ValueError(f'rig.{key} must be 3 finite numbers, got {values["rig." + key]}')
+        vecs[key] = v
+    if np.linalg.norm(vecs['beam']) == 0:
+        raise ValueError('rig.beam must not be zero')
+    return RigParams(axis=vecs['axis'], mount=vecs['mount'], beam=vecs['beam'],
+                     sigma_xyz=vecs['sigma_xyz'], sigma_theta=values['rig.sigma_theta'],
+                     sigma_beam=values['rig.sigma_beam'])
+
+
+def rig_parameters(rig: RigParams) -> dict:
+    """Driver parameter overrides that reproduce ``rig`` (e.g. a scene's rig)."""
+    return {'rig.axis': [float(v) for v in rig.axis], 'rig.mount': [float(v) for v in rig.mount],
+            'rig.beam': [float(v) for v in rig.beam],
+            'rig.sigma_xyz': [float(v) for v in rig.sigma_xyz],
+            'rig.sigma_theta': float(rig.sigma_theta), 'rig.sigma_beam': float(rig.sigma_beam)}
+
+
+class DriverNode(Node):
+    """Publishes one RawScan per good frame read from the sensor's serial port."""
+
+    def __init__(self) -> None:
+        super().__init__('driver_node')
+        self.values = declare_table(self, TABLE)
+        self.rig = rig_from_values(self.values)
+        self.diag = Diagnostics(self, hardware_id=self.values['port'])
+        self._pub = self.create_publisher(RawScan, '/dmdsm/raw',
+                                          stream_profile(self.values['qos']))
+        self._lock = threading.Lock()
+        self._poses: PoseBuffer | None = None
+        if self.values['pose_source'] == 'topic':
+            self._poses = PoseBuffer(max_len=self.values['pose_buffer'],
+                                     tolerance_ns=int(self.values['pose_tolerance_s'] * 1e9),
+                                     beam_axis=self.values['beam_axis'])
+            self._pose_sub = self.create_subscription(
+                PoseWithCovarianceStamped, self.values['pose_topic'], self._on_pose,
+                stream_profile('reliable'))
+        self.reader = SerialReader(self.values['port'], self.values['baudrate'],
+                                   self.values['timeout_s'], on_frame=self._on_frame,
+                                   use_queue=False, max_samples=self.values['max_samples'],
+                                   backoff_max=self.values['reconnect_max_s'])
+        self._stats_timer = self.create_timer(1.0, self._update_diagnostics)
+        self.reader.start()
+        self.get_logger().info(f"reading {self.values['port']} "
+                               f"(pose from {self.values['pose_source']})")
+
+    def _on_pose(self, msg: PoseWithCovarianceStamped) -> None:
+        p, q = msg.pose.pose.position, msg.pose.pose.orientation
+        try:
+            pose = Pose.make(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec,
+                             (p.x, p.y, p.z), (q.x, q.y, q.z, q.w), msg.pose.covariance)
+        except ValueError as exc:
+            self.diag.reject('bad_pose', str(exc))
+            return
+        with self._lock:
+            self._poses.add(pose)
+        self.diag.count('poses')
+
+    def _on_frame(self, frame: Frame) -> None:
+        """Runs in the reader thread for every good frame."""
+        if frame.n_samples == 0:
+            self.diag.reject('empty_frame', f'seq {frame.seq}: no samples')
+            return
+        if self.values['stamp_source'] == 'device':
+            stamp_ns = int(frame.stamp_ns)
+        else:
+            stamp_ns = self.get_clock().now().nanoseconds
+        if self._poses is None:
+            p, cov_p, v, cov_v = (a[0] for a in forward(frame.encoders[None, :], self.rig))
+        else:
+            with self._lock:
+                pose = self._poses.interpolate(stamp_ns)
+            if pose is None:
+                self.diag.count('dropped.no_pose')
+                self.get_logger().warning(f'seq {frame.seq}: no pose within '
+                                          f"{self.values['pose_tolerance_s']} s of the "
+                                          'trigger; pulse dropped', throttle_duration_sec=1.0)
+                return
+            p, cov_p, v, cov_v = (pose.position, pose.position_cov, pose.direction,
+                                  pose.direction_cov)
+        msg = make_raw(self.values['frame_id'], stamp_ns, frame.seq, frame.scan_id,
+                       frame.sample_rate, frame.voltage(), p, cov_p, v, cov_v)
+        self._pub.publish(msg)
+        self.diag.count('published')
+
+    def _update_diagnostics(self) -> None:
+        st = self.reader.stats()
+        for key in ('frames', 'crc_errors', 'truncated', 'bad_length', 'bad_header', 'resyncs',
+                    'garbage_bytes', 'gaps', 'lost', 'restarts', 'duplicates', 'reconnects',
+                    'disconnects', 'open_failures'):
+            self.diag.set('serial.' + key, getattr(st, key))
+        self.diag.set('serial.rate_hz', f'{st.rate_hz:.1f}')
+        self.diag.set('serial.connected', st.connected)
+        if not st.connected:
+            self.diag.status(ERROR, f'port {self.values["port"]} not open: {st.last_error}')
+        elif st.gaps or st.crc_errors:
+            self.diag.status(WARN, f'{st.lost} pulses lost in {st.gaps} gaps, '
+                             f'{st.crc_errors} CRC errors')
+        else:
+            self.diag.status(OK, f'{st.rate_hz:.0f} pulses/s')
+
+    def destroy_node(self) -> None:
+        self.reader.stop()
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> None:
+    try:
+        with rclpy.init(args=args):
+            node = DriverNode()
+            try:
+                rclpy.spin(node)
+            finally:
+                node.destroy_node()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,264 @@
+"""msm_node: /dmdsm/raw + /dmdsm/fusion/points (+ contour) -> the labelled map M.
+
+RawScans are classified (BOSS MSL distribution a_i) in a worker thread as they arrive and
+joined with the fused points by ``seq`` in bounded buffers (``join_limit`` unmatched entries
+each; beyond it the oldest are evicted and counted). A map thread rebuilds the map (LNF + MBS
++ SVM over every scan point, interpolated contour points labelled by the hyperplanes) at most
+``map_rate`` times a second when something changed and publishes /dmdsm/msm/map,
+/dmdsm/msm/boundaries (MarkerArray: one plane patch per hyperplane and the 95 % contour
+band) and, once, /dmdsm/msm/classes (transient local). ``/dmdsm/msm/reset`` (Trigger) clears
+the map for a new object. A model that cannot be loaded or whose classes do not fit
+``expected_classes`` is refused with a clear error; the node then stays up, reports ERROR on
+/diagnostics and rejects pulses with reason ``no_model``.
+"""
+
+from __future__ import annotations
+
+import collections
+import queue
+import threading
+from typing import Any
+
+import numpy as np
+import rclpy
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from sensor_msgs.msg import PointCloud2
+from std_srvs.srv import Trigger
+from visualization_msgs.msg import MarkerArray
+
+from dmdsm_common.diagnostics import ERROR, OK, Diagnostics
+from dmdsm_common.messages import raw_to_arrays
+from dmdsm_common.params import ParamSpec, declare_table
+from dmdsm_common.pointcloud import PointCloudError, from_array, to_array
+from dmdsm_common.qos import QOS_CHOICES, latched, stream_profile, throttled
+from dmdsm_msgs.msg import ClassSet, RawScan
+from dmdsm_msm.markers import boundary_markers
+from dmdsm_msm.params import TABLE
+from dmdsm_msm.stage import MSMStage, mbs_config, resolve_model
+
+NODE_TABLE = {
+    **TABLE,
+    'qos': ParamSpec('reliable', 'QoS of the per-pulse input topics', choices=QOS_CHOICES,
+                     read_only=True),
+    'map_rate': ParamSpec(2.0, 'most map rebuilds per second [Hz]', 0.01, 100.0),
+    'join_limit': ParamSpec(100_000, 'unmatched pulses kept per input while waiting for the '
+                            'other input', 10, 10_000_000, read_only=True),
+}
+FUSED_FIELDS = ('x', 'y', 'z', 'cov_xx', 'modality', 'seq', 'scan_id')
+
+
+def load_stage(values: dict[str, Any]) -> MSMStage:
+    """The MSM stage for resolved parameters; raises ValueError with the reason."""
+    from dmdsm_msm.model_io import load_model
+
+    if not values['model']:
+        raise ValueError('no model given (parameter model)')
+    path = resolve_model(values['model'])
+    try:
+        model = load_model(path)
+    except FileNotFoundError as exc:
+        raise ValueError(f'model file {path} not found') from exc
+    expected = [c.strip() for c in values['expected_classes'].split(',') if c.strip()]
+    names = [str(c) for c in model.classes_]
+    if expected and names != expected:
+        raise ValueError(f'model {path} has classes {names}, expected {expected}')
+    return MSMStage(model, mbs_config(values))
+
+
+class MSMNode(Node):
+    """Keeps the labelled map of the current object."""
+
+    def __init__(self) -> None:
+        super().__init__('msm_node')
+        self.values = declare_table(self, NODE_TABLE)
+        qos = stream_profile(self.values['qos'])
+        self.diag = Diagnostics(self)
+        self.stage: MSMStage | None = None
+        try:
+            self.stage = load_stage(self.values)
+        except ValueError as exc:
+            self.get_logger().error(f'model refused: {exc}')
+            self.diag.status(ERROR, f'model refused: {exc}')
+        self._lock = threading.Lock()
+        self._probs: dict[int, np.ndarray] = {}
+        self._fused: dict[int, np.ndarray] = {}
+        self._pending_raw: collections.OrderedDict = collections.OrderedDict()
+        self._pending_fused: collections.OrderedDict = collections.OrderedDict()
+        self._contour: np.ndarray | None = None
+        self._frame_id, self._stamp = '', None
+        self._dirty = False
+        self._queue: queue.Queue = queue.Queue()
+        self._map_pub = self.create_publisher(PointCloud2, '/dmdsm/msm/map', throttled())
+        self._bnd_pub = self.create_publisher(MarkerArray, '/dmdsm/msm/boundaries', throttled())
+        self._cls_pub = self.create_publisher(ClassSet, '/dmdsm/msm/classes', latched())
+        if self.stage is not None:
+            msg = ClassSet(names=self.stage.class_names)
+            msg.header.stamp = self.get_clock().now().to_msg()
+            self._cls_pub.publish(msg)
+        self.create_subscription(RawScan, '/dmdsm/raw', self._on_raw, qos)
+        self.create_subscription(PointCloud2, '/dmdsm/fusion/points', self._on_fused, qos)
+        self.create_subscription(PointCloud2, '/dmdsm/fusion/contour', self._on_contour,
+                                 throttled())
+        self.create_service(Trigger, '/dmdsm/msm/reset', self._on_reset)
+        self._stop = threading.Event()
+        self._threads = [threading.Thread(target=self._classify_loop, daemon=True),
+                         threading.Thread(target=self._map_loop, daemon=True)]
+        for t in self._threads:
+            t.start()
+        if self.stage is not None:
+            self.diag.status(OK, f'model with classes {self.stage.class_names}')
+            self.get_logger().info(f'ready: classes {self.stage.class_names}')
+
+    # -- inputs --------------------------------------------------------------------------
+    def _on_raw(self, msg: RawScan) -> None:
+        self.diag.count('received.raw')
+        if self.stage is None:
+            self.diag.reject('no_model', f'seq {msg.seq}: no usable classifier model')
+            return
+        self._queue.put(msg)
+
+    def _on_fused(self, msg: PointCloud2) -> None:
+        self.diag.count('received.fused')
+        try:
+            rows = to_array(msg)
+        except PointCloudError as exc:
+            self.diag.reject('bad_cloud', str(exc))
+            return
+        if any(f not in (rows.dtype.names or ()) for f in FUSED_FIELDS):
+            self.diag.reject('missing_fields', 'fused cloud lacks x/y/z/cov/modality/seq')
+            return
+        with self._lock:
+            self._frame_id, self._stamp = msg.header.frame_id, msg.header.stamp
+            for row in rows:
+                seq = int(row['seq'])
+                if seq in self._probs:
+                    self._fused[seq] = row
+                    self._dirty = True
+                else:
+                    self._remember(self._pending_fused, seq, row, 'fused')
+
+    def _on_contour(self, msg: PointCloud2) -> None:
+        try:
+            rows = to_array(msg)
+        except PointCloudError as exc:
+            self.diag.reject('bad_cloud', str(exc))
+            return
+        with self._lock:
+            self._contour = rows
+            self._dirty = True
+
+    def _remember(self, buf: collections.OrderedDict, seq: int, value: Any, what: str) -> None:
+        buf[seq] = value
+        if len(buf) > self.values['join_limit']:
+            buf.popitem(last=False)
+            self.diag.count(f'evicted.{what}')
+
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response
+                  ) -> Trigger.Response:
+        with self._lock:
+            n = len(self._fused)
+            self._probs.clear()
+            self._fused.clear()
+            self._pending_raw.clear()
+            self._pending_fused.clear()
+            self._contour = None
+            self._dirty = True
+        self.diag.count('resets')
+        response.success, response.message = True, f'map cleared ({n} points)'
+        return response
+
+    # -- work ----------------------------------------------------------------------------
+    def _classify_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                batch = [self._queue.get(timeout=0.1)]
+            except queue.Empty:
+                continue
+            while len(batch) < 256:
+                try:
+                    batch.append(self._queue.get_nowait())
+                except queue.Empty:
+                    break
+            try:
+                self._classify(batch)
+            except Exception as exc:  # noqa: BLE001 - never die on a bad batch
+                for msg in batch:
+                    self.diag.reject('classify_failed', f'seq {msg.seq}: {exc!r}')
+
+    def _classify(self, batch: list[RawScan]) -> None:
+        m = self.stage.model.n_samples_ if hasattr(self.stage.model, 'n_samples_') else None
+        good = []
+        for msg in batch:
+            if m is not None and len(msg.voltage) != m:
+                self.diag.reject('wrong_length', f'seq {msg.seq}: {len(msg.voltage)} samples, '
+                                 f'model expects {m}')
+            elif not np.all(np.isfinite(np.frombuffer(msg.voltage, np.float32))):
+                self.diag.reject('voltage_contains_nan', f'seq {msg.seq}: NaN/Inf voltage')
+            else:
+                good.append(msg)
+        if not good:
+            return
+        probs = self.stage.classify(raw_to_arrays(good).voltage)
+        with self._lock:
+            for msg, a in zip(good, probs):
+                seq = int(msg.seq) & 0xFFFFFFFF  # the clouds carry seq as UINT32
+                self._probs[seq] = a
+                row = self._pending_fused.pop(seq, None)
+                if row is not None:
+                    self._fused[seq] = row
+                    self._dirty = True
+            while len(self._probs) > self.values['join_limit'] + len(self._fused):
+                oldest = next(s for s in self._probs if s not in self._fused)
+                del self._probs[oldest]
+                self.diag.count('evicted.raw')
+        self.diag.count('classified', len(good))
+
+    def _map_loop(self) -> None:
+        while not self._stop.wait(1.0 / self.values['map_rate']):
+            with self._lock:
+                if not self._dirty or self.stage is None:
+                    continue
+                self._dirty = False
+                seqs = sorted(self._fused)
+                fused = np.array([self._fused[s] for s in seqs]) if seqs else None
+                probs = np.array([self._probs[s] for s in seqs]) if seqs else None
+                contour = self._contour
+                frame_id, stamp = self._frame_id, self._stamp
+            if fused is None:
+                continue
+            try:
+                result = self.stage.build_map(fused, probs, contour)
+            except Exception as exc:  # noqa: BLE001
+                self.diag.reject('map_failed', repr(exc))
+                continue
+            self._map_pub.publish(from_array(result.rows, frame_id, stamp))
+            self._bnd_pub.publish(boundary_markers(result, contour, frame_id, stamp,
+                                                   self.stage.class_names))
+            self.diag.count('maps')
+            self.diag.set('map_points', len(result.rows))
+            self.diag.set('boundaries', len(result.hyperplanes))
+
+    def destroy_node(self) -> None:
+        self._stop.set()
+        for t in self._threads:
+            t.join(timeout=5.0)
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> None:
+    try:
+        with rclpy.init(args=args):
+            node = MSMNode()
+            executor = MultiThreadedExecutor(num_threads=2)
+            executor.add_node(node)
+            try:
+                executor.spin()
+            finally:
+                node.destroy_node()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+
+
+if __name__ == '__main__':
+    main()

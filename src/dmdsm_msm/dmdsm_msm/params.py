@@ -1,0 +1,29 @@
+"""Parameters of the MSM stage: one table for ``msm_node`` and ``dmdsm process``."""
+
+from __future__ import annotations
+
+from dmdsm_common.params import ParamSpec
+from dmdsm_msm.lnf import DEFAULT_N, DEFAULT_SCALE
+from dmdsm_msm.mbs import MBSConfig
+
+_D = MBSConfig()
+
+TABLE: dict[str, ParamSpec] = {
+    'model': ParamSpec('', 'classifier model file (.model.npz) or shipped model name; empty: '
+                       'the shipped model whose classes equal expected_classes',
+                       read_only=True),
+    'expected_classes': ParamSpec('', 'comma-separated class names the model must have, in '
+                                  'order (empty: accept the model as it is)', read_only=True),
+    'lnf.enable': ParamSpec(True, 'local noise filtering (eq. 7-8)'),
+    'lnf.n': ParamSpec(DEFAULT_N, 'LNF nearest neighbours n', 1, 1000),
+    'lnf.scale': ParamSpec(float(DEFAULT_SCALE), 'LNF distance scale s of the sigmoid '
+                           'weight 1/(1+exp(d/s)) [m]', 1e-6, 1.0),
+    'mbs.enable': ParamSpec(True, 'medium boundary search (PAM clustering, BCC split, LNF undo)'),
+    'mbs.k_c': ParamSpec(_D.k_c, 'initial PAM clusters k_c', 1, 1000),
+    'mbs.k_s': ParamSpec(_D.k_s, 'bisecting PAM stages per boundary-crossing cluster k_s', 0,
+                         20),
+    'mbs.lambda': ParamSpec(float(_D.lam), 'weight lambda of the KL term of eq. 9', 0.0, 1e6),
+    'mbs.dist_scale': ParamSpec(float(_D.dist_scale), 'distance normalisation of eq. 9 [m]',
+                                1e-6, 10.0),
+    'svm.C': ParamSpec(float(_D.svm_C), 'soft-margin penalty of the boundary SVM', 1e-6, 1e6),
+}
