@@ -70,6 +70,95 @@ def _cmd_process(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _cmd_run(args: argparse.Namespace) -> int:
+    from dmdsm_bringup import graph
+    from dmdsm_bringup.simulate import resolve_scene
+    from dmdsm_common.testing import HarnessError
+
+    sources = [s for s in ('sim', 'port', 'play') if getattr(args, s) is not None]
+    if len(sources) != 1:
+        raise UsageError('give exactly one source: --sim SCENE, --port DEV or --play BAG')
+    opts = graph.RunOptions(source=sources[0], rate=args.rate, seed=args.seed,
+                            model=args.model, timeout_s=args.timeout,
+                            params_file=Path(args.params) if args.params else None,
+                            record=Path(args.record) if args.record else None)
+    if opts.record is not None and opts.record.exists():
+        raise UsageError(f'record output {opts.record} exists; remove it or choose another')
+    if opts.params_file is not None and not opts.params_file.is_file():
+        raise UsageError(f'no parameter file {opts.params_file}')
+    if args.sim is not None:
+        opts.scene = resolve_scene(args.sim)
+        if not opts.scene.is_file():
+            raise UsageError(f'no scene {args.sim} (a YAML file or a shipped scene name)')
+    elif args.play is not None:
+        opts.bag = Path(args.play)
+        if not opts.bag.is_dir():
+            raise UsageError(f'no bag directory {opts.bag}')
+    else:
+        opts.port = args.port
+    if (args.figure or args.metrics) and opts.record is None:
+        raise UsageError('--figure and --metrics are computed from the recording: add --record')
+    try:
+        report = graph.run(opts)
+    except HarnessError as exc:
+        print(f'dmdsm run: {exc}', file=sys.stderr)
+        return EXIT_FAILED
+    print(f'live graph: {report.fused_messages} pulses in {report.seconds:.1f} s'
+          + (f'; bag {report.record}' if report.record else ''))
+    if opts.record is not None and (args.figure or args.metrics):
+        return _score_recording(opts.record, args)
+    return graph.main_exit_code(report)
+
+
+def _score_recording(bag: Path, args: argparse.Namespace) -> int:
+    """Metrics and figure of a recording, by the offline pipeline; checks it agrees with
+    what the live graph published."""
+    from dmdsm_bringup import pipeline
+    from dmdsm_bringup.compare import compare_live_offline
+
+    result = pipeline.run(bag, args.params)
+    same = compare_live_offline(bag, result)
+    result.metrics['live_equals_offline'] = same.ok
+    result.metrics['live_vs_offline'] = same.summary
+    print(f'live graph == offline pipeline: {"yes" if same.ok else "NO"} ({same.summary})')
+    if args.metrics:
+        pipeline.write_metrics(result, Path(args.metrics))
+        print(f'metrics: {args.metrics}')
+    if args.figure:
+        from dmdsm_bringup.plot import plot_result
+
+        plot_result(result, Path(args.figure))
+        print(f'figure: {args.figure}')
+    return EXIT_OK if same.ok else EXIT_FAILED
+
+
+def _cmd_plot(args: argparse.Namespace) -> int:
+    from dmdsm_bringup import pipeline
+    from dmdsm_bringup.plot import plot_result
+    from dmdsm_driver.bag import BagError
+
+    try:
+        result = pipeline.run(Path(args.bag), args.params)
+    except (BagError, pipeline.PipelineError) as exc:
+        raise UsageError(str(exc)) from exc
+    plot_result(result, Path(args.output))
+    print(f'figure: {args.output}')
+    return EXIT_OK
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from dmdsm_bringup.train import train_from_bags
+    from dmdsm_driver.bag import BagError
+
+    out = Path(args.output)
+    try:
+        clf, n = train_from_bags([Path(b) for b in args.bags], out)
+    except (BagError, ValueError) as exc:
+        raise UsageError(str(exc)) from exc
+    print(f'{out}: {n} pulses, classes {clf.class_names_}')
+    return EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog='dmdsm', description='DMDSM pretouch sensor: simulate, process, run, record, '
@@ -95,6 +184,44 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--figure', metavar='PNG', help='also draw the MSM figure')
     p.add_argument('--metrics', metavar='JSON', help='write metrics (needs truth in the bag)')
     p.set_defaults(func=_cmd_process)
+
+    p = sub.add_parser('run', help='the live graph (simulated sensor, serial port or bag)',
+                       description='Start driver/player, tof_node, fusion_node and msm_node as '
+                       'separate processes (loopback-only DDS). A finite source (--sim, --play) '
+                       'runs to its end; Ctrl-C stops everything and closes the bag.')
+    p.add_argument('--sim', metavar='SCENE', help='simulated sensor on a pty (scene file/name)')
+    p.add_argument('--port', metavar='DEV', help='sensor DAQ serial port (runs until Ctrl-C)')
+    p.add_argument('--play', metavar='BAG', help='replay the RawScans of a bag')
+    p.add_argument('--record', metavar='OUT', help='record every dmdsm topic to a new bag')
+    p.add_argument('--params', metavar='FILE', help='ROS 2 parameter file for all nodes')
+    p.add_argument('--model', help='classifier model file or shipped model name')
+    p.add_argument('--rate', type=float, help='--sim: pulses/s; --play: rate factor')
+    p.add_argument('--seed', type=int, help='--sim: noise seed (default the scene\'s)')
+    p.add_argument('--figure', metavar='PNG', help='MSM figure of the recording')
+    p.add_argument('--metrics', metavar='JSON', help='metrics of the recording')
+    p.add_argument('--timeout', type=float, default=600.0, help='give up after S seconds')
+    p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser('plot', help='the MSM figure of a bag',
+                       description='Points, contour with its 95 %% band, labels with class '
+                       'names, detected and true boundaries; 3-D for multi-scan objects.')
+    p.add_argument('bag', metavar='BAG')
+    p.add_argument('-o', '--output', required=True, metavar='PNG')
+    p.add_argument('--params', metavar='FILE', help='ROS 2 parameter file (as for the nodes)')
+    p.set_defaults(func=_cmd_plot)
+
+    p = sub.add_parser('train', help='fit the material/structure classifier from bags',
+                       description='Fit a BOSS classifier on the RawScans of the bags, labelled '
+                       'by their GroundTruth, and write a model file (no pickle).')
+    p.add_argument('bags', nargs='+', metavar='BAG')
+    p.add_argument('-o', '--output', required=True, metavar='MODEL')
+    p.set_defaults(func=_cmd_train)
+
+    from dmdsm_bringup.recordplay import add_play_parser, add_record_parser, add_recover_parser
+
+    add_record_parser(sub)
+    add_play_parser(sub)
+    add_recover_parser(sub)
     return parser
 
 

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from dmdsm_common.messages import stamp_to_ns, truth_to_arrays
+from dmdsm_common.messages import raw_to_arrays, stamp_to_ns, truth_to_arrays
 from dmdsm_common.params import load_params_file, resolve_table
 from dmdsm_common.pointcloud import from_array, xyz
 from dmdsm_driver import bag as bagmod
@@ -25,6 +25,7 @@ from dmdsm_fusion.contour import ContourModel
 from dmdsm_fusion.params import TABLE as FUSION_TABLE
 from dmdsm_fusion.params import contour_config
 from dmdsm_fusion.stage import CONTOUR_DTYPE, FUSED_DTYPE, add_fused, contour_rows, fuse_rows
+from dmdsm_msm.params import TABLE as MSM_TABLE
 from dmdsm_tof.params import TABLE as TOF_TABLE
 from dmdsm_tof.params import estimator_config
 from dmdsm_tof.stage import TOF_DTYPE, ToFStage
@@ -34,6 +35,9 @@ CLASSES_TOPIC = '/dmdsm/sim/classes'
 TOF_TOPIC = '/dmdsm/tof/points'
 FUSED_TOPIC = '/dmdsm/fusion/points'
 CONTOUR_TOPIC = '/dmdsm/fusion/contour'
+MAP_TOPIC = '/dmdsm/msm/map'
+MSM_CLASSES_TOPIC = '/dmdsm/msm/classes'
+BOUNDARIES_TOPIC = '/dmdsm/msm/boundaries'
 # Node parameters that only concern transport; accepted in a params file, unused offline.
 TRANSPORT_PARAMS = ('qos', 'debug_echo', 'batch_max', 'queue_limit', 'contour_rate',
                     'map_rate', 'use_sim_time')
@@ -61,6 +65,10 @@ class PipelineResult:
     last_stamp: Any
     truth: Any = None            # TruthArrays or None
     scene: Any = None            # Scene or None
+    msm: Any = None              # MSMStage or None (no model for these classes)
+    msm_note: str = ''           # why there is no MSM stage
+    probs: np.ndarray | None = None   # (len(fused_rows), H) initial a_i of the scan points
+    map: Any = None              # MapResult or None
     params: dict[str, dict[str, Any]] = field(default_factory=dict)
     metrics: dict[str, Any] = field(default_factory=dict)
 
@@ -77,7 +85,7 @@ class PipelineResult:
 
 def node_params(params_file: str | None) -> dict[str, dict[str, Any]]:
     """Resolved parameters of each stage from a ROS 2 params file (or the defaults)."""
-    tables = {'tof_node': TOF_TABLE, 'fusion_node': FUSION_TABLE}
+    tables = {'tof_node': TOF_TABLE, 'fusion_node': FUSION_TABLE, 'msm_node': MSM_TABLE}
     out = {}
     for node, table in tables.items():
         overrides = load_params_file(params_file, node) if params_file else {}
@@ -88,21 +96,44 @@ def node_params(params_file: str | None) -> dict[str, dict[str, Any]]:
     return out
 
 
-def _read_inputs(reader: bagmod.BagReader) -> tuple[list[Any], Any, Any]:
+def _read_inputs(reader: bagmod.BagReader) -> tuple[list[Any], list[Any], Any, Any]:
     from rclpy.serialization import deserialize_message
     from std_msgs.msg import String
 
-    from dmdsm_msgs.msg import GroundTruth, RawScan
+    from dmdsm_msgs.msg import ClassSet, GroundTruth, RawScan
 
-    raws, truths, scene = [], [], None
-    for rec in reader.records([bagmod.RAW_TOPIC, bagmod.TRUTH_TOPIC, SCENE_TOPIC]):
+    raws, truths, scene, classes = [], [], None, None
+    for rec in reader.records([bagmod.RAW_TOPIC, bagmod.TRUTH_TOPIC, SCENE_TOPIC,
+                               CLASSES_TOPIC]):
         if rec.topic == bagmod.RAW_TOPIC:
             raws.append(deserialize_message(rec.data, RawScan))
         elif rec.topic == bagmod.TRUTH_TOPIC:
             truths.append(deserialize_message(rec.data, GroundTruth))
-        else:
+        elif rec.topic == SCENE_TOPIC:
             scene = deserialize_message(rec.data, String).data
-    return raws, truths, scene
+        else:
+            classes = list(deserialize_message(rec.data, ClassSet).names)
+    return raws, truths, scene, classes
+
+
+def msm_stage(values: dict[str, Any], classes: list[str] | None) -> tuple[Any, str]:
+    """The MSM stage for the msm_node parameters; the model is the one named, else the
+    shipped model whose classes equal ``expected_classes`` or the bag's ClassSet. Returns
+    (stage or None, a note saying why there is none)."""
+    from dmdsm_msm.stage import load_stage, model_for_classes
+
+    values = dict(values)
+    if not values['model']:
+        wanted = [c.strip() for c in values['expected_classes'].split(',') if c.strip()] or \
+            classes
+        path = model_for_classes(wanted) if wanted else None
+        if path is None:
+            return None, f'no shipped model for classes {wanted}; pass msm_node.model'
+        values['model'] = str(path)
+    try:
+        return load_stage(values), ''
+    except ValueError as exc:
+        raise PipelineError(f'msm_node: {exc}') from exc
 
 
 def run(bag_path: Path, params_file: str | None = None,
@@ -110,7 +141,7 @@ def run(bag_path: Path, params_file: str | None = None,
     """Run every stage over the RawScans of ``bag_path`` (in bag order)."""
     params = node_params(params_file)
     with bagmod.BagReader(bag_path) as reader:
-        raws, truths, scene_text = _read_inputs(reader)
+        raws, truths, scene_text, classes = _read_inputs(reader)
     if not raws:
         raise PipelineError(f'{bag_path} holds no {bagmod.RAW_TOPIC} messages')
     tof = ToFStage(estimator_config(params['tof_node']))
@@ -128,6 +159,15 @@ def run(bag_path: Path, params_file: str | None = None,
     contour = contour_rows(model) if len(model) else np.zeros(0, CONTOUR_DTYPE)
     result = PipelineResult(pulses=pulses, contour=contour, frame_id=raws[-1].header.frame_id,
                             last_stamp=raws[-1].header.stamp, params=params)
+    result.msm, result.msm_note = msm_stage(params['msm_node'], classes)
+    if result.msm is not None:
+        scan = [p for p in pulses if p.fused is not None and p.fused.size]
+        probs = [result.msm.classify(raw_to_arrays([p.msg for p in scan[i:i + chunk]]).voltage)
+                 for i in range(0, len(scan), chunk)]
+        result.probs = (np.concatenate(probs) if probs
+                        else np.zeros((0, result.msm.n_classes)))
+        if scan:
+            result.map = result.msm.build_map(result.fused_rows, result.probs, contour)
     if truths:
         result.truth = truth_to_arrays(truths)
     if scene_text is not None:
@@ -143,7 +183,7 @@ def run(bag_path: Path, params_file: str | None = None,
 def _err_stats(err_m: np.ndarray) -> dict[str, float]:
     err_mm = err_m[np.isfinite(err_m)] * 1e3
     if err_mm.size == 0:
-        return {'mean': float('nan'), 'std': float('nan'), 'n': 0}
+        return {'mean': None, 'std': None, 'n': 0}  # JSON null: no point of that modality
     return {'mean': float(err_mm.mean()), 'std': float(err_mm.std()), 'n': int(err_mm.size)}
 
 
@@ -163,6 +203,38 @@ def metrics(result: PipelineResult) -> dict[str, Any]:
             'us': _err_stats(dist(xyz(tof[tof['modality'] == 2]))),
             'fused': _err_stats(dist(xyz(fused))),
         }
+    if result.msm is not None and result.truth is not None and result.probs is not None \
+            and len(result.probs):
+        out['tpr'] = tpr_ablation(result)
+        out['classes'] = result.msm.class_names
+    elif result.msm_note:
+        out['msm'] = result.msm_note
+    return out
+
+
+def true_labels(result: PipelineResult) -> np.ndarray:
+    """True class index (into the model's classes) of each fused scan point; -1 if the
+    true class is not one of the model's."""
+    names = {n: i for i, n in enumerate(result.msm.class_names)}
+    by_seq = {int(s) & 0xFFFFFFFF: n for s, n in zip(result.truth.seq, result.truth.label_name)}
+    return np.array([names.get(by_seq.get(int(s), ''), -1) for s in result.fused_rows['seq']],
+                    dtype=np.int64)
+
+
+def tpr_ablation(result: PipelineResult) -> dict[str, float]:
+    """TPR of the scan points: BOSS alone, LNF only (+ SVM), MBS only, LNF + MBS."""
+    from dataclasses import replace
+
+    truth = true_labels(result)
+    truth_sorted = truth[np.argsort(result.fused_rows['seq'], kind='stable')]
+    out = {'initial': float(np.mean(np.argmax(result.probs, axis=1) == truth))}
+    base = result.msm.config
+    for key, lnf_on, mbs_on in (('lnf', True, False), ('mbs', False, True),
+                                ('lnf_mbs', True, True)):
+        stage = type(result.msm)(result.msm.model, replace(base, use_lnf=lnf_on,
+                                                           use_mbs=mbs_on))
+        labels = stage.build_map(result.fused_rows, result.probs).result.labels
+        out[key] = float(np.mean(labels == truth_sorted))
     return out
 
 
@@ -187,9 +259,27 @@ def write_bag(result: PipelineResult, in_bag: Path, out_bag: Path) -> None:
             header = (p.msg.header.frame_id, p.msg.header.stamp)
             writer.write(TOF_TOPIC, t_ns, serialize_message(from_array(p.tof, *header)))
             writer.write(FUSED_TOPIC, t_ns, serialize_message(from_array(p.fused, *header)))
-        writer.write(CONTOUR_TOPIC, stamp_to_ns(result.last_stamp),
+        t_last = stamp_to_ns(result.last_stamp)
+        writer.write(CONTOUR_TOPIC, t_last,
                      serialize_message(from_array(result.contour, result.frame_id,
                                                   result.last_stamp)))
+        if result.msm is not None:
+            from dmdsm_msgs.msg import ClassSet
+            from dmdsm_msm.markers import boundary_markers
+
+            writer.add_topic(MSM_CLASSES_TOPIC, 'dmdsm_msgs/msg/ClassSet', [bagmod.LATCHED])
+            classes = ClassSet(names=result.msm.class_names)
+            classes.header.stamp = result.last_stamp
+            writer.write(MSM_CLASSES_TOPIC, t_last, serialize_message(classes))
+        if result.map is not None:
+            writer.add_topic(MAP_TOPIC, cloud_type, [bagmod.qos(keep_all=False, depth=2)])
+            writer.add_topic(BOUNDARIES_TOPIC, 'visualization_msgs/msg/MarkerArray',
+                             [bagmod.qos(keep_all=False, depth=2)])
+            writer.write(MAP_TOPIC, t_last, serialize_message(
+                from_array(result.map.rows, result.frame_id, result.last_stamp)))
+            writer.write(BOUNDARIES_TOPIC, t_last, serialize_message(boundary_markers(
+                result.map, result.contour, result.frame_id, result.last_stamp,
+                result.msm.class_names)))
 
 
 def write_metrics(result: PipelineResult, path: Path) -> None:

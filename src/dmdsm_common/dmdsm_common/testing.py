@@ -146,7 +146,8 @@ class Collector:
 
 
 class Graph:
-    """A probe node plus the node processes of one test. Use as a context manager.
+    """A probe node plus the node processes of one test (or of ``dmdsm run``). Use as a
+    context manager. Process output goes to ``log_dir`` (default: a temporary directory).
 
     Example::
 
@@ -159,11 +160,14 @@ class Graph:
             g.wait_for_count(out, 200, timeout=30)
     """
 
-    def __init__(self, domain_id: int | None = None, name: str = 'dmdsm_test_probe') -> None:
+    def __init__(self, domain_id: int | None = None, name: str = 'dmdsm_test_probe',
+                 log_dir: Path | None = None) -> None:
         self.domain_id = pick_domain_id() if domain_id is None else domain_id
         self._name = name
         self.processes: list[NodeProcess] = []
         self._tmp = tempfile.TemporaryDirectory(prefix='dmdsm_graph_')
+        self.log_dir = Path(log_dir) if log_dir is not None else Path(self._tmp.name)
+        self.log_dir.mkdir(parents=True, exist_ok=True)
         self._context = None
         self.node = None
         self._executor = None
@@ -200,18 +204,20 @@ class Graph:
             proc.stop()
         if self._executor is not None:
             self._executor.shutdown(timeout_sec=2.0)
+            self._executor = None
         if self.node is not None:
             self.node.destroy_node()
+            self.node = None
         if self._context is not None:
             import rclpy
 
             if self._context.ok():
                 rclpy.shutdown(context=self._context)
+            self._context = None
         if self._thread is not None:
             self._thread.join(timeout=5.0)
+            self._thread = None
         self._tmp.cleanup()
-        self.node = None
-        self._context = None
 
     # -- processes ---------------------------------------------------------------------------
     def start(self, package: str, exe: str, args: Sequence[str] = (),
@@ -236,7 +242,7 @@ class Graph:
 
     def start_command(self, argv: Sequence[str], name: str) -> NodeProcess:
         """Start any command as a separate process with the loopback ROS environment."""
-        log_path = Path(self._tmp.name) / f'{name}-{len(self.processes)}.log'
+        log_path = self.log_dir / f'{name}-{len(self.processes)}.log'
         log = open(log_path, 'wb')  # noqa: SIM115 - handed to the child, closed below
         try:
             popen = subprocess.Popen(list(argv), stdout=log, stderr=subprocess.STDOUT,

@@ -35,7 +35,7 @@ from dmdsm_common.qos import QOS_CHOICES, latched, stream_profile, throttled
 from dmdsm_msgs.msg import ClassSet, RawScan
 from dmdsm_msm.markers import boundary_markers
 from dmdsm_msm.params import TABLE
-from dmdsm_msm.stage import MSMStage, mbs_config, resolve_model
+from dmdsm_msm.stage import MSMStage, load_stage
 
 NODE_TABLE = {
     **TABLE,
@@ -46,24 +46,6 @@ NODE_TABLE = {
                             'other input', 10, 10_000_000, read_only=True),
 }
 FUSED_FIELDS = ('x', 'y', 'z', 'cov_xx', 'modality', 'seq', 'scan_id')
-
-
-def load_stage(values: dict[str, Any]) -> MSMStage:
-    """The MSM stage for resolved parameters; raises ValueError with the reason."""
-    from dmdsm_msm.model_io import load_model
-
-    if not values['model']:
-        raise ValueError('no model given (parameter model)')
-    path = resolve_model(values['model'])
-    try:
-        model = load_model(path)
-    except FileNotFoundError as exc:
-        raise ValueError(f'model file {path} not found') from exc
-    expected = [c.strip() for c in values['expected_classes'].split(',') if c.strip()]
-    names = [str(c) for c in model.classes_]
-    if expected and names != expected:
-        raise ValueError(f'model {path} has classes {names}, expected {expected}')
-    return MSMStage(model, mbs_config(values))
 
 
 class MSMNode(Node):

@@ -16,8 +16,9 @@ TABLE: dict[str, ParamSpec] = {
                                   'order (empty: accept the model as it is)', read_only=True),
     'lnf.enable': ParamSpec(True, 'local noise filtering (eq. 7-8)'),
     'lnf.n': ParamSpec(DEFAULT_N, 'LNF nearest neighbours n', 1, 1000),
-    'lnf.scale': ParamSpec(float(DEFAULT_SCALE), 'LNF distance scale s of the sigmoid '
-                           'weight 1/(1+exp(d/s)) [m]', 1e-6, 1.0),
+    'lnf.scale': ParamSpec(float(DEFAULT_SCALE or 0.0), 'LNF distance scale s of the sigmoid '
+                           'weight 1/(1+exp(d/s)) [m]; 0 = the median nearest-neighbour '
+                           'spacing of the scan points', 0.0, 1.0),
     'mbs.enable': ParamSpec(True, 'medium boundary search (PAM clustering, BCC split, LNF undo)'),
     'mbs.k_c': ParamSpec(_D.k_c, 'initial PAM clusters k_c', 1, 1000),
     'mbs.k_s': ParamSpec(_D.k_s, 'bisecting PAM stages per boundary-crossing cluster k_s', 0,
@@ -25,5 +26,5 @@ TABLE: dict[str, ParamSpec] = {
     'mbs.lambda': ParamSpec(float(_D.lam), 'weight lambda of the KL term of eq. 9', 0.0, 1e6),
     'mbs.dist_scale': ParamSpec(float(_D.dist_scale), 'distance normalisation of eq. 9 [m]',
                                 1e-6, 10.0),
-    'svm.C': ParamSpec(float(_D.svm_C), 'soft-margin penalty of the boundary SVM', 1e-6, 1e6),
+    'svm.C': ParamSpec(float(_D.svm_c), 'soft-margin penalty of the boundary SVM', 1e-6, 1e6),
 }

@@ -60,13 +60,19 @@ def resolve_model(name_or_path: str) -> Path:
     return shipped_model_dir() / f'{name_or_path}.model.npz'
 
 
-def model_for_classes(class_names: list[str]) -> Path | None:
-    """The shipped model whose class list equals ``class_names`` (None if there is none)."""
+def class_names_of(model: Any) -> list[str]:
+    """Class names of a fitted classifier, in probability-column order."""
+    return [str(c) for c in getattr(model, 'class_names_', model.classes_)]
+
+
+
+def model_for_classes(wanted: list[str]) -> Path | None:
+    """The shipped model whose class list equals ``wanted`` (None if there is none)."""
     from dmdsm_msm.model_io import load_model
 
     for path in sorted(shipped_model_dir().glob('*.model.npz')):
         try:
-            if list(load_model(path).classes_) == list(class_names):
+            if class_names_of(load_model(path)) == list(wanted):
                 return path
         except Exception:  # noqa: BLE001 - a bad file is not a match
             continue
@@ -88,7 +94,7 @@ class MSMStage:
     def __init__(self, model: Any, config: MBSConfig | None = None) -> None:
         self.model = model
         self.config = config or MBSConfig()
-        self.class_names = [str(c) for c in model.classes_]
+        self.class_names = class_names_of(model)
 
     @property
     def n_classes(self) -> int:
@@ -149,7 +155,26 @@ class MSMStage:
 
 def mbs_config(values: dict[str, Any]) -> MBSConfig:
     """MBSConfig from resolved parameter values (see :data:`dmdsm_msm.params.TABLE`)."""
+    scale = values['lnf.scale']
     return MBSConfig(use_lnf=values['lnf.enable'], use_mbs=values['mbs.enable'],
-                     lnf_n=values['lnf.n'], lnf_scale=values['lnf.scale'],
+                     lnf_n=values['lnf.n'], lnf_scale=scale if scale > 0 else None,
                      k_c=values['mbs.k_c'], k_s=values['mbs.k_s'], lam=values['mbs.lambda'],
-                     dist_scale=values['mbs.dist_scale'], svm_C=values['svm.C'])
+                     dist_scale=values['mbs.dist_scale'], svm_c=values['svm.C'])
+
+
+def load_stage(values: dict[str, Any]) -> MSMStage:
+    """The MSM stage for resolved parameters; raises ValueError with the reason."""
+    from dmdsm_msm.model_io import load_model
+
+    if not values['model']:
+        raise ValueError('no model given (parameter model)')
+    path = resolve_model(values['model'])
+    try:
+        model = load_model(path)
+    except FileNotFoundError as exc:
+        raise ValueError(f'model file {path} not found') from exc
+    expected = [c.strip() for c in values['expected_classes'].split(',') if c.strip()]
+    names = class_names_of(model)
+    if expected and names != expected:
+        raise ValueError(f'model {path} has classes {names}, expected {expected}')
+    return MSMStage(model, mbs_config(values))

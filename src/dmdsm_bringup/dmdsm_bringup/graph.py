@@ -1,0 +1,282 @@
+"""`dmdsm run`: the live graph, each node its own process, fed by a source.
+
+Sources:
+
+* ``sim``: the simulator serves a scene as a virtual device on a pseudo-terminal; the real
+  ``driver_node`` reads it byte for byte as it would read hardware. The runner publishes the
+  scene's ground truth (/dmdsm/sim/truth, /dmdsm/sim/scene, /dmdsm/sim/classes) so the
+  recording can be scored.
+* ``port``: a real serial device (runs until Ctrl-C).
+* ``play``: a recorded bag replayed by ``player_node`` with its timing.
+
+With ``record`` the ``recorder_node`` writes every dmdsm topic to a bag, which is closed
+cleanly on Ctrl-C too. When a finite source is done (every pulse has its fused point, and the
+last contour and map include them all), the graph is stopped in pipeline order and, if asked,
+metrics and the figure are computed from the recording by the offline pipeline — whose
+numbers equal the live graph's; the runner checks that and says so.
+
+Every process runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (loopback only).
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dmdsm_common.pointcloud import to_array
+from dmdsm_common.testing import Graph, HarnessError
+
+RAW, FUSED, CONTOUR, MAP = ('/dmdsm/raw', '/dmdsm/fusion/points', '/dmdsm/fusion/contour',
+                            '/dmdsm/msm/map')
+STAGES = (('dmdsm_tof', 'tof_node'), ('dmdsm_fusion', 'fusion_node'),
+          ('dmdsm_msm', 'msm_node'))
+
+
+@dataclass
+class RunOptions:
+    """What `dmdsm run` was asked to do."""
+
+    source: str                      # 'sim' | 'port' | 'play'
+    scene: Path | None = None        # sim
+    port: str | None = None          # port
+    bag: Path | None = None          # play
+    record: Path | None = None
+    params_file: Path | None = None
+    rate: float | None = None        # sim: pulses/s (default the scene's); play: rate factor
+    seed: int | None = None
+    model: str | None = None
+    log_dir: Path | None = None
+    timeout_s: float = 600.0
+    extra_params: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+
+@dataclass
+class RunReport:
+    pulses_expected: int | None
+    fused_messages: int
+    record: Path | None
+    log_dir: Path
+    seconds: float
+    msm: bool
+
+
+def _ros_args(opts: RunOptions) -> list[str]:
+    return ['--params-file', str(opts.params_file)] if opts.params_file else []
+
+
+def _truth_publishers(g: Graph, scene_path: Path, seed: int | None) -> tuple[list, int, Any]:
+    """Publishers of the sim truth topics and the messages to publish on them."""
+    from std_msgs.msg import String
+
+    from dmdsm_common.messages import batch_to_truth
+    from dmdsm_common.qos import latched, reliable_keep_all
+    from dmdsm_driver.scene import load_scene
+    from dmdsm_driver.simulator import Simulator
+    from dmdsm_msgs.msg import ClassSet, GroundTruth
+
+    scene = load_scene(scene_path)
+    batch = Simulator(scene, seed=seed).run()
+    classes = ClassSet(names=list(batch.class_names))
+    classes.header.frame_id = batch.frame_id
+    plan = [
+        (g.node.create_publisher(String, '/dmdsm/sim/scene', latched()),
+         [String(data=scene_path.read_text())]),
+        (g.node.create_publisher(ClassSet, '/dmdsm/sim/classes', latched()), [classes]),
+        (g.node.create_publisher(GroundTruth, '/dmdsm/sim/truth', reliable_keep_all()),
+         batch_to_truth(batch)),
+    ]
+    return plan, len(batch), scene
+
+
+def _count_scan(rows: np.ndarray) -> int:
+    return int((rows['modality'] > 0).sum()) if rows.size else 0
+
+
+def run(opts: RunOptions, say=print) -> RunReport:
+    """Start the graph for ``opts``, run it until the source is done (or Ctrl-C), stop it."""
+    t0 = time.monotonic()
+    stop = {'requested': False}
+
+    def on_signal(signum: int, frame: Any) -> None:
+        stop['requested'] = True
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    log_dir = opts.log_dir or (opts.record.parent / 'logs' if opts.record else None)
+    expected: int | None = None
+    msm_on = True
+    with Graph(name='dmdsm_run', log_dir=log_dir) as g:
+        try:
+            fused = g.collect(FUSED, _cloud_type())
+            contour = g.collect(CONTOUR, _cloud_type(), qos=_throttled())
+            maps = g.collect(MAP, _cloud_type(), qos=_throttled())
+            procs = []
+            if opts.record:
+                procs.append(g.start('dmdsm_driver', 'recorder_node',
+                                     params={'output': str(opts.record)},
+                                     ros_args=_ros_args(opts)))
+            scene = None
+            truth_plan = []
+            if opts.source == 'sim':
+                truth_plan, expected, scene = _truth_publishers(g, opts.scene, opts.seed)
+            model = opts.model
+            if model is None and scene is not None:
+                from dmdsm_msm.stage import model_for_classes
+
+                found = model_for_classes(list(scene.class_names))
+                model = str(found) if found else None
+            for pkg, exe in STAGES:
+                params = dict(opts.extra_params.get(exe, {}))
+                if exe == 'msm_node':
+                    if model is None and not opts.params_file:
+                        say(f'msm_node not started: no shipped model for the classes '
+                            f'{list(scene.class_names) if scene else "?"}; pass --model')
+                        msm_on = False
+                        continue
+                    if model is not None:
+                        params['model'] = model
+                procs.append(g.start(pkg, exe, params=params, ros_args=_ros_args(opts)))
+            n_stage_subs = 2 if msm_on else 1  # tof_node (+ msm_node)
+            g.wait_until(lambda: g.node.count_subscribers(RAW) >= n_stage_subs, 60.0,
+                         f'{n_stage_subs} stage subscriber(s) on {RAW}', procs)
+            g.wait_until(lambda: g.node.count_publishers(FUSED) >= 1, 60.0,
+                         'fusion_node', procs)
+            # The recorder subscribes to what it sees published: start the driver (which
+            # waits for its port) and let the recorder join before any pulse flows.
+            link = g.log_dir / 'dmdsm_sensor.pty'
+            if opts.source in ('sim', 'port'):
+                procs.append(_start_driver(g, opts, scene, link))
+                n_raw = n_stage_subs + (1 if opts.record else 0)
+                g.wait_until(lambda: g.node.count_subscribers(RAW) >= n_raw, 60.0,
+                             f'{n_raw} subscribers on {RAW} (stages + recorder)', procs)
+            if opts.record:
+                for pub, _ in truth_plan:
+                    g.wait_for_subscribers(pub, 1, timeout=60.0, processes=procs)
+                n_fused_subs = 2 + (1 if msm_on else 0)  # probe, recorder, msm_node
+                g.wait_until(lambda: g.node.count_subscribers(FUSED) >= n_fused_subs, 60.0,
+                             'the recorder on the stage topics', procs)
+            for pub, msgs in truth_plan:
+                for m in msgs:
+                    pub.publish(m)
+            source = _start_source(g, opts, scene, link, n_stage_subs + (1 if opts.record
+                                                                        else 0))
+            say(f'graph up in {time.monotonic() - t0:.1f} s; logs in {g.log_dir}')
+            _wait_done(g, opts, expected, source, fused, contour, maps if msm_on else None,
+                       procs, stop, say)
+        finally:
+            _stop_in_order(g)
+    for s, handler in old.items():
+        signal.signal(s, handler)
+    return RunReport(expected, len(fused), opts.record, log_dir or Path('.'),
+                     time.monotonic() - t0, msm_on)
+
+
+def _cloud_type() -> Any:
+    from sensor_msgs.msg import PointCloud2
+
+    return PointCloud2
+
+
+def _throttled() -> Any:
+    from dmdsm_common.qos import throttled
+
+    return throttled()
+
+
+def _start_driver(g: Graph, opts: RunOptions, scene: Any, link: Path) -> Any:
+    """driver_node on the simulated device's pty link (it retries until the link exists) or
+    on the real port."""
+    from dmdsm_driver.driver_node import rig_parameters
+
+    if opts.source == 'sim':
+        params = {'port': str(link), 'frame_id': scene.frame_id, 'reconnect_max_s': 0.2,
+                  **rig_parameters(scene.rig)}
+    else:
+        params = {'port': opts.port}
+    return g.start('dmdsm_driver', 'driver_node', params=params, ros_args=_ros_args(opts))
+
+
+def _start_source(g: Graph, opts: RunOptions, scene: Any, link: Path, n_raw: int) -> Any:
+    """The process whose end means the input is complete (None for a serial port)."""
+    if opts.source == 'sim':
+        argv = [str(_exe('dmdsm_driver', 'virtual_device')), '--scene', str(opts.scene),
+                '--count', str(scene.n_points), '--link', str(link)]
+        if opts.rate is not None:
+            argv += ['--rate', str(opts.rate)]
+        if opts.seed is not None:
+            argv += ['--seed', str(opts.seed)]
+        return g.start_command(argv, 'virtual_device')
+    if opts.source == 'port':
+        return None
+    params = {'bag': str(opts.bag), 'wait_for_subscribers': n_raw, 'wait_topics': [RAW]}
+    if opts.rate is not None:
+        params['rate'] = float(opts.rate)
+    return g.start('dmdsm_driver', 'player_node', params=params, ros_args=_ros_args(opts))
+
+
+def _exe(pkg: str, name: str) -> Path:
+    from dmdsm_common.testing import executable
+
+    return executable(pkg, name)
+
+
+def _wait_done(g: Graph, opts: RunOptions, expected: int | None, source: Any, fused, contour,
+               maps, procs: list, stop: dict, say) -> None:
+    """Until every pulse went through and the last contour/map include all scan points."""
+    deadline = time.monotonic() + opts.timeout_s
+    last_report = 0.0
+    quiet_since = None
+    last_count = -1
+    while not stop['requested']:
+        for p in procs:
+            p.check_alive()
+        n = len(fused)
+        now = time.monotonic()
+        if now - last_report > 5.0:
+            say(f'  {n}' + (f'/{expected}' if expected else '') + ' pulses fused')
+            last_report = now
+        source_done = source is not None and not source.alive()
+        if n != last_count:
+            last_count, quiet_since = n, now
+        done_pulses = (expected is not None and n >= expected) or \
+            (source_done and now - (quiet_since or now) > 3.0)
+        if done_pulses:
+            n_scan = sum(_count_scan(to_array(m)) for m in fused.snapshot())
+            if _final(contour, n_scan) and (maps is None or _final(maps, n_scan)):
+                say(f'  done: {n} pulses, {n_scan} scan points in the final contour and map')
+                return
+        if now > deadline:
+            raise HarnessError(f'dmdsm run: not done after {opts.timeout_s:.0f} s '
+                               f'({n} pulses fused)')
+        time.sleep(0.05)
+    say('  interrupted: stopping the graph')
+
+
+def _final(collector, n_scan: int) -> bool:
+    msgs = collector.snapshot()
+    return bool(msgs) and _count_scan(to_array(msgs[-1])) >= n_scan
+
+
+def _stop_in_order(g: Graph) -> None:
+    """Source first, then the stages, the recorder last (so it records everything)."""
+    order = ['virtual_device', 'player_node', 'driver_node', 'tof_node', 'fusion_node',
+             'msm_node', 'recorder_node']
+    for name in order:
+        for p in g.processes:
+            if p.name == name:
+                p.stop(timeout=10.0)
+    g.close()
+
+
+def main_exit_code(report: RunReport) -> int:
+    return 0 if (report.pulses_expected is None
+                 or report.fused_messages >= report.pulses_expected) else 1
+
+
+if __name__ == '__main__':
+    sys.exit('use `dmdsm run`')

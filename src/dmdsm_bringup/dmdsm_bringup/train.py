@@ -1,0 +1,55 @@
+"""`dmdsm train BAG... -o MODEL`: fit the BOSS classifier from bags with GroundTruth labels."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dmdsm_common.messages import raw_to_arrays
+from dmdsm_driver import bag as bagmod
+
+
+def labelled_pulses(bags: list[Path]) -> tuple[np.ndarray, list[str]]:
+    """Voltages (n, M) and true class names of every RawScan with a hit in its GroundTruth.
+
+    Raises:
+        ValueError: a bag without GroundTruth, or no labelled pulse at all.
+    """
+    voltages, names = [], []
+    for path in bags:
+        with bagmod.BagReader(path) as reader:
+            if bagmod.TRUTH_TOPIC not in reader.topics:
+                raise ValueError(f'{path} has no {bagmod.TRUTH_TOPIC}: cannot label its pulses')
+            truth = {int(m.seq): m for m in reader.decoded(bagmod.TRUTH_TOPIC)}
+            raws = [m for m in reader.decoded(bagmod.RAW_TOPIC)
+                    if int(m.seq) in truth and truth[int(m.seq)].hit]
+        if raws:
+            voltages.append(raw_to_arrays(raws).voltage)
+            names += [truth[int(m.seq)].label_name for m in raws]
+    if not names:
+        raise ValueError('no labelled pulse (GroundTruth with hit) in the bags')
+    lengths = {v.shape[1] for v in voltages}
+    if len(lengths) > 1:
+        raise ValueError(f'bags have different sample counts {sorted(lengths)}')
+    return np.concatenate(voltages), names
+
+
+def train_from_bags(bags: list[Path], out: Path, params: dict[str, Any] | None = None
+                    ) -> tuple[Any, int]:
+    """Fit on the labelled pulses of ``bags`` and save the model to ``out``.
+
+    Class order: sorted class names (documented in docs/msm.md); returns (model, pulses).
+    """
+    from dmdsm_msm.model_io import save_model
+    from dmdsm_msm.train import fit_classifier
+
+    voltage, names = labelled_pulses(bags)
+    classes = sorted(set(names))
+    index = {n: i for i, n in enumerate(classes)}
+    y = np.array([index[n] for n in names], dtype=np.int64)
+    clf = fit_classifier(voltage, y, classes, params)
+    save_model(out, clf, metadata={'training_bags': [str(b) for b in bags],
+                                   'n_train': int(y.size)})
+    return clf, int(y.size)
