@@ -48,7 +48,7 @@ def test_simulate_writes_raw_and_truth_read_by_rosbags_and_mcap(tmp_path):
             if channel.topic == '/dmdsm/sim/truth' and decoded.hit:
                 assert decoded.label_name in scene.class_names
     assert counts == {'/dmdsm/raw': scene.n_points, '/dmdsm/sim/truth': scene.n_points,
-                      '/dmdsm/sim/classes': 1}
+                      '/dmdsm/sim/classes': 1, '/dmdsm/sim/scene': 1}
 
 
 def test_same_seed_same_bag_other_seed_other_noise(tmp_path):
