@@ -38,9 +38,6 @@ CONTOUR_TOPIC = '/dmdsm/fusion/contour'
 MAP_TOPIC = '/dmdsm/msm/map'
 MSM_CLASSES_TOPIC = '/dmdsm/msm/classes'
 BOUNDARIES_TOPIC = '/dmdsm/msm/boundaries'
-# Node parameters that only concern transport; accepted in a params file, unused offline.
-TRANSPORT_PARAMS = ('qos', 'debug_echo', 'batch_max', 'queue_limit', 'contour_rate',
-                    'map_rate', 'use_sim_time')
 
 
 class PipelineError(RuntimeError):
@@ -84,15 +81,27 @@ class PipelineResult:
 
 
 def node_params(params_file: str | None) -> dict[str, dict[str, Any]]:
-    """Resolved parameters of each stage from a ROS 2 params file (or the defaults)."""
-    tables = {'tof_node': TOF_TABLE, 'fusion_node': FUSION_TABLE, 'msm_node': MSM_TABLE}
+    """Resolved parameters of each stage from a ROS 2 params file (or the defaults).
+
+    The file is validated against the nodes' full tables (so a file a node accepts is
+    accepted here and vice versa); the transport-only entries (QoS, rates, queues) are then
+    dropped, since nothing is transported offline.
+    """
+    from dmdsm_fusion.fusion_node import NODE_TABLE as FUSION_NODE
+    from dmdsm_msm.msm_node import NODE_TABLE as MSM_NODE
+    from dmdsm_tof.tof_node import NODE_TABLE as TOF_NODE
+
+    tables = {'tof_node': (TOF_NODE, TOF_TABLE), 'fusion_node': (FUSION_NODE, FUSION_TABLE),
+              'msm_node': (MSM_NODE, MSM_TABLE)}
     out = {}
-    for node, table in tables.items():
+    for node, (full, stage) in tables.items():
         overrides = load_params_file(params_file, node) if params_file else {}
+        overrides.pop('use_sim_time', None)
         try:
-            out[node] = resolve_table(table, overrides, ignore_unknown=TRANSPORT_PARAMS)
+            values = resolve_table(full, overrides)
         except ValueError as exc:
             raise PipelineError(f'{params_file}: {node}: {exc}') from exc
+        out[node] = {k: v for k, v in values.items() if k in stage}
     return out
 
 

@@ -118,18 +118,16 @@ def declare_table(node: Any, table: dict[str, ParamSpec]) -> dict[str, Any]:
     return values
 
 
-def resolve_table(table: dict[str, ParamSpec], overrides: dict[str, Any] | None = None,
-                  ignore_unknown: tuple[str, ...] = ()) -> dict[str, Any]:
+def resolve_table(table: dict[str, ParamSpec], overrides: dict[str, Any] | None = None
+                  ) -> dict[str, Any]:
     """Defaults of ``table`` with ``overrides`` applied and validated like a node would.
 
     Raises:
-        ValueError: an unknown parameter name (not in ``ignore_unknown``) or a bad value.
+        ValueError: an unknown parameter name or a bad value.
     """
     values = {name: spec.default for name, spec in table.items()}
     for name, value in (overrides or {}).items():
         if name not in table:
-            if name in ignore_unknown:
-                continue
             raise ValueError(f'unknown parameter {name!r} (known: {", ".join(sorted(table))})')
         values[name] = table[name].check(name, value)
     return values
