@@ -51,8 +51,30 @@ def expected_files(src: Path) -> dict[Path, str]:
     return files
 
 
+def markdown() -> str:
+    """docs/parameters.md: one table per node."""
+    out = ['# Node parameters', '',
+           'Generated from the parameter tables by `python -m dmdsm_bringup.paramfiles`; the',
+           'same tables validate `dmdsm process --params FILE`. Defaults ship as',
+           '`share/<pkg>/config/<node>.yaml` and, all in one, `share/dmdsm_bringup/config/'
+           'dmdsm.yaml`.', '']
+    for (pkg, node), table in node_tables().items():
+        out += [f'## {node} ({pkg})', '', '| parameter | default | range / choices | description |',
+                '|---|---|---|---|']
+        for name, spec in table.items():
+            rng = (f'{spec.lo} .. {spec.hi}' if spec.lo is not None and spec.hi is not None
+                   else ' \\| '.join(spec.choices) if spec.choices else '')
+            ro = ' (read-only)' if spec.read_only else ''
+            out.append(f'| `{name}` | `{spec.default}` | {rng} | {spec.description}{ro} |')
+        out.append('')
+    return '\n'.join(out)
+
+
 def main() -> int:
     src = Path(__file__).resolve().parents[2]
+    docs = src.parent / 'docs' / 'parameters.md'
+    docs.write_text(markdown())
+    print(docs)
     for path, text in expected_files(src).items():
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(text)

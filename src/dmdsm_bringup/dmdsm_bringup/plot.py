@@ -77,7 +77,9 @@ def plot_result(result: Any, path: Path, title: str | None = None) -> None:
     horiz, vert = _plane_axes(x, beams.mean(axis=0) if len(beams) else np.array([0, 0, -1.]))
     to2d = lambda p: np.stack([p @ horiz, p @ vert], axis=-1) * 1e3  # noqa: E731 [mm]
 
-    fig, ax = plt.subplots(figsize=(6.0, 6.5), dpi=120)
+    fig, (ax, axd) = plt.subplots(1, 2, figsize=(10.0, 6.5), dpi=120,
+                                  gridspec_kw={'width_ratios': [1.2, 1.0]})
+    _plot_deviation(axd, result, x, contour, map_rows, class_names, to2d, horiz, vert)
     if contour is not None and contour.size:
         c = contour[np.lexsort((contour['seq'], contour['scan_id']))]
         cx = xyz(c)
@@ -119,12 +121,62 @@ def plot_result(result: Any, path: Path, title: str | None = None) -> None:
     ax.set_aspect('equal', adjustable='datalim')
     ax.set_xlabel('mm')
     ax.set_ylabel('mm')
-    ax.set_title(title)
+    ax.set_title(f'{title}: material / structure map')
     ax.legend(loc='best', fontsize=8)
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
+
+
+def _plot_deviation(ax: Any, result: Any, x: np.ndarray, contour: np.ndarray | None,
+                    map_rows: np.ndarray | None, class_names: list[str], to2d: Any,
+                    horiz: np.ndarray, vert: np.ndarray) -> None:
+    """Right panel: the contour's depth about its median [mm] against the scan coordinate,
+    magnified so the 95 % band and the point errors are visible."""
+    p2 = to2d(x)
+    if not len(p2):
+        return
+    along = 1 if abs(vert[2]) > 0.7 else 0   # the scan coordinate: vertical if upright
+    depth = 1 - along
+    ref = float(np.median(p2[:, depth]))
+    if contour is not None and contour.size:
+        c = contour[np.lexsort((contour['seq'], contour['scan_id']))]
+        cx = xyz(c)
+        c2 = to2d(cx)
+        n = np.stack([c['nx'], c['ny'], c['nz']], axis=-1).astype(float)
+        band = np.asarray(c['band'], float)
+        ok = np.all(np.isfinite(n), axis=1) & np.isfinite(band)
+        # the band [m] lies along the normal; its extent along the depth axis [mm]:
+        half = np.abs(n @ (horiz, vert)[depth]) * band * 1e3
+        order = np.argsort(c2[:, along])
+        sel = order[ok[order]]
+        lo, hi = c2[sel, depth] - ref - half[sel], c2[sel, depth] - ref + half[sel]
+        if along == 1:
+            ax.fill_betweenx(c2[sel, along], lo, hi, color='orange', alpha=0.35, lw=0,
+                             label='95 % band')
+        else:
+            ax.fill_between(c2[sel, along], lo, hi, color='orange', alpha=0.35, lw=0,
+                            label='95 % band')
+        labels = _contour_labels(c, map_rows)
+        for h in (np.unique(labels) if labels is not None else [None]):
+            m = np.ones(len(c), bool) if h is None else labels == h
+            m = m[order]
+            idx = order[m]
+            colour = 'green' if h is None else COLOURS[int(h) % len(COLOURS)]
+            name = 'contour' if h is None else (class_names[h] if h < len(class_names)
+                                                else str(h))
+            pts = (c2[idx, depth] - ref, c2[idx, along])
+            ax.plot(*(pts if along == 1 else pts[::-1]), '.', ms=4, color=colour, label=name)
+    pts = (p2[:, depth] - ref, p2[:, along])
+    ax.plot(*(pts if along == 1 else pts[::-1]), 'k.', ms=6, label='scan points')
+    if result.scene is not None:
+        err = result.scene.distance_to_surface(x) * 1e3
+        ax.set_title(f'depth about {ref:.2f} mm (magnified); |error| '
+                     f'{err.mean():.3f} +- {err.std():.3f} mm', fontsize=9)
+    ax.set_xlabel('mm' if along == 1 else 'mm (scan)')
+    ax.grid(alpha=0.3)
+    ax.legend(loc='best', fontsize=7)
 
 
 def _contour_labels(contour: np.ndarray, map_rows: np.ndarray | None) -> np.ndarray | None:

@@ -5,7 +5,7 @@ from pathlib import Path
 import yaml
 
 from dmdsm_bringup import pipeline
-from dmdsm_bringup.paramfiles import expected_files, node_tables
+from dmdsm_bringup.paramfiles import expected_files, markdown, node_tables
 
 SRC = Path(__file__).resolve().parents[2]
 
@@ -13,6 +13,10 @@ SRC = Path(__file__).resolve().parents[2]
 def test_shipped_parameter_files_match_the_tables():
     for path, text in expected_files(SRC).items():
         assert path.read_text() == text, f'{path} is stale: python -m dmdsm_bringup.paramfiles'
+
+
+def test_parameter_docs_are_current():
+    assert (SRC.parent / 'docs' / 'parameters.md').read_text() == markdown()
 
 
 def test_parameter_files_parse_to_the_defaults():

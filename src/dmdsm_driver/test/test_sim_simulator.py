@@ -1,6 +1,5 @@
 """Simulator: PulseBatch contract, determinism, chunking, truth, pose reporting, speed."""
 
-import time
 
 import numpy as np
 import pytest
@@ -122,9 +121,10 @@ def test_variability_knob_scales_jitter():
     assert np.std(amp[0]) > 3 * np.std(amp[1])
 
 
-def test_speed_1000_pulses():
+def test_chunking_does_not_change_the_pulses():
+    # Speed is measured in bench/, never asserted in a test; this checks the chunked path.
     sim = Simulator(load_scene(scene_path('multi_material_blocks')))
-    sim.pulses(0, 10)
-    t = time.perf_counter()
-    sim.pulses(0, 1000)
-    assert time.perf_counter() - t < 6.0  # ~1.5 s on an idle core; shared CI machine
+    whole = sim.pulses(0, 600)
+    parts = [sim.pulses(k, 100) for k in range(0, 600, 100)]
+    np.testing.assert_array_equal(whole.voltage, np.concatenate([p.voltage for p in parts]))
+    np.testing.assert_array_equal(whole.position, np.concatenate([p.position for p in parts]))
