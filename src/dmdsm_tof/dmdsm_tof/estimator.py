@@ -1,0 +1,639 @@
+"""Time-of-flight estimation for the OA and US echoes of a DMDSM pulse (paper §IV-A, eq. 1 and 3).
+
+Everything here is plain numpy (no rclpy) and batched over N pulses: the voltage block is
+``(N, M)`` float32 [V], sample 0 is the laser trigger, ``sample_rate`` is f_s [Hz].
+
+Per modality the estimator
+
+1. cuts a fixed window out of every pulse (OA: arrivals in [d_min/c, d_max/c]; US: arrivals
+   in [2 d_min/c, 2 d_max/c], i.e. the window is in round-trip time),
+2. evaluates eq. (1), ``s_hat^T s_jc`` for every window position ``jc`` at once with one batched
+   real FFT correlation (``rfft(block) * conj(rfft(template))``), in float32,
+3. picks the peak (``'ours'``: by default the maximum of the correlation envelope, |analytic
+   correlation|, which is immune to carrier-phase wobble and cannot cycle-skip; optionally the
+   carrier peak nearest the envelope maximum; ``'paper'``: plain integer argmax of eq. 1),
+4. refines it to a fractional sample (``'ours'`` only: least-squares parabola on the log
+   envelope, or a cosine / parabolic three-point fit on the carrier peak),
+5. converts to time: ``t_o = j_o / f_s`` and ``t_u = j_u / (2 f_s)`` (the US result is the one-way
+   equivalent, as the rest of the pipeline expects),
+6. computes the SNR of eq. (3) and looks ``sigma_tof`` up in the calibrated staircase g(eta),
+7. declares the modality missing (``found=False``) when the SNR or the normalised correlation at
+   the peak is below a threshold.
+
+The template index convention: a template is a short series ``s_hat[0:L]`` with a labelled
+ToF index ``label`` (a sample of the template). If the correlation peaks with the template's
+first sample at absolute sample ``k``, the arrival (the ToF sample) is ``k + label``.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+__all__ = [
+    'EstimatorConfig',
+    'ModalityResult',
+    'Staircase',
+    'Template',
+    'ToFEstimator',
+    'ToFResult',
+    'Windows',
+    'compute_windows',
+    'correlate_batch',
+    'default_staircase',
+    'default_templates',
+    'load_staircase',
+    'load_templates',
+    'save_staircase',
+    'save_templates',
+    'snr_eq3',
+    'validate_raw',
+    'validate_raw_batch',
+]
+
+CONFIG_DIR = Path(__file__).resolve().parent.parent / 'config'
+TEMPLATES_FILE = 'templates.npz'
+STAIRCASE_FILE = 'g_eta.json'
+MODALITIES = ('oa', 'us')
+METHODS = ('ours', 'paper', 'threshold')
+REFINES = ('envelope', 'cosine', 'parabolic', 'none')
+
+
+def _config_path(name: str) -> Path:
+    """Locate a shipped calibration file: installed share dir first, then the source tree."""
+    try:  # pragma: no cover - only inside a built ROS workspace
+        from ament_index_python.packages import get_package_share_directory
+
+        p = Path(get_package_share_directory('dmdsm_tof')) / 'config' / name
+        if p.exists():
+            return p
+    except Exception:  # noqa: BLE001 - any failure means "not installed", use source tree
+        pass
+    return CONFIG_DIR / name
+
+
+# --------------------------------------------------------------------------------------------
+# Templates and staircase (calibration data)
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Template:
+    """A known echo template: ``samples`` [V, arbitrary scale] at ``sample_rate`` [Hz].
+
+    ``label`` is the integer sample index within the template that corresponds to the
+    arrival (the ToF).
+    """
+
+    samples: np.ndarray
+    label: int
+    sample_rate: float
+
+    def __post_init__(self) -> None:
+        s = np.asarray(self.samples, dtype=np.float64)
+        if s.ndim != 1 or s.size < 4:
+            raise ValueError(f'template must be a 1-D series of >= 4 samples, got shape {s.shape}')
+        if not np.all(np.isfinite(s)) or not np.any(s):
+            raise ValueError('template must be finite and not all zero')
+        if not 0 <= int(self.label) < s.size:
+            raise ValueError(f'template label {self.label} outside [0, {s.size})')
+        object.__setattr__(self, 'samples', s)
+        object.__setattr__(self, 'label', int(self.label))
+
+    @property
+    def length(self) -> int:
+        return int(self.samples.size)
+
+
+def save_templates(path: str | Path, templates: dict[str, Template], **meta: str) -> None:
+    """Write ``{'oa': Template, 'us': Template}`` to an .npz (no pickles)."""
+    arrays: dict[str, np.ndarray] = {}
+    for name, t in templates.items():
+        arrays[f'{name}_samples'] = t.samples.astype(np.float64)
+        arrays[f'{name}_label'] = np.array(t.label, dtype=np.int64)
+        arrays[f'{name}_sample_rate'] = np.array(t.sample_rate, dtype=np.float64)
+    arrays['meta'] = np.array(json.dumps(meta))
+    np.savez(path, **arrays)
+
+
+def load_templates(path: str | Path | None = None) -> dict[str, Template]:
+    """Load templates written by :func:`save_templates` (``allow_pickle=False``)."""
+    path = _config_path(TEMPLATES_FILE) if path is None else Path(path)
+    with np.load(path, allow_pickle=False) as z:
+        out = {}
+        for name in MODALITIES:
+            out[name] = Template(
+                samples=z[f'{name}_samples'],
+                label=int(z[f'{name}_label']),
+                sample_rate=float(z[f'{name}_sample_rate']),
+            )
+    return out
+
+
+@dataclass(frozen=True)
+class Staircase:
+    """Staircase g(eta): ``sigma_tof = sigma[i]`` for ``edges[i] <= snr < edges[i+1]``.
+
+    ``edges`` (K+1,) are SNR bin edges (eq. 3 SNR, dimensionless); ``sigma`` (K,) is the
+    one-way-equivalent ToF standard deviation [s]. SNR below ``edges[0]`` uses ``sigma[0]``,
+    above ``edges[-1]`` uses ``sigma[-1]``.
+    """
+
+    edges: np.ndarray
+    sigma: np.ndarray
+
+    def __post_init__(self) -> None:
+        e = np.asarray(self.edges, dtype=np.float64)
+        s = np.asarray(self.sigma, dtype=np.float64)
+        if e.ndim != 1 or s.ndim != 1 or e.size != s.size + 1 or s.size < 1:
+            raise ValueError('staircase needs edges (K+1,) and sigma (K,)')
+        if np.any(np.diff(e) <= 0) or np.any(~np.isfinite(s)) or np.any(s <= 0):
+            raise ValueError('staircase edges must increase and sigma must be finite and > 0')
+        object.__setattr__(self, 'edges', e)
+        object.__setattr__(self, 'sigma', s)
+
+    def __call__(self, snr: np.ndarray) -> np.ndarray:
+        snr = np.asarray(snr, dtype=np.float64)
+        i = np.searchsorted(self.edges, snr, side='right') - 1
+        return self.sigma[np.clip(i, 0, self.sigma.size - 1)]
+
+
+def save_staircase(path: str | Path, stairs: dict[str, dict[str, Staircase]], **meta) -> None:
+    """Write ``{method: {modality: Staircase}}`` as JSON."""
+    doc = {'meta': meta, 'staircases': {
+        m: {k: {'edges': s.edges.tolist(), 'sigma_s': s.sigma.tolist()} for k, s in d.items()}
+        for m, d in stairs.items()}}
+    Path(path).write_text(json.dumps(doc, indent=1) + '\n')
+
+
+def load_staircase(path: str | Path | None = None) -> dict[str, dict[str, Staircase]]:
+    """Load the g(eta) file: ``{method: {'oa': Staircase, 'us': Staircase}}``."""
+    path = _config_path(STAIRCASE_FILE) if path is None else Path(path)
+    doc = json.loads(Path(path).read_text())
+    return {m: {k: Staircase(np.array(v['edges']), np.array(v['sigma_s'])) for k, v in d.items()}
+            for m, d in doc['staircases'].items()}
+
+
+def default_templates() -> dict[str, Template]:
+    return load_templates(None)
+
+
+def default_staircase() -> dict[str, dict[str, Staircase]]:
+    return load_staircase(None)
+
+
+# --------------------------------------------------------------------------------------------
+# Configuration, windows, results
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Estimator parameters. Distances [m], times [s], rates [Hz].
+
+    ``method``: ``'ours'`` (envelope peak + sub-sample refinement), ``'paper'``
+    (integer-index eq. 1, no refinement) or ``'threshold'`` (first sample whose magnitude
+    exceeds ``threshold_k`` background RMS; a baseline for the accuracy bench).
+    ``refine``: ``'envelope'`` (default; ToF = sub-sample maximum of the correlation
+    envelope, a least-squares parabola on log|z| over +-6 samples, exact for a Gaussian
+    envelope; immune to carrier-phase wobble), ``'cosine'`` (carrier peak, three-point
+    cosine fit, exact for a sampled sinusoid), ``'parabolic'`` (carrier peak, parabola) or
+    ``'none'`` (integer carrier peak).
+    ``peak`` (carrier refinements only): ``'envelope'`` (the carrier peak nearest the
+    envelope maximum) or ``'carrier'`` (global argmax).
+    ``background``: [start, end) of the noise-only window used by eq. (3) [s].
+    ``margin``: extra search range on both sides of the working range [s].
+    ``snr_min`` / ``ncc_min``: detection thresholds. On 10000 white-noise-only records the eq.
+    (3) SNR of the windows never reached 9.5 (median 6.4-6.7: the peak-to-peak of ~900 Gaussian
+    samples) and the normalised correlation never 0.57, so SNR >= 10 and NCC >= 0.5 together
+    gave no false detection, while a genuine echo at SNR 10 has an NCC of ~0.9.
+    ``templates`` / ``staircase``: None loads the shipped calibration files.
+    """
+
+    d_min: float = 0.007
+    d_max: float = 0.013
+    sound_speed: float = 343.0
+    sample_rate: float = 40e6
+    n_samples: int = 4096
+    margin: float = 0.5e-6
+    method: str = 'ours'
+    refine: str = 'envelope'
+    peak: str = 'envelope'
+    snr_min: float = 10.0
+    ncc_min: float = 0.5
+    background: tuple[float, float] = (5.0e-6, 18.0e-6)
+    threshold_k: float = 6.0
+    templates: dict[str, Template] | None = field(default=None, compare=False)
+    staircase: dict[str, dict[str, Staircase]] | None = field(default=None, compare=False)
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ValueError(f'method must be one of {METHODS}, got {self.method!r}')
+        if self.refine not in REFINES:
+            raise ValueError(f'refine must be one of {REFINES}, got {self.refine!r}')
+        if self.peak not in ('envelope', 'carrier'):
+            raise ValueError(f'peak must be envelope|carrier, got {self.peak!r}')
+        if not 0 < self.d_min < self.d_max:
+            raise ValueError(f'need 0 < d_min < d_max, got {self.d_min}, {self.d_max}')
+        for name in ('sound_speed', 'sample_rate'):
+            v = getattr(self, name)
+            if not np.isfinite(v) or v <= 0:
+                raise ValueError(f'{name} must be positive and finite, got {v}')
+        if self.n_samples <= 0:
+            raise ValueError(f'n_samples must be positive, got {self.n_samples}')
+
+
+@dataclass(frozen=True)
+class Windows:
+    """Sample index windows [start, stop) for one modality.
+
+    ``arrival_lo``/``arrival_hi``: the arrival (ToF) sample search range; ``start``/``stop``:
+    the sub-series cut from each pulse (covers the template at every searched position).
+    For US the indices are in round-trip samples.
+    """
+
+    arrival_lo: int
+    arrival_hi: int
+    start: int
+    stop: int
+
+
+def compute_windows(d_min: float, d_max: float, c: float, fs: float, template_len: int,
+                    label: int, round_trip: bool, margin: float = 0.0) -> Windows:
+    """Fixed window for one modality from the working range (paper §IV-A).
+
+    Arrival times span ``[k d_min / c, k d_max / c]`` with ``k = 2`` for US (round trip) and
+    ``k = 1`` for OA, widened by ``margin`` [s]. The cut window starts ``label`` samples
+    before the earliest arrival and ends ``template_len - label`` samples after the latest,
+    so every searched template position lies fully inside it.
+    """
+    k = 2.0 if round_trip else 1.0
+    lo = int(np.floor((k * d_min / c - margin) * fs))
+    hi = int(np.ceil((k * d_max / c + margin) * fs))
+    lo = max(lo, label)
+    return Windows(arrival_lo=lo, arrival_hi=hi, start=lo - label, stop=hi - label + template_len)
+
+
+@dataclass
+class ModalityResult:
+    """Per-modality arrays, each (N,).
+
+    ``tof`` [s] (one-way equivalent; NaN where not found), ``index`` (fractional sample index
+    of the arrival in the record, round-trip samples for US; NaN where not found), ``snr``
+    (eq. 3 with RMS background), ``sigma_tof`` [s] from g(eta) (NaN where not found),
+    ``found`` (bool), ``peak_corr`` (normalised correlation at the peak, in [-1, 1]; for
+    ``method='ours'`` the modulus of the normalised analytic correlation, in [0, 1], which does
+    not drop when the carrier phase of an echo wobbles).
+    """
+
+    tof: np.ndarray
+    index: np.ndarray
+    snr: np.ndarray
+    sigma_tof: np.ndarray
+    found: np.ndarray
+    peak_corr: np.ndarray
+
+
+@dataclass
+class ToFResult:
+    oa: ModalityResult
+    us: ModalityResult
+
+    def __getitem__(self, name: str) -> ModalityResult:
+        return getattr(self, name)
+
+
+# --------------------------------------------------------------------------------------------
+# Input validation
+# --------------------------------------------------------------------------------------------
+
+
+def validate_raw_batch(voltage: np.ndarray, sample_rate: np.ndarray | float,
+                       direction: np.ndarray, position_cov: np.ndarray,
+                       direction_cov: np.ndarray, expected_length: int | None = None,
+                       unit_tol: float = 1e-3, sym_tol: float = 1e-9,
+                       psd_tol: float = 1e-9) -> list[str | None]:
+    """Vectorised check of N raw pulses; returns one reason string (or None if valid) each.
+
+    ``voltage`` (N, M) or a list of N 1-D arrays (ragged lengths allowed), ``sample_rate``
+    scalar or (N,) [Hz], ``direction`` (N, 3), ``position_cov`` and ``direction_cov`` (N, 9)
+    row-major or (N, 3, 3). Checks, first failing reported: empty voltage, wrong length,
+    NaN/Inf voltage, non-positive/non-finite sample rate, zero or non-unit direction
+    (``| |v| - 1 | > unit_tol``), non-finite / non-symmetric / non-PSD covariance (tolerances
+    relative to the largest absolute entry).
+    """
+    if isinstance(voltage, np.ndarray) and voltage.ndim == 2:
+        lengths = np.full(voltage.shape[0], voltage.shape[1])
+        finite_v = np.all(np.isfinite(voltage), axis=1) if voltage.shape[1] else np.ones(
+            voltage.shape[0], bool)
+    else:
+        rows = [np.asarray(v, dtype=np.float64).ravel() for v in voltage]
+        lengths = np.array([r.size for r in rows], dtype=np.int64)
+        finite_v = np.array([bool(np.all(np.isfinite(r))) for r in rows], dtype=bool)
+    n = lengths.size
+    fs = np.broadcast_to(np.asarray(sample_rate, dtype=np.float64), (n,))
+    d = np.asarray(direction, dtype=np.float64).reshape(n, 3)
+    norms = np.linalg.norm(d, axis=1)
+    reasons: list[str | None] = [None] * n
+
+    def mark(bad: np.ndarray, msg) -> None:
+        for i in np.flatnonzero(bad):
+            if reasons[i] is None:
+                reasons[i] = msg(i) if callable(msg) else msg
+
+    mark(lengths == 0, 'empty voltage')
+    if expected_length is not None:
+        mark(lengths != expected_length,
+             lambda i: f'wrong voltage length {lengths[i]} (expected {expected_length})')
+    mark(~finite_v, 'voltage contains NaN/Inf')
+    mark(~np.isfinite(fs) | (fs <= 0), lambda i: f'non-positive sample rate {fs[i]!r}')
+    mark(~np.all(np.isfinite(d), axis=1), 'direction contains NaN/Inf')
+    mark(norms == 0, 'zero direction')
+    mark(np.abs(norms - 1.0) > unit_tol, lambda i: f'non-unit direction (|v| = {norms[i]:.6g})')
+    for name, cov in (('position_covariance', position_cov),
+                      ('direction_covariance', direction_cov)):
+        c = np.asarray(cov, dtype=np.float64).reshape(n, 3, 3)
+        finite = np.all(np.isfinite(c), axis=(1, 2))
+        mark(~finite, f'{name} contains NaN/Inf')
+        c = np.where(finite[:, None, None], c, 0.0)
+        scale = np.max(np.abs(c), axis=(1, 2))
+        asym = np.max(np.abs(c - np.swapaxes(c, 1, 2)), axis=(1, 2))
+        mark(asym > sym_tol * scale, f'{name} not symmetric')
+        eig_min = np.linalg.eigvalsh(0.5 * (c + np.swapaxes(c, 1, 2)))[:, 0]
+        mark(eig_min < -psd_tol * scale, f'{name} not positive semi-definite')
+    return reasons
+
+
+def validate_raw(voltage: np.ndarray, sample_rate: float, direction: np.ndarray,
+                 position_cov: np.ndarray, direction_cov: np.ndarray,
+                 expected_length: int | None = None) -> str | None:
+    """Check one raw pulse (RawScan fields); return a reason string, or None if valid."""
+    return validate_raw_batch([np.asarray(voltage)], sample_rate, np.reshape(direction, (1, 3)),
+                              np.reshape(position_cov, (1, 9)),
+                              np.reshape(direction_cov, (1, 9)), expected_length)[0]
+
+
+# --------------------------------------------------------------------------------------------
+# Core numerics
+# --------------------------------------------------------------------------------------------
+
+
+def _fast_len(n: int) -> int:
+    """Smallest 2^a 3^b 5^c >= n (a fast FFT length)."""
+    best = 1 << max(0, int(np.ceil(np.log2(max(n, 1)))))
+    p5 = 1
+    while p5 <= best:
+        p35 = p5
+        while p35 <= best:
+            p = p35
+            while p < n:
+                p *= 2
+            best = min(best, p)
+            p35 *= 3
+        p5 *= 5
+    return best
+
+
+def correlate_batch(block: np.ndarray, template: np.ndarray,
+                    analytic: bool = False) -> np.ndarray:
+    """Eq. (1) for every window position at once: ``C[i, k] = sum_n t[n] block[i, k + n]``.
+
+    ``block`` (N, W), ``template`` (L,) with L <= W; returns (N, W - L + 1), float32 (or
+    complex64 analytic correlation whose real part is C and modulus the envelope when
+    ``analytic``). One batched real FFT at a fast length >= W; no wrap-around reaches the
+    valid lags because ``k + n <= W - 1``.
+    """
+    block = np.asarray(block, dtype=np.float32)
+    t = np.asarray(template, dtype=np.float32)
+    w, m = block.shape[-1], t.size
+    if m > w:
+        raise ValueError(f'template ({m}) longer than window ({w})')
+    nfft = _fast_len(w)
+    spec = np.fft.rfft(block, n=nfft, axis=-1) * np.conj(np.fft.rfft(t, n=nfft))
+    p = w - m + 1
+    if not analytic:
+        return np.fft.irfft(spec, n=nfft, axis=-1)[..., :p].astype(np.float32, copy=False)
+    h = np.full(spec.shape[-1], 2.0, dtype=np.float32)
+    h[0] = 1.0
+    if nfft % 2 == 0:
+        h[-1] = 1.0
+    return np.fft.ifft(spec * h, n=nfft, axis=-1)[..., :p].astype(np.complex64, copy=False)
+
+
+def snr_eq3(window: np.ndarray, background: np.ndarray) -> np.ndarray:
+    """SNR of eq. (3): peak-to-peak voltage of the window over the background RMS.
+
+    The printed eq. (3) divides by ``sqrt(mean(o_BG))``, which lacks the square on o_BG; we use
+    the RMS ``sqrt(mean(o_BG^2))``. ``window`` (N, W), ``background`` (N, B); returns (N,).
+    """
+    ptp = np.max(window, axis=-1).astype(np.float64) - np.min(window, axis=-1)
+    rms = np.sqrt(np.mean(np.square(background, dtype=np.float64), axis=-1))
+    with np.errstate(divide='ignore', invalid='ignore'):
+        return np.where(rms > 0, ptp / np.where(rms > 0, rms, 1.0),
+                        np.where(ptp > 0, np.inf, 0.0))
+
+
+ENV_HALF_WIDTH = 6  # samples each side of the envelope maximum used by the log-parabola fit
+
+
+def _refine_lsq(y: np.ndarray, k: np.ndarray, h: int, log: bool = False) -> np.ndarray:
+    """Sub-sample vertex of a least-squares parabola through ``y[k-h : k+h+1]`` (N, P)
+    (through its logarithm if ``log``).
+
+    On the log envelope this is the exact peak of a Gaussian envelope; using 2h+1 samples
+    instead of 3 lowers the noise. Offsets are clipped to [-h, h]; rows whose peak is within
+    h of the edge are returned unrefined.
+    """
+    n, p = y.shape
+    j = np.arange(-h, h + 1, dtype=np.float64)
+    design = np.stack([j * j, j, np.ones_like(j)], axis=1)
+    pinv = np.linalg.pinv(design)                     # (3, 2h+1)
+    kk = np.clip(k, h, p - 1 - h)
+    win = y[np.arange(n)[:, None], kk[:, None] + np.arange(-h, h + 1)[None, :]]
+    win = win.astype(np.float64)
+    if log:
+        win = np.log(np.maximum(win, 1e-300))
+    a, b, _ = pinv @ win.T
+    with np.errstate(divide='ignore', invalid='ignore'):
+        d = np.where(a < 0, -b / (2.0 * a), 0.0)
+    d = np.clip(np.nan_to_num(d), -h, h)
+    return np.where(kk == k, d, 0.0)
+
+
+def _refine(c: np.ndarray, k: np.ndarray, how: str) -> np.ndarray:
+    """Fractional offset in (-0.5, 0.5) of the peak of ``c`` (N, P) near integer ``k`` (N,)."""
+    n, p = c.shape
+    kk = np.clip(k, 1, p - 2)
+    rows = np.arange(n)
+    y0 = c[rows, kk - 1].astype(np.float64)
+    y1 = c[rows, kk].astype(np.float64)
+    y2 = c[rows, kk + 1].astype(np.float64)
+    if how == 'parabolic':
+        den = y0 - 2.0 * y1 + y2
+        with np.errstate(divide='ignore', invalid='ignore'):
+            d = np.where(den < 0, 0.5 * (y0 - y2) / den, 0.0)
+    else:  # cosine: y_j = A cos(w (j - d)) around the peak
+        with np.errstate(divide='ignore', invalid='ignore'):
+            cw = (y0 + y2) / (2.0 * y1)
+            ok = (y1 > 0) & (cw > -1.0) & (cw < 1.0)
+            w = np.arccos(np.where(ok, cw, 0.5))
+            d = np.where(ok, np.arctan((y2 - y0) / (2.0 * y1 * np.sin(w))) / w, 0.0)
+    d = np.clip(np.nan_to_num(d), -0.5, 0.5)
+    return np.where(kk == k, d, 0.0)
+
+
+class ToFEstimator:
+    """Batched OA/US time-of-flight estimator (see module docstring)."""
+
+    def __init__(self, config: EstimatorConfig | None = None) -> None:
+        cfg = config or EstimatorConfig()
+        templates = cfg.templates if cfg.templates is not None else default_templates()
+        for name in MODALITIES:
+            if name not in templates:
+                raise ValueError(f'templates lack modality {name!r}')
+        self.templates = templates
+        if cfg.staircase is not None:
+            stairs = cfg.staircase
+        else:
+            try:
+                stairs = default_staircase()
+            except FileNotFoundError:
+                stairs = {}
+        self.config = replace(cfg, templates=templates, staircase=stairs)
+        self._stairs = stairs.get(cfg.method) or stairs.get('ours') or {}
+        self.windows = self._windows(cfg.sample_rate)
+        self._carrier = {name: self._carrier_hz(templates[name]) for name in MODALITIES}
+        ow, uw = self.windows['oa'], self.windows['us']
+        if ow.arrival_hi >= uw.arrival_lo:
+            raise ValueError('OA and US arrival windows overlap: narrow [d_min, d_max] or margin')
+        b0, b1 = (int(round(x * cfg.sample_rate)) for x in cfg.background)
+        if not 0 <= b0 < b1 <= cfg.n_samples:
+            raise ValueError(f'background window {cfg.background} outside the record')
+        self._bg = (b0, b1)
+        if uw.stop > cfg.n_samples:
+            raise ValueError(f'US window ends at sample {uw.stop} > record length {cfg.n_samples}')
+
+    def _windows(self, fs: float) -> dict[str, Windows]:
+        cfg = self.config
+        out = {}
+        for name in MODALITIES:
+            t = self.templates[name]
+            out[name] = compute_windows(cfg.d_min, cfg.d_max, cfg.sound_speed, fs, t.length,
+                                        t.label, round_trip=(name == 'us'), margin=cfg.margin)
+        return out
+
+    def sigma_tof(self, modality: str, snr: np.ndarray) -> np.ndarray:
+        """g(eta) for ``modality``: one-way ToF standard deviation [s] (NaN if uncalibrated)."""
+        st = self._stairs.get(modality)
+        if st is None:
+            return np.full(np.shape(snr), np.nan)
+        return st(snr)
+
+    def _check(self, voltage: np.ndarray, sample_rate: float) -> np.ndarray:
+        v = np.asarray(voltage)
+        if v.ndim == 1:
+            v = v[None, :]
+        if v.ndim != 2:
+            raise ValueError(f'voltage must be (N, M), got shape {v.shape}')
+        if v.shape[1] != self.config.n_samples:
+            raise ValueError(f'wrong voltage length {v.shape[1]} (expected '
+                             f'{self.config.n_samples})')
+        if not np.isscalar(sample_rate) and np.ndim(sample_rate) != 0:
+            raise ValueError('sample_rate must be a scalar [Hz]')
+        fs = float(sample_rate)
+        if not np.isfinite(fs) or fs <= 0:
+            raise ValueError(f'non-positive sample rate {sample_rate!r}')
+        if abs(fs - self.config.sample_rate) > 1e-6 * self.config.sample_rate:
+            raise ValueError(f'sample rate {fs} Hz does not match the templates/config '
+                             f'({self.config.sample_rate} Hz)')
+        v = v.astype(np.float32, copy=False)
+        if not np.all(np.isfinite(v)):
+            raise ValueError('voltage contains NaN/Inf')
+        return v
+
+    def estimate(self, voltage: np.ndarray, sample_rate: float) -> ToFResult:
+        """Estimate both ToFs for a batch: ``voltage`` (N, M) [V], ``sample_rate`` [Hz].
+
+        Raises ValueError on wrong shape/length, NaN/Inf, or a bad sample rate.
+        """
+        v = self._check(voltage, sample_rate)
+        bg = v[:, self._bg[0]:self._bg[1]]
+        res = {name: self._modality(v, bg, name) for name in MODALITIES}
+        return ToFResult(oa=res['oa'], us=res['us'])
+
+    def _modality(self, v: np.ndarray, bg: np.ndarray, name: str) -> ModalityResult:
+        cfg = self.config
+        fs = cfg.sample_rate
+        w = self.windows[name]
+        t = self.templates[name]
+        block = v[:, w.start:w.stop]
+        n = v.shape[0]
+        snr = snr_eq3(block, bg)
+        scale = 2.0 if name == 'us' else 1.0
+        if cfg.method == 'threshold':
+            return self._threshold(block, bg, w, t, snr, scale)
+        use_env = cfg.method == 'ours' and (cfg.peak == 'envelope' or cfg.refine == 'envelope')
+        c = correlate_batch(block, t.samples, analytic=use_env)
+        creal = np.real(c)
+        p = creal.shape[1]
+        rows = np.arange(n)
+        if use_env:
+            env = np.abs(c)
+            ke = np.argmax(env, axis=1)
+        if cfg.method == 'ours' and cfg.refine == 'envelope':
+            k = ke
+        elif cfg.method == 'ours' and cfg.peak == 'envelope':
+            half = max(1, int(round(0.5 * fs / self._carrier[name])))
+            cand = np.clip(ke[:, None] + np.arange(-half, half + 1)[None, :], 0, p - 1)
+            k = cand[rows, np.argmax(creal[rows[:, None], cand], axis=1)]
+        else:
+            k = np.argmax(creal, axis=1)
+        frac = np.zeros(n)
+        if cfg.method == 'ours' and cfg.refine == 'envelope':
+            frac = _refine_lsq(env, k, ENV_HALF_WIDTH, log=True)
+        elif cfg.method == 'ours' and cfg.refine != 'none':
+            frac = _refine(creal, k, cfg.refine)
+        # normalised correlation at the integer peak
+        sq = np.concatenate([np.zeros((n, 1)), np.cumsum(np.square(block, dtype=np.float64),
+                                                         axis=1)], axis=1)
+        e = sq[rows, k + t.length] - sq[rows, k]
+        # phase-insensitive |z| when the envelope is used, so carrier-phase wobble of a genuine
+        # echo does not read as a poor match
+        peak = env[rows, k] if use_env else creal[rows, k]
+        with np.errstate(divide='ignore', invalid='ignore'):
+            ncc = peak / np.sqrt(np.maximum(e, 1e-300)) / np.linalg.norm(t.samples)
+        ncc = np.nan_to_num(ncc).astype(np.float64)
+        index = w.start + k + t.label + frac
+        found = (snr >= cfg.snr_min) & (ncc >= cfg.ncc_min)
+        return self._pack(index, snr, ncc, found, scale, name)
+
+    @staticmethod
+    def _carrier_hz(t: Template) -> float:
+        spec = np.abs(np.fft.rfft(t.samples, n=max(1024, t.length)))
+        f = np.fft.rfftfreq(max(1024, t.length), 1.0 / t.sample_rate)
+        return float(max(f[np.argmax(spec)], 1.0 / (t.length / t.sample_rate)))
+
+    def _threshold(self, block, bg, w, t, snr, scale) -> ModalityResult:
+        cfg = self.config
+        rms = np.sqrt(np.mean(np.square(bg, dtype=np.float64), axis=1))
+        above = np.abs(block) > cfg.threshold_k * rms[:, None]
+        # only crossings inside the arrival search range count
+        above[:, :w.arrival_lo - w.start] = False
+        above[:, w.arrival_hi - w.start:] = False
+        hit = np.any(above, axis=1)
+        j = np.argmax(above, axis=1)
+        index = (w.start + j).astype(np.float64)
+        found = hit & (snr >= cfg.snr_min)
+        return self._pack(index, snr, np.where(hit, 1.0, 0.0), found, scale, 'threshold')
+
+    def _pack(self, index, snr, ncc, found, scale, name) -> ModalityResult:
+        fs = self.config.sample_rate
+        mod = 'us' if scale == 2.0 else 'oa'
+        index = np.where(found, index, np.nan)
+        tof = index / (scale * fs)
+        sig = np.where(found, self.sigma_tof(mod, snr), np.nan)
+        return ModalityResult(tof=tof, index=index, snr=snr.astype(np.float64),
+                              sigma_tof=sig, found=found, peak_corr=ncc)
