@@ -12,6 +12,7 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', glob('config/*')),
+        ('share/' + package_name + '/training_scenes', glob('training_scenes/*.yaml')),
     ],
     install_requires=['setuptools'],
     zip_safe=True,
@@ -23,6 +24,7 @@ setup(
     entry_points={
         'console_scripts': [
             'msm_node = dmdsm_msm.msm_node:main',
+            'train_models = dmdsm_msm.train:main',
         ],
     },
 )

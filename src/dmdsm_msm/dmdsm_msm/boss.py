@@ -1,0 +1,429 @@
+"""BOSS (Bag-Of-SFA-Symbols, Schaefer 2015) classifier with calibrated probabilities.
+
+Pipeline per pulse (a voltage time series o_i, M samples [V], sample 0 = laser trigger):
+
+1. *view* of the series: one or more sample ``segments`` ``(start, stop)`` in raw samples
+   (e.g. the OA window 800-1600 and the US window 1630-3100 at f_s = 40 MHz; None = whole
+   series), each optionally z-normalised, then either its log-magnitude spectrum
+   (``spectrum``) or its envelope (|analytic signal|, ``envelope``) or the raw samples, then
+   block-mean decimation by ``decimate``.  Each segment gets its own SFA quantiser and its
+   own word space, so OA words and US words never mix.
+2. sliding windows of ``window_size`` samples every ``window_step``
+   (``np.lib.stride_tricks.sliding_window_view``), optional mean removal per window
+   (``norm_mean``) and division by the window's std (``norm_std``).
+3. SFA: batched ``np.fft.rfft`` of every window; coefficients laid out as pyts does
+   ``[Re0, Re1, Im1, Re2, Im2, ...]`` (Im0 is always 0 and dropped; ``drop_sum`` drops Re0);
+   the first ``word_size`` of them (``word_size / 2`` complex coefficients) are kept.
+4. MCB (multiple coefficient binning) learned on the training windows: per coefficient,
+   ``n_bins - 1`` edges at equi-depth quantiles (``np.percentile``, linear interpolation);
+   symbol = number of edges strictly below the value (pyts' ``np.digitize(right=True)``).
+5. a word is the integer ``sum_j symbol_j * n_bins**(word_size-1-j)`` (+ segment offset);
+   numerosity reduction keeps one word per run of identical consecutive words.
+6. histogram of words over the vocabulary seen in training (unknown words are dropped).
+
+Classification (``method``):
+
+* ``'bossvs'`` (default; BOSS VS, Schaefer 2016): one tf-idf vector per class (sublinear tf,
+  idf = ln(H / df) + 1, as pyts' ``BOSSVS``), cosine similarity of the query's sublinear tf.
+  Probabilities: ``softmax(cos / T)`` with the temperature T fitted by minimising the
+  out-of-fold log loss (stratified ``cv`` folds on the training set; BOSS VS refitted on each
+  training fold).  If a class has fewer than 2 training series T falls back to ``0.05``.
+* ``'knn'`` (BOSS, 1-NN style): BOSS distance (asymmetric: sum over the query's non-zero
+  words of squared count differences) to every training histogram; the ``n_neighbors``
+  nearest vote, probabilities ``(votes_h + alpha) / (k + H * alpha)`` (Laplace smoothing).
+
+Floor: every probability is mixed with the uniform distribution,
+``p <- (1 - prob_floor) * p + prob_floor / H``, so no entry is below ``prob_floor / H`` and the
+KL term of MBS (paper eq. 10) stays finite.  Rows still sum to 1.
+
+Nothing here imports pyts (the reference implementation) or rclpy.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import minimize_scalar
+from scipy.signal import hilbert
+from scipy.special import log_softmax, softmax
+from sklearn.base import BaseEstimator, ClassifierMixin
+from sklearn.model_selection import StratifiedKFold
+from sklearn.utils.validation import check_is_fitted
+
+__all__ = ['SFASegment', 'BOSSClassifier', 'sfa_coefficients', 'boss_distance']
+
+_FALLBACK_TEMPERATURE = 0.05
+_CHUNK_ELEMENTS = 2_000_000  # window samples per rfft batch (bounds memory)
+
+
+@dataclass
+class SFASegment:
+    """Fitted SFA state of one segment of the (decimated) series.
+
+    start, stop: slice of the *preprocessed* series (after decimation) [samples].
+    support: indices of the kept DFT coefficients in the pyts layout, shape (word_size,).
+    bin_edges: MCB edges, shape (word_size, n_bins - 1), non-decreasing along axis 1.
+    """
+
+    start: int
+    stop: int
+    support: np.ndarray
+    bin_edges: np.ndarray
+
+
+def sfa_coefficients(
+    windows: np.ndarray, n_coefs: int, drop_sum: bool, norm_mean: bool, norm_std: bool
+) -> np.ndarray:
+    """DFT coefficients of windows (..., w) in pyts layout, shape (..., n_coefs).
+
+    Layout ``[Re0, Re1, Im1, Re2, Im2, ...]`` (``drop_sum`` removes Re0).  Units: those of the
+    input (V for raw pulses); unnormalised ``np.fft.rfft`` convention.
+    """
+    x = np.asarray(windows, dtype=np.float64)
+    if norm_mean:
+        x = x - x.mean(axis=-1, keepdims=True)
+    if norm_std:
+        sd = x.std(axis=-1, keepdims=True)
+        x = x / np.where(sd > 0, sd, 1.0)
+    first = 1 if drop_sum else 0
+    n_complex = (n_coefs + first + 2) // 2 + 1
+    spec = np.fft.rfft(x, axis=-1)[..., :n_complex]
+    lay = np.empty(spec.shape[:-1] + (2 * spec.shape[-1],), dtype=np.float64)
+    lay[..., 0::2] = spec.real
+    lay[..., 1::2] = spec.imag
+    lay = np.delete(lay, 1, axis=-1)  # Im0
+    return lay[..., first:first + n_coefs]
+
+
+def boss_distance(query: np.ndarray, train: np.ndarray) -> np.ndarray:
+    """BOSS distance matrix (n_query, n_train): sum over words with query count > 0 of (q-t)^2."""
+    q = np.asarray(query, dtype=np.float64)
+    t = np.asarray(train, dtype=np.float64)
+    mask = (q > 0).astype(np.float64)
+    d = (q * q).sum(axis=1)[:, None] - 2.0 * q @ t.T + mask @ (t * t).T
+    return np.maximum(d, 0.0)
+
+
+class BOSSClassifier(ClassifierMixin, BaseEstimator):
+    """BOSS / BOSS VS classifier of pulse voltage series with an honest ``predict_proba``.
+
+    Parameters
+    ----------
+    word_size: number of real DFT coefficients per word (l; l/2 complex coefficients).
+    n_bins: alphabet size (symbols per coefficient), 2..26.
+    window_size, window_step: sliding window length and hop [samples after decimation].
+    norm_mean, norm_std: per-window mean removal / std normalisation before the DFT.
+    drop_sum: drop the DC coefficient Re0.
+    numerosity_reduction: count a run of identical consecutive words once.
+    segments: list of ``(start, stop)`` in raw samples, or None for the whole series.
+    decimate: block-mean decimation factor (>= 1) applied after the optional envelope.
+    envelope: use |hilbert(o_i)| instead of o_i.
+    znorm: z-normalise each segment (zero mean, unit std) before anything else.
+    spectrum: the series seen by BOSS is the log-magnitude spectrum of the (z-normalised)
+        segment, ``log(|rfft(seg, n_fft)|[:n_freq] + 1e-3)`` (frequency resolution
+        f_s / n_fft), instead of the time series; ``decimate`` then averages adjacent bins.
+    method: ``'bossvs'`` or ``'knn'``.
+    n_neighbors, alpha: kNN vote size and Laplace smoothing (``'knn'`` only).
+    cv: folds used to fit the softmax temperature (``'bossvs'`` only).
+    prob_floor: mixing weight with the uniform distribution (min probability prob_floor / H).
+    """
+
+    def __init__(
+        self,
+        word_size: int = 4,
+        n_bins: int = 4,
+        window_size: int = 10,
+        window_step: int = 1,
+        norm_mean: bool = False,
+        norm_std: bool = False,
+        drop_sum: bool = False,
+        numerosity_reduction: bool = True,
+        segments: list[tuple[int, int]] | None = None,
+        decimate: int = 1,
+        envelope: bool = False,
+        znorm: bool = False,
+        spectrum: bool = False,
+        n_fft: int = 2048,
+        n_freq: int = 320,
+        method: str = 'bossvs',
+        n_neighbors: int = 1,
+        alpha: float = 1.0,
+        cv: int = 3,
+        prob_floor: float = 1e-3,
+    ) -> None:
+        self.word_size = word_size
+        self.n_bins = n_bins
+        self.window_size = window_size
+        self.window_step = window_step
+        self.norm_mean = norm_mean
+        self.norm_std = norm_std
+        self.drop_sum = drop_sum
+        self.numerosity_reduction = numerosity_reduction
+        self.segments = segments
+        self.decimate = decimate
+        self.envelope = envelope
+        self.znorm = znorm
+        self.spectrum = spectrum
+        self.n_fft = n_fft
+        self.n_freq = n_freq
+        self.method = method
+        self.n_neighbors = n_neighbors
+        self.alpha = alpha
+        self.cv = cv
+        self.prob_floor = prob_floor
+
+    # ------------------------------------------------------------------ checks
+    def _check_params(self) -> None:
+        if not 2 <= int(self.n_bins) <= 26:
+            raise ValueError(f"n_bins must be in 2..26, got {self.n_bins}")
+        if int(self.word_size) < 1:
+            raise ValueError(f"word_size must be >= 1, got {self.word_size}")
+        if int(self.window_size) < int(self.word_size) + int(bool(self.drop_sum)):
+            raise ValueError("window_size must be >= word_size (+1 with drop_sum)")
+        if int(self.window_step) < 1 or int(self.decimate) < 1:
+            raise ValueError("window_step and decimate must be >= 1")
+        if self.method not in ('bossvs', 'knn'):
+            raise ValueError(f"method must be 'bossvs' or 'knn', got {self.method!r}")
+        if not 0.0 <= float(self.prob_floor) < 1.0:
+            raise ValueError("prob_floor must be in [0, 1)")
+        if float(self.n_bins) ** float(self.word_size) * 64 > 2.0 ** 62:
+            raise ValueError("n_bins ** word_size too large for int64 word codes")
+
+    # -------------------------------------------------------------- transform
+    def _as_2d(self, X: np.ndarray) -> np.ndarray:
+        X = np.asarray(X, dtype=np.float64)
+        if X.ndim != 2:
+            raise ValueError(f"X must be 2-D (n_series, n_samples), got shape {X.shape}")
+        if not np.all(np.isfinite(X)):
+            raise ValueError("X contains NaN or inf")
+        return X
+
+    def _bounds(self, n_samples: int) -> list[tuple[int, int]]:
+        """Raw-sample segment bounds."""
+        if self.segments is None:
+            return [(0, n_samples)]
+        out = []
+        for a, b in self.segments:
+            a, b = int(a), int(b)
+            if not 0 <= a < b:
+                raise ValueError(f"bad segment ({a}, {b})")
+            if b > n_samples:
+                raise ValueError(f"series too short: segment needs {b} samples, got {n_samples}")
+            out.append((a, b))
+        return out
+
+    def _views(self, X: np.ndarray, bounds: list[tuple[int, int]] | None = None
+               ) -> list[np.ndarray]:
+        """The series BOSS sees, one (n, L) array per segment (see class doc)."""
+        X = self._as_2d(X)
+        if bounds is None:
+            bounds = self._bounds(X.shape[1])
+        views = []
+        q = int(self.decimate)
+        for a, b in bounds:
+            if b > X.shape[1]:
+                raise ValueError(f"series too short: segment needs {b} samples, got {X.shape[1]}")
+            v = X[:, a:b]
+            if self.znorm:
+                sd = v.std(axis=1, keepdims=True)
+                v = (v - v.mean(axis=1, keepdims=True)) / np.where(sd > 0, sd, 1.0)
+            if self.spectrum:
+                v = np.log(np.abs(np.fft.rfft(v, n=int(self.n_fft), axis=1))[:, :int(self.n_freq)]
+                           + 1e-3)
+            elif self.envelope:
+                v = np.abs(hilbert(v, axis=1))
+            if q > 1:
+                m = v.shape[1] // q
+                v = v[:, :m * q].reshape(v.shape[0], m, q).mean(axis=2)
+            if v.shape[1] < int(self.window_size):
+                raise ValueError(
+                    f"segment ({a}, {b}) gives a series of {v.shape[1]} points, shorter than "
+                    f"window_size {self.window_size}")
+            views.append(v)
+        return views
+
+    def _coefficients(self, Xs: np.ndarray) -> np.ndarray:
+        """(n, n_windows, word_size) SFA coefficients of one segment, chunked over series."""
+        w, step = int(self.window_size), int(self.window_step)
+        n = Xs.shape[0]
+        n_win = (Xs.shape[1] - w) // step + 1
+        out = np.empty((n, n_win, int(self.word_size)))
+        per = max(1, _CHUNK_ELEMENTS // max(1, n_win * w))
+        for i in range(0, n, per):
+            view = np.lib.stride_tricks.sliding_window_view(Xs[i:i + per], w, axis=1)[:, ::step]
+            out[i:i + per] = sfa_coefficients(
+                view, int(self.word_size), bool(self.drop_sum), bool(self.norm_mean),
+                bool(self.norm_std))
+        return out
+
+    def _words(self, coefs: np.ndarray, seg: SFASegment, seg_index: int) -> np.ndarray:
+        # symbol = number of edges strictly below the value (np.digitize right=True)
+        sym = (coefs[..., None] > seg.bin_edges[None, None]).sum(axis=-1)
+        base = int(self.n_bins)
+        powers = base ** np.arange(int(self.word_size) - 1, -1, -1, dtype=np.int64)
+        return (sym.astype(np.int64) * powers).sum(axis=-1) + seg_index * base ** int(
+            self.word_size)
+
+    def _fit_sfa(self, views: list[np.ndarray], bounds: list[tuple[int, int]]
+                 ) -> list[SFASegment]:
+        segs = []
+        nb = int(self.n_bins)
+        for (a, b), v in zip(bounds, views):
+            coefs = self._coefficients(v).reshape(-1, int(self.word_size))
+            edges = np.percentile(coefs, np.linspace(0, 100, nb + 1)[1:-1], axis=0).T
+            segs.append(SFASegment(a, b, np.arange(int(self.word_size)),
+                                   np.ascontiguousarray(edges, dtype=np.float64)))
+        return segs
+
+    def _word_matrix(self, views: list[np.ndarray]) -> list[np.ndarray]:
+        """Per segment, word codes (n, n_windows) int64 with -1 for numerosity-removed words."""
+        out = []
+        for s, (seg, v) in enumerate(zip(self.sfa_, views)):
+            words = self._words(self._coefficients(v), seg, s)
+            if self.numerosity_reduction:
+                dup = np.zeros(words.shape, dtype=bool)
+                dup[:, 1:] = words[:, 1:] == words[:, :-1]
+                words = np.where(dup, -1, words)
+            out.append(words)
+        return out
+
+    def _histograms(self, views: list[np.ndarray]) -> np.ndarray:
+        words = np.concatenate(self._word_matrix(views), axis=1)
+        vocab = self.vocabulary_
+        n, v = words.shape[0], vocab.size
+        col = np.searchsorted(vocab, words)
+        colc = np.minimum(col, max(v - 1, 0))
+        ok = (words >= 0) & (v > 0) & (vocab[colc] == words if v else False)
+        rows = np.broadcast_to(np.arange(n)[:, None], words.shape)
+        flat = rows[ok] * v + colc[ok]
+        return np.bincount(flat, minlength=n * v).reshape(n, v).astype(np.float64)
+
+    def transform(self, X: np.ndarray) -> np.ndarray:
+        """Bag-of-words histograms (n_series, n_vocabulary) [word counts]."""
+        check_is_fitted(self, 'vocabulary_')
+        return self._histograms(self._fitted_views(X))
+
+    def _fitted_views(self, X: np.ndarray) -> list[np.ndarray]:
+        X = self._as_2d(X)
+        if X.shape[1] != self.n_features_in_:
+            raise ValueError(f"X has {X.shape[1]} samples per series, the model was fitted on "
+                             f"{self.n_features_in_}")
+        return self._views(X, [(s.start, s.stop) for s in self.sfa_])
+
+    # --------------------------------------------------------------------- fit
+    def fit(self, X: np.ndarray, y: np.ndarray) -> BOSSClassifier:
+        """Fit on voltage series X (n_series, M) [V] and labels y (n_series,)."""
+        self._check_params()
+        y = np.asarray(y)
+        X = self._as_2d(X)
+        if y.shape != (X.shape[0],):
+            raise ValueError(f"y must have shape ({X.shape[0]},), got {y.shape}")
+        self.classes_, y_ind = np.unique(y, return_inverse=True)
+        self.n_features_in_ = X.shape[1]
+        bounds = self._bounds(X.shape[1])
+        views = self._views(X, bounds)
+        self._fit_core(views, bounds, y_ind)
+        self.temperature_ = _FALLBACK_TEMPERATURE
+        if self.method == 'bossvs':
+            self.temperature_ = self._fit_temperature(views, bounds, y_ind)
+        return self
+
+    def _fit_core(self, views: list[np.ndarray], bounds: list[tuple[int, int]],
+                  y_ind: np.ndarray) -> None:
+        self.sfa_ = self._fit_sfa(views, bounds)
+        words = np.concatenate(self._word_matrix(views), axis=1)
+        self.vocabulary_ = np.unique(words[words >= 0]).astype(np.int64)
+        hist = self._histograms(views)
+        n_cls = self.classes_.size
+        if self.method == 'bossvs':
+            tf = np.zeros((n_cls, hist.shape[1]))
+            np.add.at(tf, y_ind, hist)
+            df = (tf > 0).sum(axis=0)
+            self.idf_ = np.log(n_cls / np.maximum(df, 1)) + 1.0
+            self.class_tfidf_ = _sublinear(tf) * self.idf_
+            self.train_hist_ = np.zeros((0, hist.shape[1]))
+            self.train_y_ = np.zeros(0, dtype=np.int64)
+        else:
+            self.idf_ = np.ones(hist.shape[1])
+            self.class_tfidf_ = np.zeros((n_cls, hist.shape[1]))
+            self.train_hist_ = hist
+            self.train_y_ = y_ind.astype(np.int64)
+
+    def _fit_temperature(self, views: list[np.ndarray], bounds: list[tuple[int, int]],
+                         y_ind: np.ndarray) -> float:
+        counts = np.bincount(y_ind, minlength=self.classes_.size)
+        n_splits = int(min(int(self.cv), counts.min()))
+        if self.classes_.size < 2 or n_splits < 2:
+            return _FALLBACK_TEMPERATURE
+        state = (self.sfa_, self.vocabulary_, self.idf_, self.class_tfidf_,
+                 self.train_hist_, self.train_y_)
+        cos = np.zeros((y_ind.size, self.classes_.size))
+        folds = StratifiedKFold(n_splits, shuffle=True, random_state=0)
+        for tr, te in folds.split(np.zeros(y_ind.size), y_ind):
+            self._fit_core([v[tr] for v in views], bounds, y_ind[tr])
+            cos[te] = self._similarity([v[te] for v in views])
+        (self.sfa_, self.vocabulary_, self.idf_, self.class_tfidf_,
+         self.train_hist_, self.train_y_) = state
+
+        def nll(log_t: float) -> float:
+            lp = log_softmax(cos / np.exp(log_t), axis=1)
+            return float(-lp[np.arange(y_ind.size), y_ind].mean())
+
+        res = minimize_scalar(nll, bounds=(np.log(1e-3), np.log(10.0)), method='bounded')
+        return float(np.exp(res.x))
+
+    # ----------------------------------------------------------------- predict
+    def _similarity(self, views: list[np.ndarray]) -> np.ndarray:
+        q = _sublinear(self._histograms(views))
+        qn = np.linalg.norm(q, axis=1, keepdims=True)
+        cn = np.linalg.norm(self.class_tfidf_, axis=1, keepdims=True)
+        return (q @ self.class_tfidf_.T) / np.maximum(qn * cn.T, 1e-300)
+
+    def decision_function(self, X: np.ndarray) -> np.ndarray:
+        """BOSS VS: cosine similarity to each class (n, H); kNN: minus the BOSS distance to
+        the nearest training series of each class (n, H)."""
+        check_is_fitted(self, 'vocabulary_')
+        views = self._fitted_views(X)
+        if self.method == 'bossvs':
+            return self._similarity(views)
+        d = boss_distance(self._histograms(views), self.train_hist_)
+        out = np.full((d.shape[0], self.classes_.size), -np.inf)
+        for h in range(self.classes_.size):
+            sel = self.train_y_ == h
+            if sel.any():
+                out[:, h] = -d[:, sel].min(axis=1)
+        return out
+
+    def predict_proba(self, X: np.ndarray) -> np.ndarray:
+        """Multinomial a_i over classes_ (n, H): rows sum to 1, entries >= prob_floor / H."""
+        check_is_fitted(self, 'vocabulary_')
+        n_cls = self.classes_.size
+        views = self._fitted_views(X)
+        n = views[0].shape[0]
+        if n_cls == 1:
+            return np.ones((n, 1))
+        if self.method == 'bossvs':
+            p = softmax(self._similarity(views) / self.temperature_, axis=1)
+        else:
+            d = boss_distance(self._histograms(views), self.train_hist_)
+            k = int(min(self.n_neighbors, d.shape[1]))
+            # stable: ties broken by training index
+            nn = np.argsort(d, axis=1, kind='stable')[:, :k]
+            votes = np.zeros((n, n_cls))
+            np.add.at(votes, (np.repeat(np.arange(n), k), self.train_y_[nn].ravel()), 1.0)
+            a = float(self.alpha)
+            p = (votes + a) / (k + n_cls * a)
+        f = float(self.prob_floor)
+        return (1.0 - f) * p + f / n_cls
+
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        """Class of maximum probability (ties -> lowest class index)."""
+        return self.classes_[np.argmax(self.predict_proba(X), axis=1)]
+
+
+def _sublinear(tf: np.ndarray) -> np.ndarray:
+    out = np.zeros_like(tf, dtype=np.float64)
+    pos = tf > 0
+    out[pos] = 1.0 + np.log(tf[pos])
+    return out

@@ -1,0 +1,143 @@
+"""Training sets from simulated scenes and the shipped BOSS models (no rclpy).
+
+Training scenes live in ``dmdsm_msm/training_scenes/<label set>_<letter>.yaml``: the objects
+and materials of a fixture scene placed and scanned differently (other fill levels, stand-
+offs, block orders, scan lines) with other seeds.  The fixture scenes themselves
+(``dmdsm_driver/scenes``) are never used for training or tuning.
+
+A model is trained with ``y`` = label index into the scene's class list (the same order as
+the fixture's ``classes``), so ``predict_proba`` column h is ``class_names[h]``.
+
+    python -m dmdsm_msm.train            # rebuild every config/<fixture>.model.npz
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .boss import BOSSClassifier
+from .model_io import save_model
+
+__all__ = ['TrainingSet', 'DEFAULT_PARAMS', 'LABEL_SETS', 'training_scene_dir',
+           'training_scenes', 'simulate_training_set', 'fit_classifier', 'train_label_set',
+           'main']
+
+# Chosen by cross-scene validation on the training scenes only (docs/msm.md, "view").
+# View: log-magnitude spectra (2048-point rfft, first 200 bins = 0-3.9 MHz) of the OA window
+# (samples 800-1600) and the US window (1630-3100), raw amplitude (no z-normalisation).
+DEFAULT_PARAMS: dict[str, Any] = dict(
+    segments=[(800, 1600), (1630, 3100)], spectrum=True, znorm=False, n_fft=2048, n_freq=200,
+    decimate=1, window_size=32, word_size=6, n_bins=4, norm_mean=False, drop_sum=False,
+    method='knn', n_neighbors=5, alpha=1.0)
+
+# fixture scene name -> training scenes prefix (one label set each)
+LABEL_SETS = ['aluminum_slot', 'water_bottle', 'coke_bottle', 'multi_material_blocks',
+              'wire_cutter', 'conditioner_bottle', 'eraser']
+
+
+@dataclass
+class TrainingSet:
+    """voltage (n, M) [V]; y (n,) label index into class_names; source (n,) scene name."""
+
+    voltage: np.ndarray
+    y: np.ndarray
+    class_names: list[str]
+    source: np.ndarray
+
+
+def training_scene_dir() -> Path:
+    """Directory of the training scenes (source tree, else the installed share dir)."""
+    here = Path(__file__).resolve().parent.parent / 'training_scenes'
+    if here.is_dir():
+        return here
+    from ament_index_python.packages import get_package_share_directory  # noqa: PLC0415
+    return Path(get_package_share_directory('dmdsm_msm')) / 'training_scenes'
+
+
+def training_scenes(label_set: str) -> list[Path]:
+    """Training scene files of one label set (``<label_set>_*.yaml``)."""
+    paths = sorted(training_scene_dir().glob(f'{label_set}_*.yaml'))
+    if not paths:
+        raise FileNotFoundError(f'no training scenes for {label_set!r}')
+    return paths
+
+
+def simulate_training_set(paths: list[Path], repeats: int = 1,
+                          seed_offset: int = 0) -> TrainingSet:
+    """Simulate every scene ``repeats`` times (seed = scene seed + seed_offset + 1000 r).
+
+    All scenes must have the same class list.  Only pulses that hit an object are kept.
+    """
+    from dmdsm_driver.scene import load_scene  # noqa: PLC0415 (driver is a run-time dep)
+    from dmdsm_driver.simulator import Simulator  # noqa: PLC0415
+
+    volts, ys, src = [], [], []
+    names: list[str] | None = None
+    for p in paths:
+        scene = load_scene(p)
+        for r in range(repeats):
+            b = Simulator(scene, scene.seed + seed_offset + 1000 * r).run()
+            if names is None:
+                names = list(b.class_names)
+            elif list(b.class_names) != names:
+                raise ValueError(f'{p}: classes {b.class_names} differ from {names}')
+            keep = np.asarray(b.hit, bool)
+            volts.append(np.asarray(b.voltage, np.float32)[keep])
+            ys.append(np.asarray(b.label, np.int64)[keep])
+            src.append(np.full(int(keep.sum()), scene.name))
+    assert names is not None
+    return TrainingSet(np.concatenate(volts), np.concatenate(ys), names, np.concatenate(src))
+
+
+def fit_classifier(voltage: np.ndarray, y: np.ndarray, class_names: list[str],
+                   params: dict[str, Any] | None = None) -> BOSSClassifier:
+    """Fit a BOSSClassifier on pulses (n, M) [V] with y = index into class_names.
+
+    Raises if a class has no training pulse (its probability column would be missing).
+    """
+    y = np.asarray(y, np.int64)
+    counts = np.bincount(y, minlength=len(class_names))
+    if counts.size != len(class_names) or np.any(counts == 0):
+        raise ValueError(f'every class needs training pulses; counts {counts.tolist()} for '
+                         f'{class_names}')
+    clf = BOSSClassifier(**{**DEFAULT_PARAMS, **(params or {})})
+    clf.fit(voltage, y)
+    clf.class_names_ = list(class_names)
+    return clf
+
+
+def train_label_set(label_set: str, out: Path | None = None, repeats: int = 2,
+                    params: dict[str, Any] | None = None) -> BOSSClassifier:
+    """Train the model of one label set from its training scenes; optionally save it."""
+    paths = training_scenes(label_set)
+    ts = simulate_training_set(paths, repeats=repeats)
+    clf = fit_classifier(ts.voltage, ts.y, ts.class_names, params)
+    if out is not None:
+        save_model(out, clf, metadata={
+            'label_set': label_set, 'training_scenes': [p.name for p in paths],
+            'repeats': repeats, 'n_train': int(ts.y.size)})
+    return clf
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Rebuild the shipped models into ``config/``."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('label_sets', nargs='*', default=LABEL_SETS)
+    ap.add_argument('-o', '--out-dir', type=Path,
+                    default=Path(__file__).resolve().parent.parent / 'config')
+    ap.add_argument('--repeats', type=int, default=2)
+    a = ap.parse_args(argv)
+    a.out_dir.mkdir(parents=True, exist_ok=True)
+    for ls in a.label_sets:
+        path = a.out_dir / f'{ls}.model.npz'
+        clf = train_label_set(ls, path, repeats=a.repeats)
+        print(f'{path}: classes {clf.class_names_}, T = {clf.temperature_:.4g}')
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,178 @@
+"""MBS eq. (9)-(13): KL, cost, BCCs, SVM boundaries, eq. 13 assignment, ablations, edges."""
+
+
+import numpy as np
+import pytest
+
+from dmdsm_msm.mbs import (
+    Hyperplane,
+    MBSConfig,
+    assign_labels,
+    cost_matrix,
+    find_bccs,
+    fit_boundaries,
+    kl_matrix,
+    msm_labels,
+)
+
+
+def _line(n=60, flip=(), z_split=0.05, seed=0, conf=0.8):
+    """Scan points on a vertical line (x = 30 mm), class 1 above z_split; flipped labels."""
+    rng = np.random.default_rng(seed)
+    z = np.linspace(0.0, 0.1, n)
+    x = np.c_[np.full(n, 0.03) + rng.normal(0, 2e-5, n), np.zeros(n), z]
+    truth = (z > z_split).astype(int)
+    pred = truth.copy()
+    pred[list(flip)] = 1 - pred[list(flip)]
+    A = np.full((n, 2), 1 - conf)
+    A[np.arange(n), pred] = conf
+    return x, A, truth
+
+
+def test_kl_by_hand_and_direction():
+    P = np.array([[0.5, 0.5]])
+    Q = np.array([[0.9, 0.1]])
+    kl_pq = 0.5 * np.log(0.5 / 0.9) + 0.5 * np.log(0.5 / 0.1)
+    kl_qp = 0.9 * np.log(0.9 / 0.5) + 0.1 * np.log(0.1 / 0.5)
+    assert kl_matrix(P, Q)[0, 0] == pytest.approx(kl_pq)
+    assert kl_matrix(Q, P)[0, 0] == pytest.approx(kl_qp)
+    assert kl_pq != pytest.approx(kl_qp)
+    K = kl_matrix(np.vstack([P, Q]))
+    assert K[0, 1] == pytest.approx(kl_pq) and K[1, 0] == pytest.approx(kl_qp)
+
+
+def test_kl_zero_probability_is_finite():
+    P = np.array([[1.0, 0.0], [0.0, 1.0]])
+    K = kl_matrix(P)
+    assert np.all(np.isfinite(K)) and K[0, 1] > 10  # floored at 1e-6: ~ln(1e6)
+
+
+def test_cost_matrix_eq9():
+    x = np.array([[0.0, 0, 0], [0.003, 0.004, 0]])  # 5 mm apart
+    A = np.array([[0.5, 0.5], [0.9, 0.1]])
+    C = cost_matrix(x, A, lam=2.0, dist_scale=0.005)
+    assert C[0, 1] == pytest.approx(1.0 + 2.0 * kl_matrix(A)[0, 1])
+    assert C[1, 0] == pytest.approx(1.0 + 2.0 * kl_matrix(A)[1, 0])
+    assert C[0, 0] == 0.0
+
+
+def test_bcc_definition():
+    # two tight groups; the second mixes labels -> exactly its members are the BCC
+    x = np.r_[np.zeros((4, 3)), np.full((4, 3), 0.05)]
+    labels = np.array([0, 0, 0, 0, 1, 1, 0, 1])
+    A = np.eye(2)[labels] * 0.98 + 0.01
+    C = cost_matrix(x, A, lam=0.0, dist_scale=0.005)  # position only
+    clusters, initial, final = find_bccs(C, labels, k_c=2, k_s=0)
+    np.testing.assert_array_equal(initial, [0, 0, 0, 0, 1, 1, 1, 1])
+    np.testing.assert_array_equal(final, initial)  # k_s = 0: all initial BCC members
+    _, _, final2 = find_bccs(C, labels, k_c=2, k_s=3)
+    assert final2.sum() <= initial.sum()
+    assert not final2[:4].any()
+
+
+def test_svm_hyperplane_separates_toy_set():
+    rng = np.random.default_rng(0)
+    x = np.r_[rng.normal([0, 0, 0.0], 0.002, (20, 3)), rng.normal([0, 0, 0.02], 0.002, (20, 3))]
+    lab = np.r_[np.zeros(20, int), np.ones(20, int)]
+    (hp,) = fit_boundaries(x, lab)
+    assert np.linalg.norm(hp.k) == pytest.approx(1.0)
+    assert {hp.c1, hp.c2} == {0, 1}
+    side = hp.side(x) >= 0
+    np.testing.assert_array_equal(np.where(side, hp.c1, hp.c2), lab)
+    assert abs(hp.k[2]) > 0.9 and 0.005 < hp.b / hp.k[2] < 0.015
+
+
+def test_eq13_assignment_and_boundary_convention():
+    x = np.array([[0, 0, 0.0], [0, 0, 0.01]])
+    lab = np.array([0, 1])
+    hp = Hyperplane(k=np.array([0, 0, 1.0]), b=0.005, c1=1, c2=0)
+    pts = np.array([[0, 0, 0.004], [0, 0, 0.005], [0, 0, 0.0051], [0.001, 0, 0.02]])
+    # exactly on the hyperplane -> c1 (k.x >= b)
+    np.testing.assert_array_equal(assign_labels(pts, x, lab, [hp]), [0, 1, 1, 1])
+    np.testing.assert_array_equal(assign_labels(pts, x, lab, []), [0, 0, 1, 1])
+
+
+def test_three_classes_pairwise_planes_and_assignment():
+    z = np.linspace(0, 0.09, 46)
+    x = np.c_[np.zeros_like(z), np.zeros_like(z), z]
+    lab = np.digitize(z, [0.03, 0.06])  # 0 | 1 | 2 along z
+    planes = fit_boundaries(x, lab)
+    assert sorted((min(p.c1, p.c2), max(p.c1, p.c2)) for p in planes) == [(0, 1), (1, 2)]
+    q = np.array([[0.001, 0, 0.01], [0.001, 0, 0.045], [0.001, 0, 0.08]])
+    np.testing.assert_array_equal(assign_labels(q, x, lab, planes), [0, 1, 2])
+
+
+def test_full_pipeline_fixes_noise_and_ablations():
+    x, A, truth = _line(flip=(5, 12, 40, 51))
+    init = (np.argmax(A, axis=1) == truth).mean()
+    res = {}
+    for name, lnf_on, mbs_on in (('lnf', True, False), ('mbs', False, True),
+                                 ('both', True, True)):
+        r = msm_labels(x, A, config=MBSConfig(use_lnf=lnf_on, use_mbs=mbs_on))
+        res[name] = (r.labels == truth).mean()
+        np.testing.assert_allclose(r.probabilities.sum(axis=1), 1.0)
+    assert init < 0.95
+    assert res['both'] >= 0.98 and res['both'] >= max(res['lnf'], res['mbs']) - 1e-12
+    r = msm_labels(x, A, x_extra=np.array([[0.031, 0, 0.02], [0.031, 0, 0.09]]))
+    np.testing.assert_array_equal(r.labels_extra, [0, 1])
+    assert r.bcc_member.shape == (60,) and r.clusters.max() < MBSConfig().k_c
+
+
+def test_bcc_restore_uses_unfiltered():
+    x, A, _ = _line(n=30, flip=(14, 15))
+    cfg = MBSConfig(k_s=0)
+    r = msm_labels(x, A, config=cfg)
+    np.testing.assert_allclose(r.probabilities[r.bcc_member], A[r.bcc_member])
+    assert r.bcc_member.any() and not r.bcc_member.all()
+
+
+def test_edge_cases():
+    # one class only
+    x, A, _ = _line(n=20)
+    A1 = np.ones((20, 1))
+    r = msm_labels(x, A1, x_extra=np.zeros((3, 3)))
+    assert np.all(r.labels == 0) and r.hyperplanes == [] and np.all(r.labels_extra == 0)
+    # all points in one cluster
+    x, A, truth = _line(n=20)
+    r = msm_labels(x, A, config=MBSConfig(k_c=1))
+    assert np.all(r.clusters == 0) and r.bcc_initial.all()
+    assert (r.labels == truth).mean() >= 0.95
+    # fewer points than k_c
+    r = msm_labels(x[:3], A[:3], config=MBSConfig(k_c=10))
+    assert r.labels.shape == (3,)
+    # single point, empty input
+    assert msm_labels(x[:1], A[:1]).labels.shape == (1,)
+    assert msm_labels(np.zeros((0, 3)), np.zeros((0, 2))).labels.shape == (0,)
+    # zero-probability classes (H = 8, six classes never predicted)
+    A8 = np.zeros((20, 8))
+    A8[:10, 2] = 1.0
+    A8[10:, 5] = 1.0
+    r = msm_labels(x, A8)
+    assert set(np.unique(r.labels)) <= {2, 5} and np.all(np.isfinite(r.probabilities))
+    with pytest.raises(ValueError):
+        msm_labels(x, A[:5])
+
+
+def test_eight_classes_blocks():
+    n = 98
+    y = np.linspace(-0.0395, 0.0395, n)
+    x = np.c_[np.full(n, 0.01), y, np.full(n, 0.01)]
+    truth = np.clip(((y + 0.04) / 0.01).astype(int), 0, 7)
+    rng = np.random.default_rng(4)
+    pred = truth.copy()
+    noisy = rng.choice(n, 6, replace=False)
+    pred[noisy] = rng.integers(0, 8, 6)
+    A = np.full((n, 8), 0.2 / 7)
+    A[np.arange(n), pred] = 0.8
+    r = msm_labels(x, A)
+    assert (r.labels == truth).mean() >= 0.95
+    assert len(r.hyperplanes) >= 7
+
+
+def test_moderate_map_uses_the_sampled_pam_path():
+    # 1000 points take the CLARA path of find_bccs (timing is for bench/); the result must
+    # still label the clean runs between the flipped points correctly.
+    x, A, truth = _line(n=1000, flip=range(0, 1000, 37))
+    r = msm_labels(x, A)
+    assert r.labels.shape == (1000,)
+    assert (r.labels == truth).mean() >= 0.95

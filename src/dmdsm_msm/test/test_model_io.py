@@ -1,0 +1,151 @@
+"""Model files: round trip and rejection of bad files (no pickle)."""
+
+import io
+import json
+import zipfile
+
+import numpy as np
+import pytest
+
+from dmdsm_msm.boss import BOSSClassifier
+from dmdsm_msm.model_io import VERSION, ModelFormatError, load_model, save_model
+
+
+def _data(seed=0):
+    rng = np.random.default_rng(seed)
+    t = np.arange(300)
+    X = np.array([np.sin(2 * np.pi * (0.03 if i % 3 else 0.08) * t + rng.uniform(0, 6))
+                  + 0.1 * rng.standard_normal(300) for i in range(45)])
+    y = np.array([0 if i % 3 else 1 for i in range(45)])
+    return X, y
+
+
+@pytest.mark.parametrize('kw', [dict(), dict(method='knn', n_neighbors=3),
+                                dict(segments=[(0, 150), (150, 300)], spectrum=True,
+                                     n_fft=256, n_freq=100, znorm=True, window_size=16)])
+def test_round_trip_identical(tmp_path, kw):
+    X, y = _data()
+    clf = BOSSClassifier(window_size=kw.pop('window_size', 20), **kw).fit(X, y)
+    clf.class_names_ = ['pet|air', 'pet|water']
+    path = tmp_path / 'm.model.npz'
+    save_model(path, clf, metadata={'note': 'test'})
+    back = load_model(path)
+    Xt, _ = _data(1)
+    np.testing.assert_array_equal(back.predict_proba(Xt), clf.predict_proba(Xt))
+    assert back.class_names_ == ['pet|air', 'pet|water']
+    assert back.get_params() == clf.get_params()
+    assert back.metadata_ == {'note': 'test'}
+    # no pickled objects inside
+    with np.load(path, allow_pickle=False) as z:
+        assert all(z[k].dtype != object for k in z.files)
+
+
+def test_string_classes_round_trip(tmp_path):
+    X, y = _data()
+    clf = BOSSClassifier(window_size=20).fit(X, np.where(y == 1, 'vinyl', 'paper|air'))
+    save_model(tmp_path / 'm.npz', clf)
+    back = load_model(tmp_path / 'm.npz')
+    np.testing.assert_array_equal(back.classes_, clf.classes_)
+    assert back.class_names_ == ['paper|air', 'vinyl']
+
+
+@pytest.fixture
+def saved(tmp_path):
+    X, y = _data()
+    clf = BOSSClassifier(window_size=20).fit(X, y)
+    path = tmp_path / 'good.npz'
+    save_model(path, clf)
+    with np.load(path, allow_pickle=False) as z:
+        members = {k: z[k] for k in z.files}
+    return path, members
+
+
+def _write(tmp_path, members, name='bad.npz'):
+    p = tmp_path / name
+    with open(p, 'wb') as f:
+        np.savez(f, **members)
+    return p
+
+
+def _with_header(members, **changes):
+    hdr = json.loads(str(members['header']))
+    for k, v in changes.items():
+        if v is None:
+            hdr.pop(k)
+        else:
+            hdr[k] = v
+    return {**members, 'header': np.array(json.dumps(hdr))}
+
+
+def test_truncated_file_rejected(tmp_path, saved):
+    path, _ = saved
+    data = path.read_bytes()
+    bad = tmp_path / 'trunc.npz'
+    bad.write_bytes(data[: len(data) // 2])
+    with pytest.raises(ModelFormatError, match='not a readable'):
+        load_model(bad)
+
+
+def test_garbage_file_rejected(tmp_path):
+    bad = tmp_path / 'junk.npz'
+    bad.write_bytes(b'\x00' * 100)
+    with pytest.raises(ModelFormatError):
+        load_model(bad)
+
+
+def test_wrong_version_rejected(tmp_path, saved):
+    _, m = saved
+    with pytest.raises(ModelFormatError, match='unsupported model version 99'):
+        load_model(_write(tmp_path, _with_header(m, version=99)))
+    assert VERSION == 1
+
+
+def test_wrong_format_rejected(tmp_path, saved):
+    _, m = saved
+    with pytest.raises(ModelFormatError, match='not a dmdsm-msm-boss'):
+        load_model(_write(tmp_path, _with_header(m, format='other')))
+
+
+def test_bad_class_names_rejected(tmp_path, saved):
+    _, m = saved
+    for names, what in ((['a'], 'class_names'), (['a', 'a'], 'class_names'),
+                        (['a', ''], 'class_names')):
+        with pytest.raises(ModelFormatError, match=what):
+            load_model(_write(tmp_path, _with_header(m, class_names=names)))
+    with pytest.raises(ModelFormatError, match='classes'):
+        load_model(_write(tmp_path, _with_header(m, classes=[1, 1])))
+
+
+def test_shape_dtype_and_values_rejected(tmp_path, saved):
+    _, m = saved
+    with pytest.raises(ModelFormatError, match="'idf' has shape"):
+        load_model(_write(tmp_path, {**m, 'idf': m['idf'][:-1]}))
+    with pytest.raises(ModelFormatError, match="'vocabulary' has dtype"):
+        load_model(_write(tmp_path, {**m, 'vocabulary': m['vocabulary'].astype(float)}))
+    nan = m['class_tfidf'].copy()
+    nan[0, 0] = np.nan
+    with pytest.raises(ModelFormatError, match='NaN'):
+        load_model(_write(tmp_path, {**m, 'class_tfidf': nan}))
+    missing = {k: v for k, v in m.items() if k != 'seg_edges'}
+    with pytest.raises(ModelFormatError, match='missing members'):
+        load_model(_write(tmp_path, missing))
+    params = json.loads(str(m['header']))['params']
+    with pytest.raises(ModelFormatError, match="param 'window_size'"):
+        load_model(_write(tmp_path, _with_header(m, params={**params, 'window_size': 'x'})))
+    with pytest.raises(ModelFormatError, match='unknown keys'):
+        load_model(_write(tmp_path, _with_header(m, params={**params, 'evil': 1})))
+
+
+def test_pickled_member_rejected(tmp_path, saved):
+    _, m = saved
+    p = tmp_path / 'pickled.npz'
+    buf = io.BytesIO()
+    np.save(buf, np.array([{'a': 1}], dtype=object), allow_pickle=True)
+    with zipfile.ZipFile(p, 'w') as z:
+        for k, v in m.items():
+            b = io.BytesIO()
+            np.save(b, v if k != 'idf' else np.array([{'a': 1}], dtype=object),
+                    allow_pickle=True)
+            z.writestr(k + '.npy', b.getvalue())
+    with pytest.raises(ModelFormatError, match='not a readable'):
+        load_model(p)

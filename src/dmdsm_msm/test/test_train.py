@@ -1,0 +1,43 @@
+"""Training scenes, training sets and the shipped models (needs dmdsm_driver's simulator)."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dmdsm_msm.model_io import load_model
+from dmdsm_msm.train import LABEL_SETS, fit_classifier, simulate_training_set, training_scenes
+
+scene_mod = pytest.importorskip('dmdsm_driver.scene')
+CONFIG = Path(__file__).resolve().parent.parent / 'config'
+
+
+@pytest.mark.parametrize('label_set', LABEL_SETS)
+def test_training_scenes_match_fixture_classes_and_differ(label_set):
+    fixture = scene_mod.load_scene(scene_mod.scene_path(label_set))
+    for p in training_scenes(label_set):
+        sc = scene_mod.load_scene(p)
+        assert sc.class_names == fixture.class_names
+        assert sc.seed != fixture.seed
+        assert p.read_text() != scene_mod.scene_path(label_set).read_text()
+
+
+@pytest.mark.parametrize('label_set', LABEL_SETS)
+def test_shipped_model_loads_with_fixture_classes(label_set):
+    fixture = scene_mod.load_scene(scene_mod.scene_path(label_set))
+    clf = load_model(CONFIG / f'{label_set}.model.npz')
+    assert clf.class_names_ == fixture.class_names
+    assert clf.metadata_['label_set'] == label_set
+    assert all(n.startswith(label_set + '_') for n in clf.metadata_['training_scenes'])
+
+
+def test_training_set_and_fit_on_simulated_pulses():
+    ts = simulate_training_set(training_scenes('wire_cutter')[:1], repeats=1)
+    assert ts.voltage.shape[0] == ts.y.size and ts.voltage.shape[1] == 4096
+    assert ts.class_names == ['steel', 'rubber']
+    clf = fit_classifier(ts.voltage, ts.y, ts.class_names)
+    P = clf.predict_proba(ts.voltage[:10])
+    np.testing.assert_allclose(P.sum(axis=1), 1.0)
+    assert (clf.predict(ts.voltage) == ts.y).mean() > 0.8  # training fit, sanity only
+    with pytest.raises(ValueError, match='every class'):
+        fit_classifier(ts.voltage[ts.y == 0], ts.y[ts.y == 0], ts.class_names)
