@@ -97,7 +97,8 @@ def add_record_parser(subparsers: Any) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
         'record', help='record topics into a rosbag2 MCAP bag until Ctrl-C',
         description='Record TOPICS (default: every dmdsm topic of SPEC §3 plus '
-        '/dmdsm/sim/classes) into the new bag directory OUT until Ctrl-C or SIGTERM, which '
+        '/dmdsm/sim/classes and /dmdsm/sim/scene) into the new bag directory OUT until Ctrl-C '
+        'or SIGTERM, which '
         'close the bag cleanly. Topics are subscribed when a publisher appears, with the QoS '
         'it offers (reliable, keep-all: nothing lost); the offered QoS is recorded. The bag '
         'is flushed every --flush-period seconds: if the recorder is killed, `dmdsm recover '

@@ -1,0 +1,207 @@
+"""Bag module: writer/reader round trip, offered QoS, provisional metadata, crash recovery and
+clear errors for bad bags. No DDS involved (real MCAP files, rosbags and mcap readers)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+from rosbags.highlevel import AnyReader
+from rosbags.interfaces import QosDurability, QosHistory, QosReliability
+
+from dmdsm_driver import bag as bagmod
+from dmdsm_driver.bag import BagError, BagReader, BagWriter
+
+STRING = 'std_msgs/msg/String'
+
+
+def _string(text: str) -> bytes:
+    return bagmod.serialize(bagmod.typestore().types[STRING](data=text), STRING)
+
+
+def _write_bag(path: Path, n: int = 200, close: bool = True) -> BagWriter:
+    w = BagWriter(path)
+    w.add_topic('/a', STRING)
+    w.add_topic('/latched', STRING, [bagmod.LATCHED])
+    w.add_topic('/be', STRING, [bagmod.qos(reliable=False, keep_all=False, depth=5)])
+    for i in range(n):
+        w.write('/a', 1_000_000 * i + 5, _string(f'a{i}' * 50))
+        if i % 50 == 0:
+            w.write('/latched', 1_000_000 * i + 6, _string(f'l{i}'))
+        if i % 2 == 0:
+            w.write('/be', 1_000_000 * i + 7, _string(f'b{i}'))
+    if close:
+        w.close()
+    return w
+
+
+def _mcap_messages(path: Path) -> list[tuple[str, int, str]]:
+    """(topic, log time, data) of every message through the mcap library."""
+    mcap = next(path.glob('*.mcap'))
+    with mcap.open('rb') as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        return [(ch.topic, msg.log_time, dec.data)
+                for _, ch, msg, dec in reader.iter_decoded_messages(log_time_order=True)]
+
+
+def _rosbags_messages(path: Path) -> list[tuple[str, int, str]]:
+    with AnyReader([path], default_typestore=bagmod.typestore()) as r:
+        return [(c.topic, t, r.deserialize(d, c.msgtype).data) for c, t, d in r.messages()]
+
+
+def _expected(n: int) -> list[tuple[str, int, str]]:
+    out = []
+    for i in range(n):
+        out.append(('/a', 1_000_000 * i + 5, f'a{i}' * 50))
+        if i % 50 == 0:
+            out.append(('/latched', 1_000_000 * i + 6, f'l{i}'))
+        if i % 2 == 0:
+            out.append(('/be', 1_000_000 * i + 7, f'b{i}'))
+    return out
+
+
+def test_round_trip_and_offered_qos(tmp_path):
+    path = tmp_path / 'bag'
+    _write_bag(path)
+    assert bagmod.bag_problems(path) == []
+    with BagReader(path) as b:
+        topics = b.topics
+        assert {t: i.count for t, i in topics.items()} == {'/a': 200, '/latched': 4, '/be': 100}
+        lat = topics['/latched'].offered_qos[0]
+        assert lat.durability == QosDurability.TRANSIENT_LOCAL
+        assert lat.history == QosHistory.KEEP_LAST and lat.depth == 1
+        be = topics['/be'].offered_qos[0]
+        assert be.reliability == QosReliability.BEST_EFFORT and be.depth == 5
+        a = topics['/a'].offered_qos[0]
+        assert a.reliability == QosReliability.RELIABLE and a.history == QosHistory.KEEP_ALL
+        assert topics['/a'].rihs01 == bagmod.typestore().hash_rihs01(STRING)
+        recs = list(b.records())
+        assert b.message_count == 304 and b.start_ns == 5 and b.end_ns == 199_000_005
+    assert [(r.topic, r.t_ns, bagmod.deserialize(r.data, STRING).data) for r in recs] \
+        == _expected(200)
+    assert _mcap_messages(path) == _expected(200)
+    assert _rosbags_messages(path) == _expected(200)
+
+
+def test_provisional_metadata_while_open(tmp_path):
+    path = tmp_path / 'bag'
+    w = _write_bag(path, n=120, close=False)
+    w.flush()
+    assert any('provisional' in p for p in bagmod.bag_problems(path))
+    meta = bagmod._read_metadata(path)
+    assert meta['custom_data'][bagmod.PROVISIONAL_KEY] == 'true'
+    counts = {t['topic_metadata']['name']: t['message_count']
+              for t in meta['topics_with_message_count']}
+    assert counts == {'/a': 120, '/latched': 3, '/be': 60}
+    w.close()
+    assert bagmod.bag_problems(path) == []
+
+
+KILLED_WRITER = textwrap.dedent('''
+    import os, sys
+    sys.path[:0] = {paths!r}
+    from test_bag import _write_bag
+    from pathlib import Path
+    w = _write_bag(Path({path!r}), n=300, close=False)
+    w.flush()                       # what the recorder's timer does
+    for i in range(300, 330):       # a pending chunk that never reaches the disk
+        w.write('/a', 1_000_000 * i + 5, b'x' * 100)
+    os._exit(0)                     # no close: like SIGKILL
+''')
+
+
+def test_killed_writer_is_recovered(tmp_path):
+    path = tmp_path / 'bag'
+    code = KILLED_WRITER.format(paths=[str(Path(__file__).parent), *sys.path],
+                                path=str(path))
+    subprocess.run([sys.executable, '-c', code], check=True, timeout=60)
+    problems = bagmod.bag_problems(path)
+    assert any('no MCAP footer' in p for p in problems)
+    with pytest.raises(BagError, match='dmdsm recover'):
+        BagReader(path)
+    lines: list[str] = []
+    with BagReader(path, recover=True, log=lines.append) as b:
+        assert b.recovery is not None and b.recovery.changed
+        assert b.topics['/a'].count == 300
+        assert b.topics['/a'].rihs01 == bagmod.typestore().hash_rihs01(STRING)
+        assert b.topics['/latched'].offered_qos[0].durability == QosDurability.TRANSIENT_LOCAL
+    assert len(lines) == 1 and 'recovered bag' in lines[0]
+    assert bagmod.bag_problems(path) == []
+    assert _rosbags_messages(path) == _expected(300)
+    assert _mcap_messages(path) == _expected(300)
+    # recovering again changes nothing
+    assert not bagmod.recover(path).changed
+
+
+def test_truncated_mcap(tmp_path):
+    path = tmp_path / 'bag'
+    w = BagWriter(path, flush_period_s=1e9)
+    w.add_topic('/a', STRING)
+    for i in range(400):
+        w.write('/a', 1000 + i, _string(f'm{i}' * 200))
+        if i % 40 == 39:
+            w.flush()
+    w.close()
+    mcap = next(path.glob('*.mcap'))
+    size = mcap.stat().st_size
+    with mcap.open('r+b') as f:
+        f.truncate(size * 6 // 10)      # cut in the middle of a chunk
+    with pytest.raises(BagError, match='no MCAP footer'):
+        BagReader(path)
+    report = bagmod.recover(path)
+    assert report.repaired_files == [mcap.name] and report.dropped_bytes > 0  # partial chunk
+    got = _rosbags_messages(path)
+    n = len(got)
+    assert 40 <= n < 400 and n % 40 == 0           # whole chunks survive, in order
+    assert got == [('/a', 1000 + i, f'm{i}' * 200) for i in range(n)]
+    assert [m[2] for m in _mcap_messages(path)] == [f'm{i}' * 200 for i in range(n)]
+    assert 'regenerated metadata.yaml' in str(report)
+
+
+def test_missing_metadata(tmp_path):
+    path = tmp_path / 'bag'
+    _write_bag(path, n=60)
+    (path / 'metadata.yaml').unlink()
+    with pytest.raises(BagError, match='metadata.yaml is missing'):
+        BagReader(path)
+    report = bagmod.recover(path)
+    assert report.metadata_written and not report.repaired_files
+    assert _rosbags_messages(path) == _expected(60)
+    with BagReader(path) as b:
+        assert b.topics['/be'].offered_qos[0].reliability == QosReliability.BEST_EFFORT
+
+
+def test_bad_bags_give_clear_errors(tmp_path):
+    with pytest.raises(BagError, match='no bag at'):
+        BagReader(tmp_path / 'nothing')
+    f = tmp_path / 'file.mcap'
+    f.write_bytes(b'hello')
+    with pytest.raises(BagError, match='is a file'):
+        BagReader(f)
+    (tmp_path / 'empty_dir').mkdir()
+    with pytest.raises(BagError, match='no .mcap file'):
+        BagReader(tmp_path / 'empty_dir')
+    garbage = tmp_path / 'garbage'
+    garbage.mkdir()
+    (garbage / 'garbage.mcap').write_bytes(os.urandom(1000))
+    with pytest.raises(BagError, match='not closed cleanly'):
+        BagReader(garbage)
+    with pytest.raises(BagError, match='not an MCAP file'):
+        bagmod.recover(garbage)
+    empty = tmp_path / 'empty'
+    empty.mkdir()
+    (empty / 'empty.mcap').write_bytes(b'')
+    with pytest.raises(BagError, match='empty'):
+        BagReader(empty, recover=True)
+
+
+def test_existing_output_is_refused(tmp_path):
+    (tmp_path / 'bag').mkdir()
+    with pytest.raises(BagError, match='exists'):
+        BagWriter(tmp_path / 'bag')

@@ -1,0 +1,169 @@
+"""player_node in its own process over real DDS: recorded timing at rate 1 (within 10 %),
+rate + loop, record -> play -> record gives the same messages."""
+
+from __future__ import annotations
+
+import array
+import math
+import os
+import signal
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.serialization import serialize_message
+from std_msgs.msg import String
+
+from dmdsm_common.diagnostics import status_values
+from dmdsm_common.qos import reliable_keep_all
+from dmdsm_common.testing import Graph
+from dmdsm_driver import bag as bagmod
+from dmdsm_driver.bag import BagReader, BagWriter
+from dmdsm_msgs.msg import ClassSet, GroundTruth, RawScan
+
+STRING = 'std_msgs/msg/String'
+
+
+def string_bag(path: Path, n: int, period_s: float) -> Path:
+    with BagWriter(path) as w:
+        w.add_topic('/chatter', STRING)
+        for i in range(n):
+            w.write('/chatter', 1_700_000_000_000_000_000 + int(i * period_s * 1e9),
+                    serialize_message(String(data=f'm{i}')))
+    return path
+
+
+def start_player(g: Graph, bag: Path, **params: Any):
+    return g.start('dmdsm_driver', 'player_node',
+                   params={'bag': str(bag), 'wait_for_subscribers': 1, **params})
+
+
+def arrivals(g: Graph, topic: str, msg_type: Any):
+    """Subscribe the probe; returns a list that fills with (monotonic time, message)."""
+    got: list[tuple[float, Any]] = []
+    g.node.create_subscription(msg_type, topic, lambda m: got.append((time.monotonic(), m)),
+                               reliable_keep_all())
+    return got
+
+
+def test_timing_at_rate_1(tmp_path):
+    n, period = 50, 0.05                      # 50 messages at 20 Hz
+    bag = string_bag(tmp_path / 'b', n, period)
+    with Graph() as g:
+        got = arrivals(g, '/chatter', String)
+        player = start_player(g, bag, rate=1.0)
+        g.wait_until(lambda: len(got) >= n, 40, f'{n} messages', processes=[player])
+        assert player.popen.wait(timeout=20) == 0, player.output()
+        assert 'playback finished: 50 messages' in player.output()
+    assert [m.data for _, m in got] == [f'm{i}' for i in range(n)]
+    gaps = np.diff([t for t, _ in got])
+    assert abs(gaps.mean() - period) <= 0.1 * period, gaps
+    assert abs(np.median(gaps) - period) <= 0.1 * period, gaps
+
+
+def test_rate_and_loop(tmp_path):
+    n, period, rate = 20, 0.05, 4.0           # one pass: 20 x 12.5 ms
+    bag = string_bag(tmp_path / 'b', n, period)
+    with Graph() as g:
+        got = arrivals(g, '/chatter', String)
+        player = start_player(g, bag, rate=rate, loop=True)
+        g.wait_until(lambda: len(got) >= 3 * n, 40, 'three passes', processes=[player])
+        os.killpg(player.pid, signal.SIGINT)
+        assert player.popen.wait(timeout=20) == 0, player.output()
+    data = [m.data for _, m in got[:3 * n]]
+    assert data == [f'm{i % n}' for i in range(3 * n)]
+    span = got[3 * n - 1][0] - got[0][0]      # 59 gaps, the loop gaps included
+    expected = (3 * n - 1) * period / rate
+    assert abs(span - expected) <= 0.1 * expected, span
+
+
+def _raw(i: int, rng: np.random.Generator) -> RawScan:
+    msg = RawScan()
+    msg.header.frame_id = 'base'
+    msg.header.stamp.sec, msg.header.stamp.nanosec = 2000 + i // 100, (i % 100) * 10_000_000
+    msg.seq, msg.scan_id, msg.sample_rate = i, i // 50, 40e6
+    msg.voltage = array.array('f', rng.normal(size=4096).astype(np.float32).tobytes())
+    msg.position.x, msg.position.y, msg.position.z = rng.normal(size=3)
+    msg.position_covariance = rng.normal(size=9)
+    msg.direction.z = 1.0
+    msg.direction_covariance = rng.normal(size=9)
+    return msg
+
+
+def _truth(i: int, rng: np.random.Generator) -> GroundTruth:
+    msg = GroundTruth()
+    msg.header.frame_id = 'base'
+    msg.seq, msg.hit, msg.label, msg.label_name = i, i % 3 != 0, i % 2, f'class{i % 2}'
+    msg.surface_point.x, msg.surface_point.y, msg.surface_point.z = rng.normal(size=3)
+    msg.tof_oa = float('nan') if i % 4 == 0 else float(rng.random())
+    msg.tof_us = float(rng.random())
+    return msg
+
+
+def plain(x: Any) -> Any:
+    """A decoded rosbags message as nested builtins (NaN as a string, so == works)."""
+    if hasattr(x, '__dataclass_fields__'):
+        return {k: plain(getattr(x, k)) for k in x.__dataclass_fields__ if k != '__msgtype__'}
+    if isinstance(x, np.ndarray):
+        return plain(x.tolist())
+    if isinstance(x, (list, tuple)):
+        return [plain(v) for v in x]
+    if isinstance(x, float) and math.isnan(x):
+        return 'nan'
+    return x
+
+
+def decoded(bag: Path, topics: list[str]) -> dict[str, list[Any]]:
+    with BagReader(bag) as b:
+        return {t: [plain(m) for m in b.decoded(t)] for t in topics}
+
+
+def test_record_play_record_same_messages(tmp_path):
+    rng = np.random.default_rng(3)
+    src = tmp_path / 'src'
+    t0 = 1_700_000_000_000_000_000
+    with BagWriter(src) as w:
+        w.add_topic('/dmdsm/raw', 'dmdsm_msgs/msg/RawScan')
+        w.add_topic('/dmdsm/sim/truth', 'dmdsm_msgs/msg/GroundTruth')
+        w.add_topic('/dmdsm/msm/classes', 'dmdsm_msgs/msg/ClassSet', [bagmod.LATCHED])
+        w.write('/dmdsm/msm/classes', t0, serialize_message(ClassSet(names=['a', 'b|c'])))
+        for i in range(100):
+            w.write('/dmdsm/raw', t0 + i * 5_000_000, serialize_message(_raw(i, rng)))
+            w.write('/dmdsm/sim/truth', t0 + i * 5_000_000 + 1,
+                    serialize_message(_truth(i, rng)))
+    topics = ['/dmdsm/raw', '/dmdsm/sim/truth', '/dmdsm/msm/classes']
+    counts = {'/dmdsm/raw': 100, '/dmdsm/sim/truth': 100, '/dmdsm/msm/classes': 1}
+    out = tmp_path / 'again'
+    with Graph() as g:
+        diag = g.collect('/diagnostics', DiagnosticArray)
+        rec = g.start('dmdsm_driver', 'recorder_node',
+                      params={'output': str(out), 'topics': topics})
+        player = start_player(g, src, rate=0.0, wait_topics=topics)
+        assert player.popen.wait(timeout=40) == 0, player.output()
+
+        def all_recorded() -> bool:
+            for msg in reversed(diag.snapshot()):
+                values = status_values(msg, '/recorder_node')
+                if values is not None:
+                    return all(int(values.get('recorded' + t, 0)) >= n
+                               for t, n in counts.items())
+            return False
+
+        g.wait_until(all_recorded, 30, 'everything recorded', processes=[rec])
+        os.killpg(rec.pid, signal.SIGINT)
+        assert rec.popen.wait(timeout=20) == 0, rec.output()
+    first, second = decoded(src, topics), decoded(out, topics)
+    for t in topics:
+        assert len(second[t]) == counts[t]
+        assert second[t] == first[t], t
+    with BagReader(out) as b:
+        assert b.topics['/dmdsm/msm/classes'].offered_qos[0].durability \
+            == bagmod.LATCHED.durability
+
+
+@pytest.fixture(autouse=True)
+def _loopback():
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'

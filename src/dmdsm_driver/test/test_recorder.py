@@ -1,0 +1,200 @@
+"""recorder_node in its own process over real DDS: what the probe publishes is what the bag
+holds (rosbags and mcap readers), SIGINT / SIGTERM close the bag, SIGKILL + recovery loses at
+most about a second, offered QoS is recorded."""
+
+from __future__ import annotations
+
+import array
+import itertools
+import os
+import signal
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+from rosbags.highlevel import AnyReader
+from rosbags.interfaces import QosDurability, QosReliability
+
+from dmdsm_common.diagnostics import status_values
+from dmdsm_common.qos import latched
+from dmdsm_common.testing import Graph
+from dmdsm_driver import bag as bagmod
+from dmdsm_driver.bag import BagReader
+from dmdsm_msgs.msg import ClassSet, RawScan
+
+M = 4096
+
+
+def raw_scan(i: int, rng: np.random.Generator) -> RawScan:
+    """A RawScan with distinct, random content (seq = i)."""
+    msg = RawScan()
+    msg.header.frame_id = 'base'
+    msg.header.stamp.sec = 1000 + i
+    msg.header.stamp.nanosec = 7 * i
+    msg.seq = 10_000_000_000 + i
+    msg.scan_id = i % 3
+    msg.sample_rate = 40e6
+    msg.voltage = array.array('f', rng.normal(size=M).astype(np.float32).tobytes())
+    msg.position.x, msg.position.y, msg.position.z = rng.normal(size=3)
+    msg.position_covariance = rng.normal(size=9)
+    msg.direction.x, msg.direction.y, msg.direction.z = 0.0, 0.0, 1.0
+    msg.direction_covariance = rng.normal(size=9)
+    return msg
+
+
+def last_recorded(diag, node: str, topic: str) -> int:
+    """The newest count of messages of ``topic`` written, from the recorder's /diagnostics."""
+    for msg in reversed(diag.snapshot()):
+        values = status_values(msg, '/' + node)
+        if values is not None:
+            return int(values.get('recorded' + topic, 0))
+    return 0
+
+
+def wait_recorded(g: Graph, diag, node: str, topic: str, n: int, proc,
+                  timeout: float = 30.0) -> None:
+    """Wait until the recorder's /diagnostics report ``n`` messages written on ``topic``."""
+    def done() -> bool:
+        return last_recorded(diag, node, topic) >= n
+
+    g.wait_until(done, timeout, f'{n} messages of {topic} recorded', processes=[proc])
+
+
+def assert_raw_equal(a, b) -> None:
+    """rclpy RawScan ``a`` vs decoded (rosbags or mcap) RawScan ``b``."""
+    assert b.seq == a.seq and b.scan_id == a.scan_id and b.sample_rate == a.sample_rate
+    assert (b.header.stamp.sec, b.header.stamp.nanosec) == (a.header.stamp.sec,
+                                                            a.header.stamp.nanosec)
+    assert b.header.frame_id == a.header.frame_id
+    np.testing.assert_array_equal(np.asarray(b.voltage, np.float32),
+                                  np.frombuffer(a.voltage, np.float32))
+    assert (b.position.x, b.position.y, b.position.z) == (a.position.x, a.position.y,
+                                                          a.position.z)
+    np.testing.assert_array_equal(np.asarray(b.position_covariance), a.position_covariance)
+    np.testing.assert_array_equal(np.asarray(b.direction_covariance), a.direction_covariance)
+
+
+RATE_HZ, N, KILL_AT = 100.0, 300, 150
+NAMES = {'sigint': signal.SIGINT, 'sigterm': signal.SIGTERM, 'sigkill': signal.SIGKILL}
+
+
+@pytest.fixture(scope='module')
+def recorded(tmp_path_factory):
+    """One graph, three recorders on the same stream (300 RawScans of 4096 samples at 100 Hz
+    plus a latched ClassSet): one SIGKILLed mid-stream, then SIGINT and SIGTERM for the
+    others once they wrote everything."""
+    tmp = tmp_path_factory.mktemp('rec')
+    rng = np.random.default_rng(1)
+    sent = [raw_scan(i, rng) for i in range(N)]
+    outs = {name: tmp / name for name in NAMES}
+    logs = {}
+    with Graph() as g:
+        recs = {name: g.start('dmdsm_driver', 'recorder_node', name=name,
+                              params={'output': str(out), 'flush_period_s': 0.5,
+                                      'topics': ['/dmdsm/raw', '/dmdsm/msm/classes']},
+                              ros_args=['-r', f'__node:={name}'])
+                for name, out in outs.items()}
+        diag = g.collect('/diagnostics', DiagnosticArray)
+        pub = g.publisher('/dmdsm/raw', RawScan)
+        classes = g.publisher('/dmdsm/msm/classes', ClassSet, latched())
+        classes.publish(ClassSet(names=['air', 'pet|water']))
+        g.wait_for_subscribers(pub, len(recs), timeout=30)
+
+        def stream() -> None:
+            t0 = time.monotonic()
+            for i, msg in enumerate(sent):
+                delay = t0 + i / RATE_HZ - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                pub.publish(msg)
+
+        streamer = threading.Thread(target=stream, daemon=True)
+        streamer.start()
+        # kill one recorder mid-stream, once it reports KILL_AT messages written
+        wait_recorded(g, diag, 'sigkill', '/dmdsm/raw', KILL_AT, recs['sigkill'])
+        written = last_recorded(diag, 'sigkill', '/dmdsm/raw')
+        os.killpg(recs['sigkill'].pid, signal.SIGKILL)
+        recs['sigkill'].popen.wait(timeout=10)
+        streamer.join(timeout=60)
+        assert not streamer.is_alive()
+        for name in ('sigint', 'sigterm'):
+            wait_recorded(g, diag, name, '/dmdsm/raw', N, recs[name])
+            wait_recorded(g, diag, name, '/dmdsm/msm/classes', 1, recs[name])
+            os.killpg(recs[name].pid, NAMES[name])
+        for name in ('sigint', 'sigterm'):
+            logs[name] = (recs[name].popen.wait(timeout=20), recs[name].output())
+    return sent, outs, logs, written
+
+
+def read_rosbags(out: Path, topic: str) -> list:
+    with AnyReader([out], default_typestore=bagmod.typestore()) as r:
+        conns = [c for c in r.connections if c.topic == topic]
+        assert sum(c.msgcount for c in conns) == len(list(r.messages(conns)))
+        return [r.deserialize(d, c.msgtype) for c, _, d in r.messages(conns)]
+
+
+def read_mcap(out: Path, topic: str, decode: int = 20) -> list:
+    """Messages through the mcap library: the first ``decode`` decoded by mcap_ros2 (its pure
+    Python decoder takes ~25 ms per RawScan), the rest by rosbags from mcap's raw bytes."""
+    with next(out.glob('*.mcap')).open('rb') as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        out_msgs = [dec for _, _, _, dec in itertools.islice(
+            reader.iter_decoded_messages(topics=[topic], log_time_order=True), decode)]
+        f.seek(0)
+        reader = make_reader(f)
+        rest = list(reader.iter_messages(topics=[topic], log_time_order=True))[decode:]
+        return out_msgs + [bagmod.deserialize(msg.data, schema.name) for schema, _, msg in rest]
+
+
+@pytest.mark.parametrize('name', ['sigint', 'sigterm'])
+def test_signal_gives_complete_bag(recorded, name):
+    sent, outs, logs, _ = recorded
+    code, output = logs[name]
+    assert code == 0, output
+    assert 'bag closed' in output
+    out = outs[name]
+    assert bagmod.bag_problems(out) == []          # footer + final metadata.yaml
+    for got in (read_rosbags(out, '/dmdsm/raw'), read_mcap(out, '/dmdsm/raw')):
+        assert len(got) == N
+        for a, b in zip(sent, got):
+            assert_raw_equal(a, b)
+    assert [list(c.names) for c in read_rosbags(out, '/dmdsm/msm/classes')] \
+        == [['air', 'pet|water']]
+    assert [list(c.names) for c in read_mcap(out, '/dmdsm/msm/classes')] \
+        == [['air', 'pet|water']]
+
+
+def test_offered_qos_is_recorded(recorded):
+    with BagReader(recorded[1]['sigint']) as b:
+        raw, cls = b.topics['/dmdsm/raw'], b.topics['/dmdsm/msm/classes']
+    assert raw.msgtype == 'dmdsm_msgs/msg/RawScan' and cls.msgtype == 'dmdsm_msgs/msg/ClassSet'
+    assert [q.reliability for q in raw.offered_qos] == [QosReliability.RELIABLE]
+    assert [q.durability for q in raw.offered_qos] == [QosDurability.VOLATILE]
+    assert [q.durability for q in cls.offered_qos] == [QosDurability.TRANSIENT_LOCAL]
+
+
+def test_sigkill_then_recover_loses_at_most_a_second(recorded):
+    sent, outs, _, written = recorded
+    out = outs['sigkill']
+    assert bagmod.bag_problems(out)                # not closed: needs recovery
+    report = bagmod.recover(out)
+    assert report.repaired_files
+    with BagReader(out) as b:
+        got = [bagmod.deserialize(r.data, r.msgtype) for r in b.records(['/dmdsm/raw'])]
+    # a prefix of the stream, in order, with everything the recorder had written up to ~1 s
+    # before the kill (``written``: its last /diagnostics count, a lower bound)
+    assert [m.seq for m in got] == [s.seq for s in sent[:len(got)]]
+    assert len(got) >= written - 1.0 * RATE_HZ, f'{len(got)} survived, {written} written'
+    assert len(got) < N                            # it really was killed mid-stream
+    for a, b in zip(sent, got):
+        assert_raw_equal(a, b)
+    with next(out.glob('*.mcap')).open('rb') as f:      # the mcap reader agrees
+        reader = make_reader(f)
+        seqs = [bagmod.deserialize(msg.data, 'dmdsm_msgs/msg/RawScan').seq
+                for _, _, msg in reader.iter_messages(topics=['/dmdsm/raw'])]
+    assert seqs == [m.seq for m in got]
