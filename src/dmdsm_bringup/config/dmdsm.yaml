@@ -58,7 +58,7 @@ tof_node:
     # ToF estimator: ours (envelope-guided peak + sub-sample refinement), paper (integer-index eq. 1), threshold (baseline) (ours | paper | threshold)
     method: ours
     # minimum SNR (eq. 3, RMS background) for an echo to count as found [0.0, 1000000.0]
-    snr_min: 12.0
+    snr_min: 10.0
     # minimum normalised template correlation for an echo to count as found [0.0, 1.0]
     ncc_min: 0.5
     # QoS of the per-pulse topics (reliable | sensor_data) (read-only)
@@ -74,6 +74,8 @@ tof_node:
 # Use: <node> --ros-args --params-file <this file>, or dmdsm run --params FILE.
 fusion_node:
   ros__parameters:
+    # fuse with the OA/US cross-covariance of the shared sensor pose (honest covariance); false: the paper's eq. 5-6 as printed
+    shared_pose: true
     # interpolated points between consecutive scan points of one trajectory [0, 100]
     contour.per_gap: 3
     # interpolated points between neighbouring trajectories (multi-scan objects) [0, 100]

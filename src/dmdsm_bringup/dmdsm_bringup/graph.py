@@ -125,17 +125,19 @@ def run(opts: RunOptions, say=print) -> RunReport:
             if opts.source == 'sim':
                 truth_plan, expected, scene = _truth_publishers(g, opts.scene, opts.seed)
             model = opts.model
-            if model is None and scene is not None:
+            classes = list(scene.class_names) if scene is not None else \
+                _bag_classes(opts.bag) if opts.bag is not None else None
+            if model is None and classes:
                 from dmdsm_msm.stage import model_for_classes
 
-                found = model_for_classes(list(scene.class_names))
+                found = model_for_classes(classes)  # as dmdsm process chooses it
                 model = str(found) if found else None
             for pkg, exe in STAGES:
                 params = dict(opts.extra_params.get(exe, {}))
                 if exe == 'msm_node':
                     if model is None and not opts.params_file:
                         say(f'msm_node not started: no shipped model for the classes '
-                            f'{list(scene.class_names) if scene else "?"}; pass --model')
+                            f'{classes}; pass --model')
                         msm_on = False
                         continue
                     if model is not None:
@@ -174,6 +176,17 @@ def run(opts: RunOptions, say=print) -> RunReport:
         signal.signal(s, handler)
     return RunReport(expected, len(fused), opts.record, log_dir or Path('.'),
                      time.monotonic() - t0, msm_on)
+
+
+def _bag_classes(bag: Path) -> list[str] | None:
+    """The class names a simulated bag carries (/dmdsm/sim/classes), if any."""
+    from dmdsm_driver.bag import BagReader
+
+    with BagReader(bag) as reader:
+        if '/dmdsm/sim/classes' not in reader.topics:
+            return None
+        msgs = reader.decoded('/dmdsm/sim/classes')
+    return list(msgs[-1].names) if msgs else None
 
 
 def _cloud_type() -> Any:

@@ -159,7 +159,8 @@ def run(bag_path: Path, params_file: str | None = None,
     for start in range(0, len(raws), chunk):
         batch = raws[start:start + chunk]
         for msg, (rows, reason) in zip(batch, tof.process_messages(batch)):
-            fused = fuse_rows(rows) if rows is not None else None
+            fused = (fuse_rows(rows, params['fusion_node']['shared_pose']) if rows is not None
+                     else None)
             if fused is not None and fused.size:
                 add_fused(model, fused)
             pulses.append(PulseResult(msg, rows, fused, reason))

@@ -70,7 +70,8 @@ def test_bad_scene_and_existing_output_are_usage_errors(tmp_path, capsys):
     assert main(['simulate', 'water_bottle', '-o', str(tmp_path / 'z')]) == EXIT_USAGE
 
 
-@pytest.mark.parametrize('verb', ['simulate'])
+@pytest.mark.parametrize('verb', ['simulate', 'process', 'run', 'record', 'play', 'recover',
+                                  'train', 'plot'])
 def test_every_verb_has_help(verb, capsys):
     with pytest.raises(SystemExit) as info:
         main([verb, '--help'])

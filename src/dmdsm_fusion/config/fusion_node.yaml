@@ -2,6 +2,8 @@
 # Use: <node> --ros-args --params-file <this file>, or dmdsm run --params FILE.
 fusion_node:
   ros__parameters:
+    # fuse with the OA/US cross-covariance of the shared sensor pose (honest covariance); false: the paper's eq. 5-6 as printed
+    shared_pose: true
     # interpolated points between consecutive scan points of one trajectory [0, 100]
     contour.per_gap: 3
     # interpolated points between neighbouring trajectories (multi-scan objects) [0, 100]

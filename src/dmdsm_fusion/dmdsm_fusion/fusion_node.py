@@ -5,16 +5,27 @@ and published as one PointCloud2 with the fused point (empty if the pulse had no
 every pulse yields exactly one message). The fused points accumulate in a contour model; a
 separate thread recomputes the GP contour at most ``contour_rate`` times a second when new
 points arrived and publishes the whole contour (scan + interpolated points). The service
-``/dmdsm/fusion/reset`` (std_srvs/Trigger) clears the contour for a new object.
+``/dmdsm/fusion/reset`` (std_srvs/Trigger) clears the contour for a new object; the next
+contour published is empty, and no contour computed before the reset is published after it.
+
+An input cloud is rejected (no output, counted under ``rejected.<reason>`` on /diagnostics)
+when its layout is inconsistent (``bad_cloud``), it lacks a required field
+(``missing_fields``), a position, covariance or beam direction is not finite
+(``non_finite``) or a modality is not 1 (OA) or 2 (US) (``bad_modality``).
+
+Parameters that are not read-only may be changed at run time: ``contour_rate`` applies from
+the next period, the ``contour.*`` values from the next contour (recomputed at once).
 """
 
 from __future__ import annotations
 
 import queue
 import threading
+from typing import Any
 
 import numpy as np
 import rclpy
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
@@ -36,7 +47,9 @@ NODE_TABLE = {
                               'the contour', 0.0, 100.0),
 }
 REQUIRED_FIELDS = ('x', 'y', 'z', 'cov_xx', 'cov_xy', 'cov_xz', 'cov_yy', 'cov_yz', 'cov_zz',
-                   'vx', 'vy', 'vz', 'modality', 'seq', 'scan_id')
+                   'vx', 'vy', 'vz', 'sigma_range', 'modality', 'seq', 'scan_id')
+#: Fields that must be finite in every input row (all required ones but the integer ids).
+FINITE_FIELDS = tuple(f for f in REQUIRED_FIELDS if f not in ('modality', 'seq', 'scan_id'))
 
 
 class FusionNode(Node):
@@ -65,7 +78,32 @@ class FusionNode(Node):
         self._contour_thread = threading.Thread(target=self._contour_loop, daemon=True,
                                                 name='contour')
         self._contour_thread.start()
+        self.add_on_set_parameters_callback(self._check_params)
+        self.add_post_set_parameters_callback(self._apply_params)
         self.get_logger().info('ready')
+
+    def _check_params(self, params: list[Any]) -> SetParametersResult:
+        """Refuse a change whose value, with the others, gives no valid contour config."""
+        new = dict(self.values)
+        try:
+            for p in params:
+                if p.name in NODE_TABLE:
+                    new[p.name] = NODE_TABLE[p.name].check(p.name, p.value)
+            contour_config(new)
+        except ValueError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def _apply_params(self, params: list[Any]) -> None:
+        """Apply accepted values; a contour change recomputes the contour."""
+        with self._lock:
+            for p in params:
+                if p.name in NODE_TABLE:
+                    self.values[p.name] = NODE_TABLE[p.name].check(p.name, p.value)
+            self.model.config = contour_config(self.values)
+            self._dirty = True
+        self.get_logger().info('parameters changed: ' + ', '.join(
+            f'{p.name}={p.value!r}' for p in params))
 
     def _on_points(self, msg: PointCloud2) -> None:
         self.diag.count('received')
@@ -103,7 +141,17 @@ class FusionNode(Node):
         if missing:
             self.diag.reject('missing_fields', f"cloud lacks fields {', '.join(missing)}")
             return
-        fused = fuse_rows(rows)
+        if rows.size:
+            bad = [f for f in FINITE_FIELDS if not np.all(np.isfinite(rows[f]))]
+            if bad:
+                self.diag.reject('non_finite', f"NaN/Inf in {', '.join(bad)}")
+                return
+            mod = np.unique(rows['modality'])
+            if not np.isin(mod, (1, 2)).all():
+                self.diag.reject('bad_modality', f'modalities {mod.tolist()}, expected 1 (OA) '
+                                 'or 2 (US)')
+                return
+        fused = fuse_rows(rows, self.values['shared_pose'])
         out = from_array(fused.astype(FUSED_DTYPE, copy=False), msg.header.frame_id,
                          msg.header.stamp)
         self._points_pub.publish(out)
@@ -115,11 +163,13 @@ class FusionNode(Node):
                 self._frame_id, self._stamp = msg.header.frame_id, msg.header.stamp
 
     def _contour_loop(self) -> None:
-        rate = self.values['contour_rate']
-        if rate <= 0:
-            return
-        while not self._stop.wait(1.0 / rate):
-            with self._lock:
+        while True:
+            rate = self.values['contour_rate']
+            if self._stop.wait(1.0 / rate if rate > 0 else 0.2):
+                return
+            if rate <= 0:
+                continue
+            with self._lock:  # compute and publish under the lock: a reset cannot interleave
                 if not self._dirty:
                     continue
                 self._dirty = False
@@ -128,10 +178,9 @@ class FusionNode(Node):
                 except Exception as exc:  # noqa: BLE001
                     self.diag.reject('contour_failed', repr(exc))
                     continue
-                frame_id, stamp = self._frame_id, self._stamp
-            if rows is None:
-                rows = np.zeros(0, dtype=CONTOUR_DTYPE)
-            self._contour_pub.publish(from_array(rows, frame_id, stamp))
+                if rows is None:
+                    rows = np.zeros(0, dtype=CONTOUR_DTYPE)
+                self._contour_pub.publish(from_array(rows, self._frame_id, self._stamp))
             self.diag.count('contours')
             self.diag.set('contour_points', len(rows))
 

@@ -9,6 +9,8 @@ from dmdsm_common.params import ParamSpec
 from dmdsm_fusion.contour import ContourConfig
 
 TABLE: dict[str, ParamSpec] = {
+    'shared_pose': ParamSpec(True, 'fuse with the OA/US cross-covariance of the shared sensor '
+                             'pose (honest covariance); false: the paper\'s eq. 5-6 as printed'),
     'contour.per_gap': ParamSpec(3, 'interpolated points between consecutive scan points of '
                                  'one trajectory', 0, 100),
     'contour.per_gap_across': ParamSpec(3, 'interpolated points between neighbouring '

@@ -11,7 +11,7 @@ import numpy as np
 
 from dmdsm_common.pointcloud import COV_FIELDS, make_dtype, pack_covariance, unpack_covariance, xyz
 from dmdsm_fusion.contour import ContourModel
-from dmdsm_fusion.mle import fuse
+from dmdsm_fusion.mle import fuse, shared_pose_cross_cov
 
 OA, US = 1, 2
 
@@ -29,8 +29,15 @@ CONTOUR_DTYPE = make_dtype([*_COMMON, ('band', np.float32), ('gp_variance', np.f
                             ('nx', np.float32), ('ny', np.float32), ('nz', np.float32)])
 
 
-def fuse_rows(rows: np.ndarray) -> np.ndarray:
+def fuse_rows(rows: np.ndarray, shared_pose: bool = True) -> np.ndarray:
     """Fuse the OA and US rows of each pulse (rows grouped by ``seq``, any order).
+
+    ``shared_pose``: the two points of a pulse share the sensor pose p_i, v_i, so their errors
+    are correlated; eq. (5)-(6) as printed treat them as independent, which halves the pose
+    part of the fused covariance (measured NEES 5.1 instead of 3 on the fixtures). With
+    ``shared_pose`` the cross-covariance Sigma_ou = Sigma_k - sigma_range_k^2 v v^T (the
+    pose part of eq. 4) enters the closed-form fusion; positions barely change, the
+    covariance becomes honest. False gives the paper's literal eq. (5)-(6).
 
     Returns one FUSED_DTYPE row per seq that has at least one modality, in order of first
     appearance; modality 1 OA only, 2 US only, 3 fused.
@@ -52,13 +59,18 @@ def fuse_rows(rows: np.ndarray) -> np.ndarray:
     f_u = np.zeros(n, bool)
     scan = np.zeros(n, np.uint32)
     beam = np.zeros((n, 3), np.float32)
+    s_o = np.zeros(n)
+    s_u = np.zeros(n)
     is_oa = rows['modality'] == OA
     is_us = rows['modality'] == US
     x_o[k[is_oa]], c_o[k[is_oa]], f_o[k[is_oa]] = x_all[is_oa], cov_all[is_oa], True
     x_u[k[is_us]], c_u[k[is_us]], f_u[k[is_us]] = x_all[is_us], cov_all[is_us], True
+    s_o[k[is_oa]] = rows['sigma_range'][is_oa]
+    s_u[k[is_us]] = rows['sigma_range'][is_us]
     scan[k] = rows['scan_id']
     beam[k] = np.stack([rows['vx'], rows['vy'], rows['vz']], axis=-1)
-    x, cov, mod = fuse(x_o, c_o, f_o, x_u, c_u, f_u)
+    cross = shared_pose_cross_cov(c_o, s_o, c_u, s_u, beam, 1.0) if shared_pose else None
+    x, cov, mod = fuse(x_o, c_o, f_o, x_u, c_u, f_u, cross_cov=cross)
     keep = mod > 0
     out = np.zeros(int(keep.sum()), FUSED_DTYPE)
     out['x'], out['y'], out['z'] = x[keep, 0], x[keep, 1], x[keep, 2]

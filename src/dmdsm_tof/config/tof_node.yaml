@@ -15,7 +15,7 @@ tof_node:
     # ToF estimator: ours (envelope-guided peak + sub-sample refinement), paper (integer-index eq. 1), threshold (baseline) (ours | paper | threshold)
     method: ours
     # minimum SNR (eq. 3, RMS background) for an echo to count as found [0.0, 1000000.0]
-    snr_min: 12.0
+    snr_min: 10.0
     # minimum normalised template correlation for an echo to count as found [0.0, 1.0]
     ncc_min: 0.5
     # QoS of the per-pulse topics (reliable | sensor_data) (read-only)

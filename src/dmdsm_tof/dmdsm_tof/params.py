@@ -18,7 +18,7 @@ TABLE: dict[str, ParamSpec] = {
     'method': ParamSpec('ours', 'ToF estimator: ours (envelope-guided peak + sub-sample '
                         'refinement), paper (integer-index eq. 1), threshold (baseline)',
                         choices=tuple(METHODS)),
-    'snr_min': ParamSpec(12.0, 'minimum SNR (eq. 3, RMS background) for an echo to count as '
+    'snr_min': ParamSpec(10.0, 'minimum SNR (eq. 3, RMS background) for an echo to count as '
                          'found', 0.0, 1e6),
     'ncc_min': ParamSpec(0.5, 'minimum normalised template correlation for an echo to count '
                          'as found', 0.0, 1.0),

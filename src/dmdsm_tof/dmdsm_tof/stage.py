@@ -20,13 +20,15 @@ from dmdsm_tof.positions import positions
 
 OA, US = 1, 2
 
-#: Fields of /dmdsm/tof/points (SPEC §5 plus scan_id, peak_corr and the beam direction
-#: vx, vy, vz of the pulse, which the contour needs for its off-surface GP points).
+#: Fields of /dmdsm/tof/points (SPEC §5 plus scan_id, peak_corr, ``sigma_range`` = c
+#: sigma_tof [m] (lets fusion separate the shared pose part of the covariance without knowing
+#: c) and the beam direction vx, vy, vz of the pulse, which the contour needs).
 TOF_DTYPE = make_dtype([('x', np.float32), ('y', np.float32), ('z', np.float32),
                         *((name, np.float32) for name in COV_FIELDS),
                         ('vx', np.float32), ('vy', np.float32), ('vz', np.float32),
                         ('modality', np.uint8), ('tof', np.float64), ('snr', np.float32),
-                        ('sigma_tof', np.float32), ('peak_corr', np.float32),
+                        ('sigma_tof', np.float32), ('sigma_range', np.float32),
+                        ('peak_corr', np.float32),
                         ('seq', np.uint32), ('scan_id', np.uint32)])
 
 
@@ -90,6 +92,7 @@ class ToFStage:
             rows['tof'] = mod.tof[found]
             rows['snr'] = mod.snr[found]
             rows['sigma_tof'] = mod.sigma_tof[found]
+            rows['sigma_range'] = cfg.sound_speed * mod.sigma_tof[found]
             rows['peak_corr'] = mod.peak_corr[found]
             rows['seq'] = raw.seq[sel].astype(np.uint32)
             rows['scan_id'] = raw.scan_id[sel]

@@ -1,0 +1,36 @@
+"""`dmdsm run --sim`: the simulated sensor on a real pty, read by the real driver_node, through
+the live graph into a recording that holds every stage topic and scores like the offline
+pipeline."""
+
+import json
+
+from dmdsm_bringup.cli import main
+from dmdsm_driver.bag import BagReader
+from dmdsm_driver.scene import load_scene, scene_path
+
+
+def test_run_sim_records_every_stage_and_matches_offline(tmp_path):
+    bag, fig, met = tmp_path / 'bag', tmp_path / 'wb.png', tmp_path / 'm.json'
+    rc = main(['run', '--sim', 'water_bottle', '--record', str(bag), '--figure', str(fig),
+               '--metrics', str(met), '--rate', '50'])
+    assert rc == 0
+    n = load_scene(scene_path('water_bottle')).n_points
+    with BagReader(bag) as r:
+        counts = {t: i.count for t, i in r.topics.items()}
+    assert counts['/dmdsm/raw'] == n
+    assert counts['/dmdsm/sim/truth'] == n
+    assert counts['/dmdsm/tof/points'] == n
+    assert counts['/dmdsm/fusion/points'] == n
+    assert counts['/dmdsm/fusion/contour'] >= 1
+    assert counts['/diagnostics'] >= 1
+    metrics = json.loads(met.read_text())
+    assert metrics['live_equals_offline'] is True, metrics['live_vs_offline']
+    assert metrics['n_pulses'] == n
+    assert fig.stat().st_size > 10_000
+
+
+def test_run_rejects_two_sources_and_missing_inputs(tmp_path, capsys):
+    assert main(['run', '--sim', 'water_bottle', '--play', 'x']) == 2
+    assert main(['run', '--play', str(tmp_path / 'nothing')]) == 2
+    assert main(['run', '--sim', 'water_bottle', '--metrics', str(tmp_path / 'm.json')]) == 2
+    assert 'error' in capsys.readouterr().err
