@@ -11,19 +11,34 @@ blocks in ``main``. Each good frame becomes one RawScan:
 * ``pose_source: topic`` (fingertip on a manipulator): the sensor pose comes from a
   ``geometry_msgs/PoseWithCovarianceStamped`` topic, interpolated at the trigger time; a
   pulse with no pose within ``pose_tolerance_s`` is dropped and counted (``dropped.no_pose``).
+  A live pose stream lags the trigger: a pulse whose trigger is newer than the newest pose
+  waits (pulses stay in seq order) for a pose at or after its trigger, at most
+  ``pose_tolerance_s`` of wall time after its reception, so that it is interpolated instead of
+  given the last pose held; after that wait it gets what the buffer holds (the newest pose if
+  within the tolerance, else it is dropped).
 
 Stamps: ``header.stamp`` is the trigger time from the frame (device clock, ns) with
 ``stamp_source: device`` (default), or the ROS clock at reception with ``ros``. In topic mode
 the pose stamps must be on the same clock as the trigger stamps.
+
+Parameters: read-only ones are checked at start-up; a bad value (wrong type, out of range, a
+vector without 3 finite entries, a zero beam) makes the node refuse to start with one error
+line and exit code 2. ``pose_tolerance_s`` can be changed at run time (it applies at once);
+rclpy rejects out-of-range values and the node keeps running.
 """
 
 from __future__ import annotations
 
+import collections
+import sys
 import threading
+import time
+from typing import Any
 
 import numpy as np
 import rclpy
 from geometry_msgs.msg import PoseWithCovarianceStamped
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
@@ -95,9 +110,24 @@ def rig_from_values(values: dict) -> RigParams:
         vecs[key] = v
     if np.linalg.norm(vecs['beam']) == 0:
         raise ValueError('rig.beam must not be zero')
+    if np.any(vecs['sigma_xyz'] < 0):
+        raise ValueError(f'rig.sigma_xyz must not be negative, got {values["rig.sigma_xyz"]}')
     return RigParams(axis=vecs['axis'], mount=vecs['mount'], beam=vecs['beam'],
                      sigma_xyz=vecs['sigma_xyz'], sigma_theta=values['rig.sigma_theta'],
                      sigma_beam=values['rig.sigma_beam'])
+
+
+def beam_axis_from_values(values: dict) -> np.ndarray:
+    """The ``beam_axis`` parameter as a unit vector.
+
+    Raises:
+        ValueError: not 3 finite numbers, or zero.
+    """
+    a = np.asarray(values['beam_axis'], dtype=np.float64)
+    if a.shape != (3,) or not np.all(np.isfinite(a)) or np.linalg.norm(a) == 0:
+        raise ValueError(f'beam_axis must be 3 finite numbers, not all zero, got '
+                         f'{values["beam_axis"]}')
+    return a / np.linalg.norm(a)
 
 
 def rig_parameters(rig: RigParams) -> dict:
@@ -108,81 +138,154 @@ def rig_parameters(rig: RigParams) -> dict:
             'rig.sigma_theta': float(rig.sigma_theta), 'rig.sigma_beam': float(rig.sigma_beam)}
 
 
+class _DriverDiagnostics(Diagnostics):
+    """Diagnostics whose gauges are refreshed right before every publication (so the first
+    /diagnostics message already holds the serial counters, and none is a period stale)."""
+
+    def __init__(self, node: Any, refresh: Any, **kw: Any) -> None:
+        self._refresh = refresh
+        super().__init__(node, **kw)
+
+    def publish(self) -> None:
+        """Refresh the gauges, then publish."""
+        self._refresh()
+        super().publish()
+
+
 class DriverNode(Node):
-    """Publishes one RawScan per good frame read from the sensor's serial port."""
+    """Publishes one RawScan per good frame read from the sensor's serial port.
+
+    Raises (from the constructor):
+        ValueError, rclpy ParameterException: a bad parameter value (see :func:`main`).
+    """
 
     def __init__(self) -> None:
         super().__init__('driver_node')
+        self.reader: SerialReader | None = None
         self.values = declare_table(self, TABLE)
         self.rig = rig_from_values(self.values)
-        self.diag = Diagnostics(self, hardware_id=self.values['port'])
+        beam_axis = beam_axis_from_values(self.values)
+        self.add_post_set_parameters_callback(self._on_params_set)
+        self._lock = threading.RLock()  # pose buffer, pending pulses, publication order
+        self._poses: PoseBuffer | None = None
+        self._pending: collections.deque[tuple[float, int, Frame]] = collections.deque()
         self._pub = self.create_publisher(RawScan, '/dmdsm/raw',
                                           stream_profile(self.values['qos']))
-        self._lock = threading.Lock()
-        self._poses: PoseBuffer | None = None
+        self.diag = _DriverDiagnostics(self, self._update_diagnostics,
+                                       hardware_id=self.values['port'])
         if self.values['pose_source'] == 'topic':
             self._poses = PoseBuffer(max_len=self.values['pose_buffer'],
-                                     tolerance_ns=int(self.values['pose_tolerance_s'] * 1e9),
-                                     beam_axis=self.values['beam_axis'])
+                                     tolerance_ns=int(round(self.values['pose_tolerance_s']
+                                                            * 1e9)),
+                                     beam_axis=beam_axis)
             self._pose_sub = self.create_subscription(
                 PoseWithCovarianceStamped, self.values['pose_topic'], self._on_pose,
                 stream_profile('reliable'))
+            self._release_timer = self.create_timer(0.01, self._release)
         self.reader = SerialReader(self.values['port'], self.values['baudrate'],
                                    self.values['timeout_s'], on_frame=self._on_frame,
                                    use_queue=False, max_samples=self.values['max_samples'],
                                    backoff_max=self.values['reconnect_max_s'])
-        self._stats_timer = self.create_timer(1.0, self._update_diagnostics)
         self.reader.start()
         self.get_logger().info(f"reading {self.values['port']} "
                                f"(pose from {self.values['pose_source']})")
+
+    def _on_params_set(self, params: list[Any]) -> None:
+        """Apply run-time changes (rclpy has already checked types and ranges)."""
+        with self._lock:
+            for prm in params:
+                if prm.name == 'pose_tolerance_s':
+                    self.values[prm.name] = float(prm.value)
+                    if self._poses is not None:
+                        self._poses.tolerance_ns = int(round(float(prm.value) * 1e9))
 
     def _on_pose(self, msg: PoseWithCovarianceStamped) -> None:
         p, q = msg.pose.pose.position, msg.pose.pose.orientation
         try:
             pose = Pose.make(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec,
                              (p.x, p.y, p.z), (q.x, q.y, q.z, q.w), msg.pose.covariance)
+            if not (np.all(np.isfinite(pose.position)) and np.all(np.isfinite(pose.covariance))):
+                raise ValueError('position and covariance must be finite')
         except ValueError as exc:
             self.diag.reject('bad_pose', str(exc))
             return
         with self._lock:
             self._poses.add(pose)
         self.diag.count('poses')
+        self._release()
 
     def _on_frame(self, frame: Frame) -> None:
         """Runs in the reader thread for every good frame."""
-        if frame.n_samples == 0:
-            self.diag.reject('empty_frame', f'seq {frame.seq}: no samples')
-            return
-        if self.values['stamp_source'] == 'device':
-            stamp_ns = int(frame.stamp_ns)
-        else:
-            stamp_ns = self.get_clock().now().nanoseconds
-        if self._poses is None:
-            p, cov_p, v, cov_v = (a[0] for a in forward(frame.encoders[None, :], self.rig))
-        else:
-            with self._lock:
-                pose = self._poses.interpolate(stamp_ns)
-            if pose is None:
-                self.diag.count('dropped.no_pose')
-                self.get_logger().warning(f'seq {frame.seq}: no pose within '
-                                          f"{self.values['pose_tolerance_s']} s of the "
-                                          'trigger; pulse dropped', throttle_duration_sec=1.0)
+        try:
+            if frame.n_samples == 0:
+                self.diag.reject('empty_frame', f'seq {frame.seq}: no samples')
                 return
-            p, cov_p, v, cov_v = (pose.position, pose.position_cov, pose.direction,
-                                  pose.direction_cov)
+            if self.values['stamp_source'] == 'device':
+                stamp_ns = int(frame.stamp_ns)
+            else:
+                stamp_ns = self.get_clock().now().nanoseconds
+            if self._poses is None:
+                p, cov_p, v, cov_v = (a[0] for a in forward(frame.encoders[None, :], self.rig))
+                self._publish(frame, stamp_ns, p, cov_p, v, cov_v)
+                return
+            with self._lock:
+                self._pending.append((time.monotonic(), stamp_ns, frame))
+            self._release()
+        except Exception as exc:
+            self.diag.count('dropped.error')
+            self.get_logger().error(f'seq {frame.seq}: pulse dropped: {exc!r}',
+                                    throttle_duration_sec=1.0)
+            raise
+
+    def _release(self, force: bool = False) -> None:
+        """Publish the pending pulses (oldest first) that have a pose at or after their trigger,
+        or waited ``pose_tolerance_s`` since reception (or all, ``force``); interpolate their
+        pose, or drop them if there is none within the tolerance. Holds the lock while
+        publishing, so the order stays that of the seqs."""
+        with self._lock:
+            now = time.monotonic()
+            while self._pending:
+                t_rx, stamp_ns, frame = self._pending[0]
+                newest = self._poses.newest_stamp
+                if (not force and (newest is None or newest < stamp_ns)
+                        and now - t_rx < self.values['pose_tolerance_s']):
+                    break
+                self._pending.popleft()
+                pose = self._poses.interpolate(stamp_ns)
+                if pose is None:
+                    self.diag.count('dropped.no_pose')
+                    self.get_logger().warning(
+                        f'seq {frame.seq}: no pose within {self.values["pose_tolerance_s"]} s of '
+                        'the trigger; pulse dropped', throttle_duration_sec=1.0)
+                    continue
+                try:
+                    self._publish(frame, stamp_ns, pose.position, pose.position_cov,
+                                  pose.direction, pose.direction_cov)
+                except Exception as exc:  # noqa: BLE001 - one bad pulse must not stall the rest
+                    self.diag.count('dropped.error')
+                    self.get_logger().error(f'seq {frame.seq}: pulse dropped: {exc!r}',
+                                            throttle_duration_sec=1.0)
+
+    def _publish(self, frame: Frame, stamp_ns: int, p: np.ndarray, cov_p: np.ndarray,
+                 v: np.ndarray, cov_v: np.ndarray) -> None:
         msg = make_raw(self.values['frame_id'], stamp_ns, frame.seq, frame.scan_id,
                        frame.sample_rate, frame.voltage(), p, cov_p, v, cov_v)
         self._pub.publish(msg)
         self.diag.count('published')
 
     def _update_diagnostics(self) -> None:
+        if self.reader is None:
+            return
         st = self.reader.stats()
         for key in ('frames', 'crc_errors', 'truncated', 'bad_length', 'bad_header', 'resyncs',
                     'garbage_bytes', 'gaps', 'lost', 'restarts', 'duplicates', 'reconnects',
-                    'disconnects', 'open_failures'):
+                    'disconnects', 'open_failures', 'callback_errors', 'bytes'):
             self.diag.set('serial.' + key, getattr(st, key))
         self.diag.set('serial.rate_hz', f'{st.rate_hz:.1f}')
         self.diag.set('serial.connected', st.connected)
+        if self._poses is not None:
+            with self._lock:
+                self.diag.set('pending', len(self._pending))
         if not st.connected:
             self.diag.status(ERROR, f'port {self.values["port"]} not open: {st.last_error}')
         elif st.gaps or st.crc_errors:
@@ -192,18 +295,34 @@ class DriverNode(Node):
             self.diag.status(OK, f'{st.rate_hz:.0f} pulses/s')
 
     def destroy_node(self) -> None:
-        self.reader.stop()
+        """Stop the reader (safe on a node whose constructor failed), publish what waits."""
+        if self.reader is not None:
+            self.reader.stop()
+            if self._poses is not None:
+                self._release(force=True)
         super().destroy_node()
 
 
 def main(args: list[str] | None = None) -> None:
+    """Console entry point. A bad parameter ends the process with exit code 2 and one error
+    line (no traceback); SIGINT / SIGTERM end it with 0."""
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
     try:
         with rclpy.init(args=args):
-            node = DriverNode()
+            try:
+                node = DriverNode()
+            except (ValueError, TypeError, ParameterException) as exc:
+                print(f'[driver_node] refusing to start: bad parameter: {exc}', file=sys.stderr,
+                      flush=True)
+                sys.exit(2)
             try:
                 rclpy.spin(node)
             finally:
                 node.destroy_node()
+    except _rclpy.RCLError as exc:
+        print(f'[driver_node] refusing to start: {exc}', file=sys.stderr, flush=True)
+        sys.exit(2)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
 
