@@ -36,14 +36,12 @@ import time
 from typing import Any
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import PoseWithCovarianceStamped
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from dmdsm_common.diagnostics import ERROR, OK, WARN, Diagnostics
 from dmdsm_common.messages import make_raw
+from dmdsm_common.node import run_node
 from dmdsm_common.params import ParamSpec, declare_table
 from dmdsm_common.qos import QOS_CHOICES, stream_profile
 from dmdsm_driver.pose_interp import Pose, PoseBuffer
@@ -303,29 +301,10 @@ class DriverNode(Node):
         super().destroy_node()
 
 
-def main(args: list[str] | None = None) -> None:
-    """Console entry point. A bad parameter ends the process with exit code 2 and one error
-    line (no traceback); SIGINT / SIGTERM end it with 0."""
-    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
-
-    try:
-        with rclpy.init(args=args):
-            try:
-                node = DriverNode()
-            except (ValueError, TypeError, ParameterException) as exc:
-                print(f'[driver_node] refusing to start: bad parameter: {exc}', file=sys.stderr,
-                      flush=True)
-                sys.exit(2)
-            try:
-                rclpy.spin(node)
-            finally:
-                node.destroy_node()
-    except _rclpy.RCLError as exc:
-        print(f'[driver_node] refusing to start: {exc}', file=sys.stderr, flush=True)
-        sys.exit(2)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+def main(args: list[str] | None = None) -> int:
+    """Console entry point: exit 2 with one line on a bad parameter, 0 on SIGINT/SIGTERM."""
+    return run_node(DriverNode, 'driver_node', args)
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())
