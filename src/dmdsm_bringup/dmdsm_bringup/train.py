@@ -11,7 +11,7 @@ from dmdsm_common.messages import raw_to_arrays
 from dmdsm_driver import bag as bagmod
 
 
-def labelled_pulses(bags: list[Path]) -> tuple[np.ndarray, list[str]]:
+def labelled_pulses(bags: list[Path], progress: Any = None) -> tuple[np.ndarray, list[str]]:
     """Voltages (n, M) and true class names of every RawScan with a hit in its GroundTruth.
 
     Raises:
@@ -28,6 +28,8 @@ def labelled_pulses(bags: list[Path]) -> tuple[np.ndarray, list[str]]:
         if raws:
             voltages.append(raw_to_arrays(raws).voltage)
             names += [truth[int(m.seq)].label_name for m in raws]
+        if progress is not None:
+            progress(1)
     if not names:
         raise ValueError('no labelled pulse (GroundTruth with hit) in the bags')
     lengths = {v.shape[1] for v in voltages}
@@ -42,10 +44,12 @@ def train_from_bags(bags: list[Path], out: Path, params: dict[str, Any] | None =
 
     Class order: sorted class names (documented in docs/msm.md); returns (model, pulses).
     """
+    from dmdsm_bringup.progress import Progress
     from dmdsm_msm.model_io import save_model
     from dmdsm_msm.train import fit_classifier
 
-    voltage, names = labelled_pulses(bags)
+    with Progress(len(bags), 'read bags') as prog:
+        voltage, names = labelled_pulses(bags, prog.advance)
     classes = sorted(set(names))
     index = {n: i for i, n in enumerate(classes)}
     y = np.array([index[n] for n in names], dtype=np.int64)
