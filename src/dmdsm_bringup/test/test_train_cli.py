@@ -1,0 +1,31 @@
+"""`dmdsm train`: a model fitted from bags with GroundTruth, loadable without pickle."""
+
+from pathlib import Path
+
+import numpy as np
+
+from dmdsm_bringup.cli import EXIT_USAGE, main
+from dmdsm_bringup.train import labelled_pulses
+from dmdsm_driver.bag import BagWriter
+from dmdsm_msm.model_io import load_model
+
+BAGS = Path(__file__).resolve().parents[3] / 'bags'
+
+
+def test_train_writes_a_model_with_the_bags_classes(tmp_path):
+    out = tmp_path / 'wb.model.npz'
+    assert main(['train', str(BAGS / 'water_bottle'), '-o', str(out)]) == 0
+    model = load_model(out)
+    assert list(model.class_names_) == ['pet|air', 'pet|water']
+    voltage, names = labelled_pulses([BAGS / 'water_bottle'])
+    proba = model.predict_proba(voltage)
+    assert proba.shape == (len(names), 2)
+    np.testing.assert_allclose(proba.sum(axis=1), 1.0)
+
+
+def test_train_refuses_a_bag_without_truth(tmp_path, capsys):
+    bag = tmp_path / 'notruth'
+    with BagWriter(bag) as w:
+        w.add_topic('/dmdsm/raw', 'dmdsm_msgs/msg/RawScan')
+    assert main(['train', str(bag), '-o', str(tmp_path / 'm.npz')]) == EXIT_USAGE
+    assert '/dmdsm/sim/truth' in capsys.readouterr().err
