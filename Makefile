@@ -10,7 +10,7 @@ ENV := source $(ROOT)/scripts/env.sh
 SRC_FILES := $(shell find src -type f -not -path '*/__pycache__/*' -not -name '*.pyc' 2>/dev/null)
 COLCON_CMAKE_ARGS := -DPython3_EXECUTABLE=$(PY) -DCMAKE_PROJECT_INCLUDE=$(ROOT)/cmake/fix_wheel_includes.cmake -DBUILD_TESTING=OFF
 
-.PHONY: help setup build test test-packages test-graph lint demo bench clean freeze
+.PHONY: help setup build test lint demo bench clean freeze
 
 help:
 	@echo "make demo   - set up if needed, run the live graph on the simulated half-filled water bottle"

@@ -9,6 +9,7 @@ give identical numbers on the same bag. No DDS is involved.
 
 from __future__ import annotations
 
+import functools
 import json
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -24,7 +25,14 @@ from dmdsm_driver import bag as bagmod
 from dmdsm_fusion.contour import ContourModel
 from dmdsm_fusion.params import TABLE as FUSION_TABLE
 from dmdsm_fusion.params import contour_config
-from dmdsm_fusion.stage import CONTOUR_DTYPE, FUSED_DTYPE, add_fused, contour_rows, fuse_rows
+from dmdsm_fusion.stage import (
+    CONTOUR_DTYPE,
+    FUSED_DTYPE,
+    add_fused,
+    contour_rows,
+    fuse_rows,
+    validate_tof_rows,
+)
 from dmdsm_msm.params import TABLE as MSM_TABLE
 from dmdsm_tof.params import TABLE as TOF_TABLE
 from dmdsm_tof.params import estimator_config
@@ -69,13 +77,15 @@ class PipelineResult:
     params: dict[str, dict[str, Any]] = field(default_factory=dict)
     metrics: dict[str, Any] = field(default_factory=dict)
 
-    @property
+    @functools.cached_property
     def tof_rows(self) -> np.ndarray:
+        """Every /dmdsm/tof/points row, in pulse order."""
         rows = [p.tof for p in self.pulses if p.tof is not None]
         return np.concatenate(rows) if rows else np.zeros(0, TOF_DTYPE)
 
-    @property
+    @functools.cached_property
     def fused_rows(self) -> np.ndarray:
+        """Every fused scan point, in pulse order."""
         rows = [p.fused for p in self.pulses if p.fused is not None]
         return np.concatenate(rows) if rows else np.zeros(0, FUSED_DTYPE)
 
@@ -159,8 +169,13 @@ def run(bag_path: Path, params_file: str | None = None,
     for start in range(0, len(raws), chunk):
         batch = raws[start:start + chunk]
         for msg, (rows, reason) in zip(batch, tof.process_messages(batch)):
-            fused = (fuse_rows(rows, params['fusion_node']['shared_pose']) if rows is not None
-                     else None)
+            fused = None
+            if rows is not None:
+                why = validate_tof_rows(rows)  # what fusion_node rejects is not fused here
+                if why is None:
+                    fused = fuse_rows(rows, params['fusion_node']['shared_pose'])
+                else:
+                    reason = f'fusion: {why}'
             if fused is not None and fused.size:
                 add_fused(model, fused)
             pulses.append(PulseResult(msg, rows, fused, reason))
@@ -241,9 +256,12 @@ def tpr_ablation(result: PipelineResult) -> dict[str, float]:
     base = result.msm.config
     for key, lnf_on, mbs_on in (('lnf', True, False), ('mbs', False, True),
                                 ('lnf_mbs', True, True)):
-        stage = type(result.msm)(result.msm.model, replace(base, use_lnf=lnf_on,
-                                                           use_mbs=mbs_on))
-        labels = stage.build_map(result.fused_rows, result.probs).result.labels
+        if lnf_on == base.use_lnf and mbs_on == base.use_mbs and result.map is not None:
+            labels = result.map.result.labels  # the configured pipeline's own map
+        else:
+            stage = type(result.msm)(result.msm.model, replace(base, use_lnf=lnf_on,
+                                                               use_mbs=mbs_on))
+            labels = stage.build_map(result.fused_rows, result.probs).result.labels
         out[key] = float(np.mean(labels == truth_sorted))
     return out
 

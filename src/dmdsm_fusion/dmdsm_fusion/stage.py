@@ -29,6 +29,36 @@ CONTOUR_DTYPE = make_dtype([*_COMMON, ('band', np.float32), ('gp_variance', np.f
                             ('nx', np.float32), ('ny', np.float32), ('nz', np.float32)])
 
 
+#: Fields fusion needs from a /dmdsm/tof/points cloud.
+TOF_FIELDS = ('x', 'y', 'z', *COV_FIELDS, 'vx', 'vy', 'vz', 'sigma_range', 'modality', 'seq',
+              'scan_id')
+
+
+def validate_tof_rows(rows: np.ndarray) -> str | None:
+    """Why a decoded /dmdsm/tof/points cloud cannot be fused, or None if it can.
+
+    Checked: every field of TOF_FIELDS present; positions, covariances, directions and
+    sigma_range finite; modality 1 (OA) or 2 (US); at most one row per modality and seq.
+    Used by fusion_node and by ``dmdsm process`` alike.
+    """
+    names = rows.dtype.names or ()
+    missing = [f for f in TOF_FIELDS if f not in names]
+    if missing:
+        return f"cloud lacks fields {', '.join(missing)}"
+    if rows.size == 0:
+        return None
+    floats = ('x', 'y', 'z', *COV_FIELDS, 'vx', 'vy', 'vz', 'sigma_range')
+    bad = [f for f in floats if not np.all(np.isfinite(rows[f]))]
+    if bad:
+        return f"non-finite values in {', '.join(bad)}"
+    if not np.all(np.isin(rows['modality'], (OA, US))):
+        return f'modality must be 1 (OA) or 2 (US), got {sorted(set(rows["modality"]))}'
+    key = rows['seq'].astype(np.uint64) * 4 + rows['modality']
+    if np.unique(key).size != key.size:
+        return 'more than one row of one modality for a seq'
+    return None
+
+
 def fuse_rows(rows: np.ndarray, shared_pose: bool = True) -> np.ndarray:
     """Fuse the OA and US rows of each pulse (rows grouped by ``seq``, any order).
 
@@ -44,12 +74,11 @@ def fuse_rows(rows: np.ndarray, shared_pose: bool = True) -> np.ndarray:
     """
     if rows.size == 0:
         return np.zeros(0, FUSED_DTYPE)
-    seqs, first = np.unique(rows['seq'], return_index=True)
-    order = np.argsort(first)
-    seqs = seqs[order]
+    uniq, first, inv = np.unique(rows['seq'], return_index=True, return_inverse=True)
+    rank = np.argsort(np.argsort(first))  # pulses in order of first appearance
+    k = rank[inv]
+    seqs = uniq[np.argsort(first)]
     n = seqs.size
-    pos = {int(s): k for k, s in enumerate(seqs)}
-    k = np.array([pos[int(s)] for s in rows['seq']], dtype=np.int64)
     x_all, cov_all = xyz(rows), unpack_covariance(rows)
     x_o = np.zeros((n, 3))
     x_u = np.zeros((n, 3))

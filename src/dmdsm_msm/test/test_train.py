@@ -5,10 +5,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import dmdsm_driver.scene as scene_mod  # noqa: E402 - a dependency, never a skip
 from dmdsm_msm.model_io import load_model
 from dmdsm_msm.train import LABEL_SETS, fit_classifier, simulate_training_set, training_scenes
 
-scene_mod = pytest.importorskip('dmdsm_driver.scene')
 CONFIG = Path(__file__).resolve().parent.parent / 'config'
 
 

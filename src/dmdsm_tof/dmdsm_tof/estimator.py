@@ -315,13 +315,15 @@ def validate_raw_batch(voltage: np.ndarray, sample_rate: np.ndarray | float,
                        direction: np.ndarray, position_cov: np.ndarray,
                        direction_cov: np.ndarray, expected_length: int | None = None,
                        unit_tol: float = 1e-3, sym_tol: float = 1e-9,
+                       position: np.ndarray | None = None,
                        psd_tol: float = 1e-9) -> list[str | None]:
     """Vectorised check of N raw pulses; returns one reason string (or None if valid) each.
 
     ``voltage`` (N, M) or a list of N 1-D arrays (ragged lengths allowed), ``sample_rate``
     scalar or (N,) [Hz], ``direction`` (N, 3), ``position_cov`` and ``direction_cov`` (N, 9)
     row-major or (N, 3, 3). Checks, first failing reported: empty voltage, wrong length,
-    NaN/Inf voltage, non-positive/non-finite sample rate, zero or non-unit direction
+    NaN/Inf voltage, non-positive/non-finite sample rate, NaN/Inf ``position`` (N, 3) if
+    given, zero or non-unit direction
     (``| |v| - 1 | > unit_tol``), non-finite / non-symmetric / non-PSD covariance (tolerances
     relative to the largest absolute entry).
     """
@@ -350,6 +352,9 @@ def validate_raw_batch(voltage: np.ndarray, sample_rate: np.ndarray | float,
              lambda i: f'wrong voltage length {lengths[i]} (expected {expected_length})')
     mark(~finite_v, 'voltage contains NaN/Inf')
     mark(~np.isfinite(fs) | (fs <= 0), lambda i: f'non-positive sample rate {fs[i]!r}')
+    if position is not None:
+        mark(~np.all(np.isfinite(np.asarray(position, dtype=np.float64).reshape(n, 3)),
+                      axis=1), 'position contains NaN/Inf')
     mark(~np.all(np.isfinite(d), axis=1), 'direction contains NaN/Inf')
     mark(norms == 0, 'zero direction')
     mark(np.abs(norms - 1.0) > unit_tol, lambda i: f'non-unit direction (|v| = {norms[i]:.6g})')
@@ -456,7 +461,11 @@ def _refine_lsq(y: np.ndarray, k: np.ndarray, h: int, log: bool = False) -> np.n
     win = win.astype(np.float64)
     if log:
         win = np.log(np.maximum(win, 1e-300))
-    a, b, _ = pinv @ win.T
+    # Per-row reduction, not ``pinv @ win.T``: a BLAS product blocks the batch dimension, so a
+    # pulse's result would depend (in the last bits) on how many pulses share its batch, and
+    # the live node (any batch) and dmdsm process (chunks of 256) would differ.
+    a = np.sum(win * pinv[0], axis=1)
+    b = np.sum(win * pinv[1], axis=1)
     with np.errstate(divide='ignore', invalid='ignore'):
         d = np.where(a < 0, -b / (2.0 * a), 0.0)
     d = np.clip(np.nan_to_num(d), -h, h)

@@ -48,8 +48,9 @@ class StageOutput:
     reasons: list[str | None]
 
     def rows_of(self, i: int) -> np.ndarray:
-        """The rows of input pulse ``i`` (0, 1 or 2)."""
-        return self.points[self.pulse == i]
+        """The rows of input pulse ``i`` (0, 1 or 2); ``pulse`` is sorted."""
+        lo, hi = np.searchsorted(self.pulse, (i, i + 1))
+        return self.points[lo:hi]
 
 
 class ToFStage:
@@ -62,13 +63,12 @@ class ToFStage:
     def process(self, raw: RawArrays) -> StageOutput:
         """Rows for every valid pulse of ``raw``; invalid pulses get a reason and no rows."""
         cfg = self.config
-        n = len(raw)
         reasons = validate_raw_batch(raw.voltage, raw.sample_rate, raw.direction,
                                      raw.position_cov, raw.direction_cov,
-                                     expected_length=cfg.n_samples)
-        for i in range(n):
-            if reasons[i] is None and abs(raw.sample_rate[i] - cfg.sample_rate) > \
-                    1e-6 * cfg.sample_rate:
+                                     expected_length=cfg.n_samples, position=raw.position)
+        off_rate = np.abs(raw.sample_rate - cfg.sample_rate) > 1e-6 * cfg.sample_rate
+        for i in np.flatnonzero(off_rate):
+            if reasons[i] is None:
                 reasons[i] = (f'sample rate {raw.sample_rate[i]:.6g} Hz differs from the '
                               f'calibrated {cfg.sample_rate:.6g} Hz')
         ok = np.array([r is None for r in reasons], dtype=bool)

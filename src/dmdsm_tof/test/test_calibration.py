@@ -76,7 +76,9 @@ def test_monte_carlo_staircase_on_synthetic_pulses():
 
 
 def _simulator():
-    return pytest.importorskip('dmdsm_driver.simulator')
+    import dmdsm_driver.simulator as sim  # a dependency: failing to import must fail the test
+
+    return sim
 
 
 def test_shipped_templates_match_current_simulator():

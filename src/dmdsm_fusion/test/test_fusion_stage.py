@@ -1,0 +1,60 @@
+"""The fusion stage shared by fusion_node and dmdsm process."""
+
+import numpy as np
+
+from dmdsm_common.pointcloud import pack_covariance
+from dmdsm_fusion.stage import FUSED_DTYPE, fuse_rows, validate_tof_rows
+from dmdsm_tof.stage import TOF_DTYPE
+
+
+def _rows(spec: list[tuple[int, int, float]]) -> np.ndarray:
+    """(seq, modality, z [m]) rows with isotropic 1e-8 m^2 covariance and beam -z."""
+    rows = np.zeros(len(spec), TOF_DTYPE)
+    rows['seq'] = [s for s, _, _ in spec]
+    rows['modality'] = [m for _, m, _ in spec]
+    rows['z'] = [z for _, _, z in spec]
+    rows['vz'] = -1.0
+    rows['sigma_range'] = 5e-5
+    pack_covariance(rows, np.tile(1e-8 * np.eye(3), (len(spec), 1, 1)))
+    return rows
+
+
+def test_fuses_per_seq_in_order_of_first_appearance():
+    rows = _rows([(7, 1, 0.010), (7, 2, 0.012), (3, 2, 0.020), (5, 1, 0.030)])
+    out = fuse_rows(rows, shared_pose=False)
+    assert out.dtype == FUSED_DTYPE
+    assert list(out['seq']) == [7, 3, 5]
+    assert list(out['modality']) == [3, 2, 1]
+    # equal isotropic covariances, independent: the fused point is the mean, variance halved
+    assert np.isclose(out['z'][0], 0.011, atol=1e-9)
+    assert np.isclose(out['cov_zz'][0], 0.5e-8, rtol=1e-5)
+    assert out['z'][1] == np.float32(0.020) and out['z'][2] == np.float32(0.030)
+
+
+def test_one_pulse_alone_equals_it_in_a_batch():
+    rows = _rows([(1, 1, 0.010), (1, 2, 0.0101), (2, 1, 0.02), (2, 2, 0.0203), (3, 2, 0.03)])
+    batch = fuse_rows(rows)
+    single = np.concatenate([fuse_rows(rows[rows['seq'] == s]) for s in (1, 2, 3)])
+    assert batch.tobytes() == single.tobytes()
+
+
+def test_shared_pose_keeps_more_uncertainty_than_independent_fusion():
+    rows = _rows([(1, 1, 0.010), (1, 2, 0.0101)])
+    shared, indep = fuse_rows(rows, True), fuse_rows(rows, False)
+    # only 5e-5^2 of each 1e-8 is range noise; the rest (the pose) is common to both points
+    assert shared['cov_xx'][0] > indep['cov_xx'][0]
+
+
+def test_validation_reasons():
+    good = _rows([(1, 1, 0.01), (1, 2, 0.01)])
+    assert validate_tof_rows(good) is None
+    assert validate_tof_rows(np.zeros(0, TOF_DTYPE)) is None
+    bad = good.copy()
+    bad['x'][0] = np.nan
+    assert 'non-finite' in validate_tof_rows(bad)
+    bad = good.copy()
+    bad['modality'][1] = 5
+    assert 'modality' in validate_tof_rows(bad)
+    assert 'more than one' in validate_tof_rows(_rows([(1, 1, 0.01), (1, 1, 0.02)]))
+    missing = np.zeros(1, np.dtype([('x', np.float32), ('y', np.float32)]))
+    assert 'lacks fields' in validate_tof_rows(missing)

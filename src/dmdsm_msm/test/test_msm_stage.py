@@ -1,0 +1,51 @@
+"""The MSM stage shared by msm_node and dmdsm process: results independent of batching and of
+the order in which scan points arrive."""
+
+from pathlib import Path
+
+import numpy as np
+
+from dmdsm_common.messages import raw_to_arrays
+from dmdsm_driver.bag import BagReader
+from dmdsm_fusion.stage import FUSED_DTYPE
+from dmdsm_msm.model_io import load_model
+from dmdsm_msm.stage import MSMStage, map_dtype
+
+ROOT = Path(__file__).resolve().parents[3]
+
+
+def _stage() -> MSMStage:
+    return MSMStage(load_model(ROOT / 'src/dmdsm_msm/config/water_bottle.model.npz'))
+
+
+def test_classification_is_row_independent():
+    stage = _stage()
+    with BagReader(ROOT / 'bags/water_bottle') as r:
+        voltage = raw_to_arrays(r.decoded('/dmdsm/raw')).voltage
+    batch = stage.classify(voltage)
+    singles = np.concatenate([stage.classify(v) for v in voltage])
+    assert batch.tobytes() == singles.tobytes()
+    np.testing.assert_allclose(batch.sum(axis=1), 1.0)
+    assert np.all(batch > 0)  # smoothed: the KL term of eq. 10 stays finite
+
+
+def test_map_does_not_depend_on_arrival_order():
+    stage = _stage()
+    n = 30
+    fused = np.zeros(n, FUSED_DTYPE)
+    fused['seq'] = np.arange(n)
+    fused['x'] = 0.033
+    fused['z'] = np.linspace(0.02, 0.18, n)
+    fused['cov_xx'] = fused['cov_yy'] = fused['cov_zz'] = 1e-8
+    fused['modality'] = 2
+    probs = np.where((fused['z'] < 0.09)[:, None], [0.2, 0.8], [0.8, 0.2])
+    probs[[5, 22]] = probs[[5, 22], ::-1]  # two noisy points
+    a = stage.build_map(fused, probs)
+    perm = np.random.default_rng(1).permutation(n)
+    b = stage.build_map(fused[perm], probs[perm])
+    assert a.rows.dtype == map_dtype(2)
+    assert a.rows.tobytes() == b.rows.tobytes()
+    # the two noisy points are relabelled by LNF + MBS, the boundary sits near z = 0.09
+    truth = (fused['z'] < 0.09).astype(int)
+    assert np.mean(a.rows['label'] == truth) >= 0.95
+    assert len(a.hyperplanes) == 1
