@@ -10,8 +10,10 @@ contour published is empty, and no contour computed before the reset is publishe
 
 An input cloud is rejected (no output, counted under ``rejected.<reason>`` on /diagnostics)
 when its layout is inconsistent (``bad_cloud``), it lacks a required field
-(``missing_fields``), a position, covariance or beam direction is not finite
-(``non_finite``) or a modality is not 1 (OA) or 2 (US) (``bad_modality``).
+(``missing_fields``), a position, covariance, beam direction or sigma_range is not finite
+(``non_finite``), a modality is not 1 (OA) or 2 (US) (``bad_modality``) or a seq has two
+rows of one modality (``duplicate_rows``): :func:`dmdsm_fusion.stage.validate_tof_rows`, the
+check ``dmdsm process`` makes too.
 
 Parameters that are not read-only may be changed at run time: ``contour_rate`` applies from
 the next period, the ``contour.*`` values from the next contour (recomputed at once).
@@ -20,24 +22,32 @@ the next period, the ``contour.*`` values from the next contour (recomputed at o
 from __future__ import annotations
 
 import queue
+import sys
 import threading
 from typing import Any
 
 import numpy as np
-import rclpy
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 from std_srvs.srv import Trigger
 
 from dmdsm_common.diagnostics import Diagnostics
+from dmdsm_common.node import run_node
 from dmdsm_common.params import ParamSpec, declare_table
 from dmdsm_common.pointcloud import PointCloudError, from_array, to_array
 from dmdsm_common.qos import QOS_CHOICES, stream_profile, throttled
 from dmdsm_fusion.contour import ContourModel
 from dmdsm_fusion.params import TABLE, contour_config
-from dmdsm_fusion.stage import CONTOUR_DTYPE, FUSED_DTYPE, add_fused, contour_rows, fuse_rows
+from dmdsm_fusion.stage import (
+    CONTOUR_DTYPE,
+    FUSED_DTYPE,
+    TOF_FIELDS,
+    add_fused,
+    contour_rows,
+    fuse_rows,
+    validate_tof_rows,
+)
 
 NODE_TABLE = {
     **TABLE,
@@ -46,10 +56,18 @@ NODE_TABLE = {
     'contour_rate': ParamSpec(2.0, 'most contour recomputations per second [Hz]; 0 disables '
                               'the contour', 0.0, 100.0),
 }
-REQUIRED_FIELDS = ('x', 'y', 'z', 'cov_xx', 'cov_xy', 'cov_xz', 'cov_yy', 'cov_yz', 'cov_zz',
-                   'vx', 'vy', 'vz', 'sigma_range', 'modality', 'seq', 'scan_id')
-#: Fields that must be finite in every input row (all required ones but the integer ids).
+#: Kept for importers (bench/bench_nodes.py): the fields checked by validate_tof_rows.
+REQUIRED_FIELDS = TOF_FIELDS
 FINITE_FIELDS = tuple(f for f in REQUIRED_FIELDS if f not in ('modality', 'seq', 'scan_id'))
+
+
+def reject_key(reason: str) -> str:
+    """Counter key of a :func:`validate_tof_rows` reason."""
+    for prefix, key in (('cloud lacks', 'missing_fields'), ('non-finite', 'non_finite'),
+                        ('modality', 'bad_modality'), ('more than one', 'duplicate_rows')):
+        if reason.startswith(prefix):
+            return key
+    return 'invalid'
 
 
 class FusionNode(Node):
@@ -137,20 +155,10 @@ class FusionNode(Node):
         except PointCloudError as exc:
             self.diag.reject('bad_cloud', str(exc))
             return
-        missing = [f for f in REQUIRED_FIELDS if f not in (rows.dtype.names or ())]
-        if missing:
-            self.diag.reject('missing_fields', f"cloud lacks fields {', '.join(missing)}")
+        why = validate_tof_rows(rows)  # the same check as dmdsm process
+        if why is not None:
+            self.diag.reject(reject_key(why), why)
             return
-        if rows.size:
-            bad = [f for f in FINITE_FIELDS if not np.all(np.isfinite(rows[f]))]
-            if bad:
-                self.diag.reject('non_finite', f"NaN/Inf in {', '.join(bad)}")
-                return
-            mod = np.unique(rows['modality'])
-            if not np.isin(mod, (1, 2)).all():
-                self.diag.reject('bad_modality', f'modalities {mod.tolist()}, expected 1 (OA) '
-                                 'or 2 (US)')
-                return
         fused = fuse_rows(rows, self.values['shared_pose'])
         out = from_array(fused.astype(FUSED_DTYPE, copy=False), msg.header.frame_id,
                          msg.header.stamp)
@@ -191,19 +199,10 @@ class FusionNode(Node):
         super().destroy_node()
 
 
-def main(args: list[str] | None = None) -> None:
-    try:
-        with rclpy.init(args=args):
-            node = FusionNode()
-            executor = MultiThreadedExecutor(num_threads=2)
-            executor.add_node(node)
-            try:
-                executor.spin()
-            finally:
-                node.destroy_node()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+def main(args: list[str] | None = None) -> int:
+    """Entry point: exit code 2 with one line on bad start-up parameters, 0 on SIGINT/SIGTERM."""
+    return run_node(FusionNode, 'fusion_node', args, threads=2)
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

@@ -7,21 +7,28 @@ each; beyond it the oldest are evicted and counted). A map thread rebuilds the m
 ``map_rate`` times a second when something changed and publishes /dmdsm/msm/map,
 /dmdsm/msm/boundaries (MarkerArray: one plane patch per hyperplane and the 95 % contour
 band) and, once, /dmdsm/msm/classes (transient local). ``/dmdsm/msm/reset`` (Trigger) clears
-the map for a new object. A model that cannot be loaded or whose classes do not fit
-``expected_classes`` is refused with a clear error; the node then stays up, reports ERROR on
-/diagnostics and rejects pulses with reason ``no_model``.
+the map for a new object: the next map published is empty. With ``model`` empty the node
+takes the shipped model whose classes equal ``expected_classes`` (as ``dmdsm process``
+does). A model that cannot be found or loaded, or whose classes do not fit
+``expected_classes``, is refused with a clear error; the node then stays up, reports ERROR
+on /diagnostics and rejects pulses with reason ``no_model``. A RawScan whose length differs
+from the model's, or whose voltage holds NaN/Inf, is rejected alone (the other pulses of its
+batch are classified).
+
+Parameters that are not read-only (``lnf.*``, ``mbs.*``, ``svm.C``, ``map_rate``) may be
+changed at run time; the map is rebuilt with the new values.
 """
 
 from __future__ import annotations
 
 import collections
 import queue
+import sys
 import threading
 from typing import Any
 
 import numpy as np
-import rclpy
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 from std_srvs.srv import Trigger
@@ -29,13 +36,21 @@ from visualization_msgs.msg import MarkerArray
 
 from dmdsm_common.diagnostics import ERROR, OK, Diagnostics
 from dmdsm_common.messages import raw_to_arrays
+from dmdsm_common.node import run_node
 from dmdsm_common.params import ParamSpec, declare_table
 from dmdsm_common.pointcloud import PointCloudError, from_array, to_array
 from dmdsm_common.qos import QOS_CHOICES, latched, stream_profile, throttled
 from dmdsm_msgs.msg import ClassSet, RawScan
 from dmdsm_msm.markers import boundary_markers
 from dmdsm_msm.params import TABLE
-from dmdsm_msm.stage import MSMStage, load_stage
+from dmdsm_msm.stage import (
+    MapResult,
+    MSMStage,
+    load_stage,
+    map_dtype,
+    mbs_config,
+    model_for_classes,
+)
 
 NODE_TABLE = {
     **TABLE,
@@ -58,8 +73,8 @@ class MSMNode(Node):
         self.diag = Diagnostics(self)
         self.stage: MSMStage | None = None
         try:
-            self.stage = load_stage(self.values)
-        except ValueError as exc:
+            self.stage = load_stage(self._model_values())
+        except Exception as exc:  # noqa: BLE001 - any failure to load: refuse, stay up
             self.get_logger().error(f'model refused: {exc}')
             self.diag.status(ERROR, f'model refused: {exc}')
         self._lock = threading.Lock()
@@ -70,6 +85,7 @@ class MSMNode(Node):
         self._contour: np.ndarray | None = None
         self._frame_id, self._stamp = '', None
         self._dirty = False
+        self._generation = 0  # bumped by a reset: a map built before it is not published
         self._queue: queue.Queue = queue.Queue()
         self._map_pub = self.create_publisher(PointCloud2, '/dmdsm/msm/map', throttled())
         self._bnd_pub = self.create_publisher(MarkerArray, '/dmdsm/msm/boundaries', throttled())
@@ -88,9 +104,49 @@ class MSMNode(Node):
                          threading.Thread(target=self._map_loop, daemon=True)]
         for t in self._threads:
             t.start()
+        self.add_on_set_parameters_callback(self._check_params)
+        self.add_post_set_parameters_callback(self._apply_params)
         if self.stage is not None:
             self.diag.status(OK, f'model with classes {self.stage.class_names}')
             self.get_logger().info(f'ready: classes {self.stage.class_names}')
+
+    def _model_values(self) -> dict[str, Any]:
+        """Parameter values with ``model`` resolved: empty means the shipped model whose
+        classes equal ``expected_classes``."""
+        values = dict(self.values)
+        if not values['model']:
+            wanted = [c.strip() for c in values['expected_classes'].split(',') if c.strip()]
+            if wanted:
+                path = model_for_classes(wanted)
+                if path is None:
+                    raise ValueError(f'no model given and no shipped model has the classes '
+                                     f'{wanted} (parameter model)')
+                values['model'] = str(path)
+        return values
+
+    def _check_params(self, params: list[Any]) -> SetParametersResult:
+        """Refuse a change whose value, with the others, gives no valid MBS config."""
+        new = dict(self.values)
+        try:
+            for p in params:
+                if p.name in NODE_TABLE:
+                    new[p.name] = NODE_TABLE[p.name].check(p.name, p.value)
+            mbs_config(new)
+        except (ValueError, TypeError) as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def _apply_params(self, params: list[Any]) -> None:
+        """Apply accepted values; the map is rebuilt with them."""
+        with self._lock:
+            for p in params:
+                if p.name in NODE_TABLE:
+                    self.values[p.name] = NODE_TABLE[p.name].check(p.name, p.value)
+            if self.stage is not None:
+                self.stage.config = mbs_config(self.values)
+            self._dirty = True
+        self.get_logger().info('parameters changed: ' + ', '.join(
+            f'{p.name}={p.value!r}' for p in params))
 
     # -- inputs --------------------------------------------------------------------------
     def _on_raw(self, msg: RawScan) -> None:
@@ -146,6 +202,7 @@ class MSMNode(Node):
             self._pending_fused.clear()
             self._contour = None
             self._dirty = True
+            self._generation += 1
         self.diag.count('resets')
         response.success, response.message = True, f'map cleared ({n} points)'
         return response
@@ -169,7 +226,7 @@ class MSMNode(Node):
                     self.diag.reject('classify_failed', f'seq {msg.seq}: {exc!r}')
 
     def _classify(self, batch: list[RawScan]) -> None:
-        m = self.stage.model.n_samples_ if hasattr(self.stage.model, 'n_samples_') else None
+        m = getattr(self.stage.model, 'n_features_in_', None)  # samples per pulse it expects
         good = []
         for msg in batch:
             if m is not None and len(msg.voltage) != m:
@@ -207,16 +264,25 @@ class MSMNode(Node):
                 probs = np.array([self._probs[s] for s in seqs]) if seqs else None
                 contour = self._contour
                 frame_id, stamp = self._frame_id, self._stamp
-            if fused is None:
+                generation = self._generation
+            if fused is None:  # nothing yet, or just reset: publish the empty map
+                empty = np.zeros(0, map_dtype(self.stage.n_classes))
+                self._map_pub.publish(from_array(empty, frame_id, stamp))
+                self._bnd_pub.publish(boundary_markers(MapResult(empty), None, frame_id, stamp,
+                                                       self.stage.class_names))
+                self.diag.set('map_points', 0)
                 continue
             try:
                 result = self.stage.build_map(fused, probs, contour)
             except Exception as exc:  # noqa: BLE001
                 self.diag.reject('map_failed', repr(exc))
                 continue
-            self._map_pub.publish(from_array(result.rows, frame_id, stamp))
-            self._bnd_pub.publish(boundary_markers(result, contour, frame_id, stamp,
-                                                   self.stage.class_names))
+            markers = boundary_markers(result, contour, frame_id, stamp, self.stage.class_names)
+            with self._lock:
+                if generation != self._generation:  # reset while building: drop it
+                    continue
+                self._map_pub.publish(from_array(result.rows, frame_id, stamp))
+                self._bnd_pub.publish(markers)
             self.diag.count('maps')
             self.diag.set('map_points', len(result.rows))
             self.diag.set('boundaries', len(result.hyperplanes))
@@ -228,19 +294,10 @@ class MSMNode(Node):
         super().destroy_node()
 
 
-def main(args: list[str] | None = None) -> None:
-    try:
-        with rclpy.init(args=args):
-            node = MSMNode()
-            executor = MultiThreadedExecutor(num_threads=2)
-            executor.add_node(node)
-            try:
-                executor.spin()
-            finally:
-                node.destroy_node()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+def main(args: list[str] | None = None) -> int:
+    """Entry point: exit code 2 with one line on bad start-up parameters, 0 on SIGINT/SIGTERM."""
+    return run_node(MSMNode, 'msm_node', args, threads=2)
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

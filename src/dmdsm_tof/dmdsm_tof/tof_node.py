@@ -6,25 +6,36 @@ and publishes one PointCloud2 per accepted pulse with 0, 1 or 2 points (OA, US) 
 pulse's header (trigger stamp, frame {B}). A bad RawScan is rejected: no output, a warning
 with the reason, and a ``rejected.<reason>`` counter on /diagnostics. The node keeps going.
 With ``debug_echo`` every received RawScan is republished unchanged on /dmdsm/tof/debug/raw.
+
+Parameters that are not read-only may be changed at run time (``set_parameters``): a new
+value is checked against its range / choices and, with the other values, must give a valid
+estimator configuration (e.g. ``d_min < d_max``), else it is refused and nothing changes; an
+accepted change applies from the next batch on.
+
+Counter keys of rejections are the leading words of the reason, lower case, joined by ``_``
+(``'non-unit direction (|v| = 2)'`` -> ``rejected.non_unit_direction``).
 """
 
 from __future__ import annotations
 
 import queue
+import re
+import sys
 import threading
+from typing import Any
 
-import rclpy
-from rclpy.executors import ExternalShutdownException
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 
 from dmdsm_common.diagnostics import Diagnostics
+from dmdsm_common.node import run_node
 from dmdsm_common.params import ParamSpec, declare_table
 from dmdsm_common.pointcloud import from_array
 from dmdsm_common.qos import QOS_CHOICES, stream_profile
 from dmdsm_msgs.msg import RawScan
 from dmdsm_tof.params import TABLE, estimator_config
-from dmdsm_tof.stage import TOF_DTYPE, ToFStage, reason_key
+from dmdsm_tof.stage import TOF_DTYPE, ToFStage
 
 NODE_TABLE = {
     **TABLE,
@@ -37,6 +48,23 @@ NODE_TABLE = {
                              'pulse is rejected and counted, never silently dropped', 1,
                              100_000_000, read_only=True),
 }
+_WORD = re.compile(r'[A-Za-z][A-Za-z_-]*')
+
+
+def reason_key(reason: str) -> str:
+    """Counter key of a rejection reason: its leading words (letters, ``-``, ``_``) up to the
+    first number or punctuation, lower case, ``-`` and ``/`` as word breaks, at most 6 words.
+
+    ``'non-positive sample rate 0.0'`` -> ``'non_positive_sample_rate'``,
+    ``'position_covariance not symmetric'`` -> ``'position_covariance_not_symmetric'``,
+    ``'voltage contains NaN/Inf'`` -> ``'voltage_contains_nan_inf'``.
+    """
+    words: list[str] = []
+    for token in reason.replace('/', ' ').split():
+        if not _WORD.fullmatch(token):
+            break
+        words.append(token.lower().replace('-', '_'))
+    return '_'.join(words[:6]) or 'invalid'
 
 
 class ToFNode(Node):
@@ -55,8 +83,36 @@ class ToFNode(Node):
         self._stop = threading.Event()
         self._worker = threading.Thread(target=self._work, name='tof_worker', daemon=True)
         self._worker.start()
+        self.add_on_set_parameters_callback(self._check_params)
+        self.add_post_set_parameters_callback(self._apply_params)
         self.get_logger().info(f"ready: method={self.values['method']} "
                                f"range={self.values['d_min']}..{self.values['d_max']} m")
+
+    def _check_params(self, params: list[Any]) -> SetParametersResult:
+        """Refuse a change that does not give a valid configuration (ranges, choices and
+        read-only flags are enforced by rclpy and :func:`declare_table` already)."""
+        new = dict(self.values)
+        for p in params:
+            if p.name not in NODE_TABLE:
+                continue
+            try:
+                new[p.name] = NODE_TABLE[p.name].check(p.name, p.value)
+            except ValueError as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
+        try:
+            estimator_config(new)  # EstimatorConfig validates the combination
+        except ValueError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def _apply_params(self, params: list[Any]) -> None:
+        """Apply accepted values: the worker uses the new stage from its next batch."""
+        for p in params:
+            if p.name in NODE_TABLE:
+                self.values[p.name] = NODE_TABLE[p.name].check(p.name, p.value)
+        self.stage = ToFStage(estimator_config(self.values))
+        self.get_logger().info('parameters changed: ' + ', '.join(
+            f'{p.name}={p.value!r}' for p in params))
 
     def _on_raw(self, msg: RawScan) -> None:
         self.diag.count('received')
@@ -86,7 +142,8 @@ class ToFNode(Node):
         if self.values['debug_echo']:
             for msg in batch:
                 self._echo_pub.publish(msg)
-        for msg, (rows, reason) in zip(batch, self.stage.process_messages(batch)):
+        stage = self.stage  # one configuration per batch, even if parameters change meanwhile
+        for msg, (rows, reason) in zip(batch, stage.process_messages(batch)):
             if rows is None:
                 self.diag.reject(reason_key(reason), f'seq {msg.seq}: {reason}')
                 continue
@@ -103,17 +160,10 @@ class ToFNode(Node):
         super().destroy_node()
 
 
-def main(args: list[str] | None = None) -> None:
-    try:
-        with rclpy.init(args=args):
-            node = ToFNode()
-            try:
-                rclpy.spin(node)
-            finally:
-                node.destroy_node()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+def main(args: list[str] | None = None) -> int:
+    """Entry point: exit code 2 with one line on bad start-up parameters, 0 on SIGINT/SIGTERM."""
+    return run_node(ToFNode, 'tof_node', args)
 
 
 if __name__ == '__main__':
-    main()
+    sys.exit(main())

@@ -1,0 +1,402 @@
+"""msm_node as a real process (DDS, Graph harness): map, classes, reset, parameters.
+
+The node runs with the model of the ``water_bottle`` fixture: the shipped
+``config/water_bottle.model.npz``, or, if it does not exist yet, a tiny model fitted here with
+:func:`dmdsm_msm.train.fit_classifier` on simulated training pulses. The probe publishes the
+bag's RawScans, the fused points and the contour that the offline stages (ToFStage,
+fuse_rows, ContourModel) give, and the map must equal :meth:`MSMStage.build_map` on the same
+inputs. Refused models are tested in ``test_node_msm_models.py``.
+"""
+
+from __future__ import annotations
+
+import array
+import math
+import signal
+import subprocess
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParameters
+from rclpy.serialization import deserialize_message, serialize_message
+from sensor_msgs.msg import PointCloud2
+from std_srvs.srv import Trigger
+
+from dmdsm_common.diagnostics import status_values
+from dmdsm_common.messages import raw_to_arrays
+from dmdsm_common.params import resolve_table
+from dmdsm_common.pointcloud import from_array, to_array
+from dmdsm_common.qos import latched, throttled
+from dmdsm_common.testing import (
+    Graph,
+    HarnessError,
+    ProcessDied,
+    executable,
+    loopback_env,
+    pick_domain_id,
+)
+from dmdsm_driver.bag import RAW_TOPIC, BagReader
+from dmdsm_fusion.contour import ContourModel
+from dmdsm_fusion.params import TABLE as FUSION_TABLE
+from dmdsm_fusion.params import contour_config
+from dmdsm_fusion.stage import add_fused, contour_rows, fuse_rows
+from dmdsm_msgs.msg import ClassSet, RawScan
+from dmdsm_msm.params import TABLE as MSM_TABLE
+from dmdsm_msm.stage import MSMStage, class_names_of, load_stage
+from dmdsm_tof.params import TABLE as TOF_TABLE
+from dmdsm_tof.params import estimator_config
+from dmdsm_tof.stage import ToFStage
+
+ROOT = Path(__file__).resolve().parents[3]
+BAG = 'water_bottle'
+SHIPPED = Path(__file__).resolve().parents[1] / 'config' / f'{BAG}.model.npz'
+TIMEOUT = 40.0
+
+
+# -- helpers -------------------------------------------------------------------------------
+def offline_fuse(rows: np.ndarray) -> np.ndarray:
+    """fuse_rows with the fusion_node's default parameters (as ``dmdsm process`` calls it)."""
+    return fuse_rows(rows, resolve_table(FUSION_TABLE)['shared_pose'])
+
+
+def read_raws(name: str) -> list[RawScan]:
+    """The RawScans of fixture bag ``name`` as rclpy messages, in bag order."""
+    with BagReader(ROOT / 'bags' / name) as reader:
+        return [deserialize_message(rec.data, RawScan) for rec in reader.records([RAW_TOPIC])]
+
+
+def copy_raw(msg: RawScan, seq: int) -> RawScan:
+    """A deep copy of ``msg`` with a new seq."""
+    out = deserialize_message(serialize_message(msg), RawScan)
+    out.seq = seq
+    return out
+
+
+def call(g: Graph, client: Any, request: Any, timeout: float = TIMEOUT) -> Any:
+    """Call a service from the probe node (spun in the harness's thread) and wait."""
+    g.wait_until(client.service_is_ready, timeout, f'service {client.srv_name}')
+    future = client.call_async(request)
+    g.wait_until(future.done, timeout, f'response of {client.srv_name}')
+    return future.result()
+
+
+def set_param(g: Graph, client: Any, name: str, value: Any) -> Any:
+    """SetParameters with one parameter; returns its SetParametersResult."""
+    pv = ParameterValue()
+    if isinstance(value, bool):
+        pv.type, pv.bool_value = ParameterType.PARAMETER_BOOL, value
+    elif isinstance(value, int):
+        pv.type, pv.integer_value = ParameterType.PARAMETER_INTEGER, value
+    elif isinstance(value, float):
+        pv.type, pv.double_value = ParameterType.PARAMETER_DOUBLE, value
+    else:
+        pv.type, pv.string_value = ParameterType.PARAMETER_STRING, str(value)
+    res = call(g, client, SetParameters.Request(parameters=[Parameter(name=name, value=pv)]))
+    assert len(res.results) == 1
+    return res.results[0]
+
+
+def latest_status(diag: Any, name: str) -> tuple[int, str, dict[str, str]] | None:
+    """(level, message, key/values) of the newest /diagnostics status called ``name``."""
+    for msg in reversed(diag.snapshot()):
+        for st in msg.status:
+            if st.name == name:
+                level = st.level[0] if isinstance(st.level, bytes) else int(st.level)
+                return level, st.message, status_values(msg, name) or {}
+    return None
+
+
+def tiny_model(path: Path) -> Path:
+    """A small BOSS model with the water bottle's classes, fitted on simulated training
+    pulses (training scenes, never the fixture's), saved to ``path``."""
+    from dmdsm_msm.model_io import save_model
+    from dmdsm_msm.train import fit_classifier, simulate_training_set, training_scenes
+
+    ts = simulate_training_set(training_scenes(BAG)[:2], repeats=1)
+    clf = fit_classifier(ts.voltage, ts.y, ts.class_names)
+    save_model(path, clf, metadata={'note': 'tiny test model'})
+    return path
+
+
+class Offline:
+    """What the offline stages give on the bag: per-pulse fused rows, contour, a_i, map."""
+
+    def __init__(self, raws: list[RawScan], model_path: Path) -> None:
+        tof = ToFStage(estimator_config(resolve_table(TOF_TABLE)))
+        self.fused: list[np.ndarray] = []
+        for rows, reason in tof.process_messages(raws):
+            assert rows is not None, reason
+            self.fused.append(offline_fuse(rows))
+        model = ContourModel(contour_config(resolve_table(FUSION_TABLE)))
+        for rows in self.fused:
+            add_fused(model, rows)
+        self.contour = contour_rows(model)
+        self.stage: MSMStage = load_stage(resolve_table(MSM_TABLE, {'model': str(model_path)}))
+        self.scan = [i for i, f in enumerate(self.fused) if f.size]
+        self.raws = raws
+
+    def build(self, idx: list[int], contour: np.ndarray | None) -> np.ndarray:
+        """The map rows of the pulses ``idx`` (each classified alone) and a contour."""
+        fused = np.concatenate([self.fused[i] for i in idx])
+        probs = np.concatenate([self.stage.classify(raw_to_arrays([self.raws[i]]).voltage)
+                                for i in idx])
+        return self.stage.build_map(fused, probs, contour).rows
+
+
+class MSMGraph:
+    """The probe endpoints around one msm_node process.
+
+    The probe seeing the map publisher does not mean that publisher has matched the probe's
+    subscription yet (a RELIABLE VOLATILE sample written before the match is never
+    delivered): the node is reset until the empty map that follows a reset arrives.
+    """
+
+    def __init__(self, g: Graph, model_path: Path) -> None:
+        self.g = g
+        self.model_path = model_path
+        from dmdsm_msm.model_io import load_model
+
+        self.classes = class_names_of(load_model(model_path))
+        self.msm = g.start('dmdsm_msm', 'msm_node', params={'model': str(model_path)})
+        self.procs = [self.msm]
+        self.raw_pub = g.publisher('/dmdsm/raw', RawScan)
+        self.fused_pub = g.publisher('/dmdsm/fusion/points', PointCloud2)
+        self.contour_pub = g.publisher('/dmdsm/fusion/contour', PointCloud2, qos=throttled())
+        self.map = g.collect('/dmdsm/msm/map', PointCloud2, qos=throttled())
+        self.diag = g.collect('/diagnostics', DiagnosticArray)
+        self.reset = g.node.create_client(Trigger, '/dmdsm/msm/reset')
+        self.params = g.node.create_client(SetParameters, '/msm_node/set_parameters')
+        self.raw_sent = 0
+        for pub in (self.raw_pub, self.fused_pub, self.contour_pub):
+            g.wait_for_subscribers(pub, 1, timeout=60.0, processes=self.procs)
+        g.wait_for_publishers(self.map, 1, timeout=60.0, processes=self.procs)
+        self.prime()
+
+    def prime(self, timeout: float = 60.0) -> None:
+        """Reset (again every few seconds) until an empty map arrives."""
+        deadline = time.monotonic() + timeout
+        while True:
+            start = len(self.map)
+            assert call(self.g, self.reset, Trigger.Request()).success
+            try:
+                self.wait_map(start, lambda r: r.size == 0, 'the empty map after a reset',
+                              timeout=5.0)
+                return
+            except ProcessDied:
+                raise
+            except HarnessError:
+                if time.monotonic() > deadline:
+                    raise
+
+    def send_raw(self, msgs: list[RawScan]) -> None:
+        for m in msgs:
+            self.raw_pub.publish(m)
+        self.raw_sent += len(msgs)
+
+    def wait_map(self, start: int, predicate: Any, what: str,
+                 timeout: float = TIMEOUT) -> np.ndarray:
+        """The first map after index ``start`` whose rows satisfy ``predicate``."""
+        found: list[np.ndarray] = []
+
+        def ok() -> bool:
+            for msg in self.map.snapshot()[start:]:
+                rows = to_array(msg)
+                if predicate(rows):
+                    found.append(rows)
+                    return True
+            return False
+
+        self.g.wait_until(ok, timeout, what, self.procs)
+        return found[0]
+
+    def wait_status(self, name: str, predicate: Any, what: str) -> tuple[int, str, dict]:
+        """The newest status of node ``name`` once it satisfies ``predicate``."""
+        found: list[tuple[int, str, dict]] = []
+
+        def ok() -> bool:
+            st = latest_status(self.diag, name)
+            if st is not None and predicate(*st):
+                found.append(st)
+                return True
+            return False
+
+        self.g.wait_until(ok, TIMEOUT, what, self.procs)
+        return found[0]
+
+
+@pytest.fixture(scope='module')
+def model_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    if SHIPPED.exists():
+        return SHIPPED
+    return tiny_model(tmp_path_factory.mktemp('model') / f'{BAG}.model.npz')
+
+
+@pytest.fixture(scope='module')
+def raws() -> list[RawScan]:
+    msgs = read_raws(BAG)
+    assert len(msgs) == 20
+    return msgs
+
+
+@pytest.fixture(scope='module')
+def offline(raws: list[RawScan], model_path: Path) -> Offline:
+    return Offline(raws, model_path)
+
+
+@pytest.fixture(scope='module')
+def graph(model_path: Path) -> Iterator[MSMGraph]:
+    with Graph() as g:
+        yield MSMGraph(g, model_path)
+
+
+def assert_same_map(live: np.ndarray, want: np.ndarray) -> None:
+    """Identical labels, seq, modality; positions within 1e-9 m; probabilities close."""
+    assert live.dtype == want.dtype
+    assert live.size == want.size
+    np.testing.assert_array_equal(live['label'], want['label'])
+    for f in ('seq', 'modality', 'scan_id'):
+        np.testing.assert_array_equal(live[f], want[f])
+    for f in ('x', 'y', 'z'):
+        np.testing.assert_allclose(live[f].astype(float), want[f].astype(float), rtol=0,
+                                   atol=1e-9)
+    for f in [n for n in want.dtype.names if n.startswith('prob_')] + ['confidence']:
+        np.testing.assert_allclose(live[f], want[f], rtol=0, atol=1e-6)
+
+
+# -- the map -------------------------------------------------------------------------------
+def test_replay_map_equals_offline(graph: MSMGraph, offline: Offline,
+                                   raws: list[RawScan]) -> None:
+    """Raw + fused + contour in: the map equals MSMStage.build_map offline. A wrong-length
+    and a NaN RawScan among them are rejected alone, counted, and change nothing."""
+    bad_len = copy_raw(raws[0], 90_000)
+    bad_len.voltage = array.array('f', [0.0] * 100)
+    bad_nan = copy_raw(raws[1], 90_001)
+    bad_nan.voltage[10] = math.nan
+    m0 = len(graph.map)
+    graph.contour_pub.publish(from_array(offline.contour, 'base'))
+    stream = [*raws[:5], bad_len, *raws[5:12], bad_nan, *raws[12:]]
+    graph.send_raw(stream)
+    for rows, msg in zip(offline.fused, raws):
+        graph.fused_pub.publish(from_array(rows, msg.header.frame_id, msg.header.stamp))
+    want = offline.build(offline.scan, offline.contour)
+    n_scan = len(offline.scan)
+    live = graph.wait_map(m0, lambda r: r.size == want.size
+                          and int((r['modality'] > 0).sum()) == n_scan,
+                          f'a map of {want.size} rows ({n_scan} scan points)')
+    assert want.size > n_scan  # interpolated contour points are in it
+    assert_same_map(live, want)
+    _, _, values = graph.wait_status('/msm_node', lambda lvl, msg, v: int(
+        v.get('rejected', 0)) >= 2, 'the two rejections of msm_node')
+    assert values.get('rejected.wrong_length') == '1'
+    assert values.get('rejected.voltage_contains_nan') == '1'
+    assert values['rejected'] == '2'
+    graph.msm.check_alive()
+
+
+def test_classes_latched_for_late_subscriber(graph: MSMGraph) -> None:
+    """/dmdsm/msm/classes is transient local: a subscriber created long after the node
+    published it still gets the model's class names."""
+    late = graph.g.collect('/dmdsm/msm/classes', ClassSet, qos=latched())
+    (msg,) = graph.g.wait_for_count(late, 1, timeout=TIMEOUT, processes=graph.procs)
+    assert list(msg.names) == graph.classes
+    assert late.subscription.get_publisher_count() == 1
+
+
+def test_parameter_change_rebuilds_map(graph: MSMGraph, offline: Offline) -> None:
+    """lnf.enable / mbs.enable = false at run time: the map is rebuilt with them (equal to
+    build_map offline with that configuration); the defaults restore the original map."""
+    from dataclasses import replace
+
+    base = offline.stage.config
+    want = offline.build(offline.scan, offline.contour)
+    m0 = len(graph.map)
+    try:
+        for name in ('lnf.enable', 'mbs.enable'):
+            assert set_param(graph.g, graph.params, name, False).successful
+        plain = MSMStage(offline.stage.model, replace(base, use_lnf=False, use_mbs=False))
+        fused = np.concatenate([offline.fused[i] for i in offline.scan])
+        probs = np.concatenate([offline.stage.classify(raw_to_arrays([offline.raws[i]]).voltage)
+                                for i in offline.scan])
+        want_plain = plain.build_map(fused, probs, offline.contour).rows
+        live = graph.wait_map(m0, lambda r: r.size == want_plain.size
+                              and np.array_equal(r['label'], want_plain['label'])
+                              and np.array_equal(r['bcc'], want_plain['bcc']),
+                              'the map rebuilt without LNF and MBS')
+        assert_same_map(live, want_plain)
+    finally:
+        m1 = len(graph.map)
+        for name in ('lnf.enable', 'mbs.enable'):
+            assert set_param(graph.g, graph.params, name, True).successful
+    live = graph.wait_map(m1, lambda r: r.size == want.size
+                          and np.array_equal(r['label'], want['label'])
+                          and np.array_equal(r['bcc'], want['bcc']),
+                          'the map rebuilt with the defaults')
+    assert_same_map(live, want)
+
+
+def test_reset_clears_map(graph: MSMGraph, offline: Offline, raws: list[RawScan]) -> None:
+    """After /dmdsm/msm/reset the next map is empty; new pulses then give a map of only
+    them (no contour: it was cleared too), equal to the offline map of those pulses."""
+    m0 = len(graph.map)
+    res = call(graph.g, graph.reset, Trigger.Request())
+    assert res.success, res.message
+    graph.wait_map(m0, lambda r: r.size == 0, 'the empty map after reset')
+    idx = offline.scan[:12]
+    new = [copy_raw(raws[i], 70_000 + i) for i in idx]
+    m1 = len(graph.map)
+    graph.send_raw(new)
+    for i, msg in zip(idx, new):
+        rows = offline.fused[i].copy()
+        rows['seq'] = msg.seq
+        graph.fused_pub.publish(from_array(rows, msg.header.frame_id, msg.header.stamp))
+    live = graph.wait_map(m1, lambda r: r.size == len(idx), 'a map of the 12 new points')
+    assert sorted(live['seq'].tolist()) == [m.seq for m in new]
+    fused = np.concatenate([offline.fused[i] for i in idx])
+    fused['seq'] = [m.seq for m in new]
+    probs = np.concatenate([offline.stage.classify(raw_to_arrays([raws[i]]).voltage)
+                            for i in idx])
+    assert_same_map(live, offline.stage.build_map(fused, probs, None).rows)
+
+
+# -- parameters -----------------------------------------------------------------------------
+@pytest.mark.parametrize('name, value', [('map_rate', 0.0), ('map_rate', 1000.0),
+                                         ('lnf.n', 0), ('mbs.k_c', -1), ('svm.C', 'big'),
+                                         ('model', 'other'), ('expected_classes', 'a,b')])
+def test_bad_parameter_rejected_node_keeps_running(graph: MSMGraph, name: str,
+                                                   value: Any) -> None:
+    """Out of range, wrong type or read-only: refused, and the node keeps running."""
+    result = set_param(graph.g, graph.params, name, value)
+    assert not result.successful, f'{name} = {value!r} was accepted'
+    assert result.reason
+    graph.msm.check_alive()
+    res = call(graph.g, graph.reset, Trigger.Request())  # still serving
+    assert res.success
+
+
+# -- start-up and shutdown --------------------------------------------------------------------
+@pytest.mark.parametrize('override, name', [('map_rate:=0.0', 'map_rate'), ('lnf.n:=0', 'lnf.n')])
+def test_bad_start_parameter_exits_2_with_one_line(override: str, name: str) -> None:
+    """A bad parameter at start-up: exit code 2 and one line naming it, no traceback."""
+    argv = [str(executable('dmdsm_msm', 'msm_node')), '--ros-args', '-p', override]
+    res = subprocess.run(argv, env=loopback_env(pick_domain_id()), capture_output=True,
+                         text=True, timeout=TIMEOUT, check=False)
+    assert res.returncode == 2, res.stdout + res.stderr
+    lines = [ln for ln in (res.stdout + res.stderr).splitlines() if ln.strip()]
+    assert len(lines) == 1 and 'refusing to start' in lines[0] and name in lines[0], lines
+    assert 'Traceback' not in res.stderr
+
+
+def test_sigterm_ends_node_cleanly(graph: MSMGraph) -> None:
+    """SIGTERM (what a process manager sends) ends the node with exit code 0 (its
+    destroy_node ran), not 143. Runs last: it ends the module's node."""
+    proc = graph.msm
+    proc.check_alive()
+    proc.popen.send_signal(signal.SIGTERM)
+    assert proc.popen.wait(timeout=TIMEOUT) == 0, proc.output()
+
