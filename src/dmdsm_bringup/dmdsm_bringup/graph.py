@@ -152,8 +152,8 @@ def run(opts: RunOptions, say=print) -> RunReport:
             # waits for its port) and let the recorder join before any pulse flows.
             link = g.log_dir / 'dmdsm_sensor.pty'
             if opts.source in ('sim', 'port'):
-                procs.append(_start_driver(g, opts, scene, link))
                 n_raw = n_stage_subs + (1 if opts.record else 0)
+                procs.append(_start_driver(g, opts, scene, link, n_raw))
                 g.wait_until(lambda: g.node.count_subscribers(RAW) >= n_raw, 60.0,
                              f'{n_raw} subscribers on {RAW} (stages + recorder)', procs)
             if opts.record:
@@ -201,16 +201,18 @@ def _throttled() -> Any:
     return throttled()
 
 
-def _start_driver(g: Graph, opts: RunOptions, scene: Any, link: Path) -> Any:
+def _start_driver(g: Graph, opts: RunOptions, scene: Any, link: Path, n_raw: int) -> Any:
     """driver_node on the simulated device's pty link (it retries until the link exists) or
-    on the real port."""
+    on the real port; it holds its first pulse until its publisher matched the ``n_raw``
+    subscribers of /dmdsm/raw (stages + recorder)."""
     from dmdsm_driver.driver_node import rig_parameters
 
+    params: dict[str, Any] = {'wait_for_subscribers': n_raw}
     if opts.source == 'sim':
-        params = {'port': str(link), 'frame_id': scene.frame_id, 'reconnect_max_s': 0.2,
-                  **rig_parameters(scene.rig)}
+        params.update({'port': str(link), 'frame_id': scene.frame_id, 'reconnect_max_s': 0.2,
+                       **rig_parameters(scene.rig)})
     else:
-        params = {'port': opts.port}
+        params['port'] = opts.port
     return g.start('dmdsm_driver', 'driver_node', params=params, ros_args=_ros_args(opts))
 
 

@@ -40,3 +40,7 @@ driver_node:
     rig.sigma_beam: 0.0008726646259971648
     # QoS of /dmdsm/raw (reliable | sensor_data) (read-only)
     qos: reliable
+    # hold the first pulse until /dmdsm/raw has matched this many subscriptions (frames wait in the port buffer, none is lost); 0 = publish at once [0, 1000] (read-only)
+    wait_for_subscribers: 0
+    # longest hold for wait_for_subscribers [s]; then publish anyway (logged) [0.0, 3600.0] (read-only)
+    wait_timeout_s: 30.0

@@ -91,6 +91,12 @@ TABLE: dict[str, ParamSpec] = {
     'rig.sigma_beam': ParamSpec(float(_DEFAULT_RIG.sigma_beam), 'beam pointing accuracy, '
                                 '1 sigma [rad]', 0.0, 1.0, read_only=True),
     'qos': ParamSpec('reliable', 'QoS of /dmdsm/raw', choices=QOS_CHOICES, read_only=True),
+    'wait_for_subscribers': ParamSpec(0, 'hold the first pulse until /dmdsm/raw has matched this '
+                                      'many subscriptions (frames wait in the port buffer, '
+                                      'none is lost); 0 = publish at once', 0, 1000,
+                                      read_only=True),
+    'wait_timeout_s': ParamSpec(30.0, 'longest hold for wait_for_subscribers [s]; then publish '
+                                'anyway (logged)', 0.0, 3600.0, read_only=True),
 }
 
 
@@ -180,6 +186,7 @@ class DriverNode(Node):
                 PoseWithCovarianceStamped, self.values['pose_topic'], self._on_pose,
                 stream_profile('reliable'))
             self._release_timer = self.create_timer(0.01, self._release)
+        self._matched = self.values['wait_for_subscribers'] == 0
         self.reader = SerialReader(self.values['port'], self.values['baudrate'],
                                    self.values['timeout_s'], on_frame=self._on_frame,
                                    use_queue=False, max_samples=self.values['max_samples'],
@@ -212,8 +219,24 @@ class DriverNode(Node):
         self.diag.count('poses')
         self._release()
 
+    def _hold_until_matched(self) -> None:
+        """Before the first pulse: wait (in the reader thread) until our publisher has matched
+        ``wait_for_subscribers`` subscriptions. Seeing a subscriber in the graph does not mean
+        the publisher has matched it yet; a RELIABLE VOLATILE sample published before the
+        match is never delivered to it."""
+        want = self.values['wait_for_subscribers']
+        deadline = time.monotonic() + self.values['wait_timeout_s']
+        while self._pub.get_subscription_count() < want and time.monotonic() < deadline:
+            time.sleep(0.01)
+        if self._pub.get_subscription_count() < want:
+            self.get_logger().warning(f'only {self._pub.get_subscription_count()} of {want} '
+                                      'subscriptions matched; publishing anyway')
+        self._matched = True
+
     def _on_frame(self, frame: Frame) -> None:
         """Runs in the reader thread for every good frame."""
+        if not self._matched:
+            self._hold_until_matched()
         try:
             if frame.n_samples == 0:
                 self.diag.reject('empty_frame', f'seq {frame.seq}: no samples')
