@@ -28,3 +28,5 @@ fusion_node:
     qos: reliable
     # most contour recomputations per second [Hz]; 0 disables the contour [0.0, 100.0]
     contour_rate: 2.0
+    # most messages waiting for the worker; beyond it a message is rejected and counted, never silently dropped [1, 100000000] (read-only)
+    queue_limit: 1000000

@@ -292,6 +292,15 @@ class ContourModel:
     def __len__(self) -> int:
         return int(sum(len(a) for a in self._x))
 
+    def snapshot(self) -> ContourModel:
+        """An independent copy of the points added so far (O(N) array copies), so a caller
+        can compute the contour without holding a lock that ``add`` needs."""
+        copy = ContourModel(self.config)
+        for name in ('_x', '_c', '_sid', '_seq', '_dir', '_mod'):
+            parts = getattr(self, name)
+            setattr(copy, name, [np.concatenate(parts)] if parts else [])
+        return copy
+
     def add(self, points: np.ndarray, cov: np.ndarray, scan_id: np.ndarray, seq: np.ndarray,
             direction: np.ndarray | None = None, modality: np.ndarray | None = None) -> None:
         x = np.asarray(points, dtype=np.float64).reshape(-1, 3)

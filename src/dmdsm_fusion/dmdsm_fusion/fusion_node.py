@@ -55,6 +55,9 @@ NODE_TABLE = {
                      read_only=True),
     'contour_rate': ParamSpec(2.0, 'most contour recomputations per second [Hz]; 0 disables '
                               'the contour', 0.0, 100.0),
+    'queue_limit': ParamSpec(1_000_000, 'most messages waiting for the worker; beyond it a '
+                             'message is rejected and counted, never silently dropped', 1,
+                             100_000_000, read_only=True),
 }
 #: Kept for importers (bench/bench_nodes.py): the fields checked by validate_tof_rows.
 REQUIRED_FIELDS = TOF_FIELDS
@@ -83,6 +86,7 @@ class FusionNode(Node):
         self._dirty = False
         self._frame_id = ''
         self._stamp = None
+        self._generation = 0  # bumped by reset / contour parameter changes
         self._queue: queue.Queue = queue.Queue()
         self._points_pub = self.create_publisher(PointCloud2, '/dmdsm/fusion/points', qos)
         self._contour_pub = self.create_publisher(PointCloud2, '/dmdsm/fusion/contour',
@@ -119,12 +123,16 @@ class FusionNode(Node):
                 if p.name in NODE_TABLE:
                     self.values[p.name] = NODE_TABLE[p.name].check(p.name, p.value)
             self.model.config = contour_config(self.values)
+            self._generation += 1
             self._dirty = True
         self.get_logger().info('parameters changed: ' + ', '.join(
             f'{p.name}={p.value!r}' for p in params))
 
     def _on_points(self, msg: PointCloud2) -> None:
         self.diag.count('received')
+        if self._queue.qsize() >= self.values['queue_limit']:
+            self.diag.reject('queue_full', f"worker queue holds {self.values['queue_limit']}")
+            return
         self._queue.put(msg)
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response
@@ -132,6 +140,7 @@ class FusionNode(Node):
         with self._lock:
             n = len(self.model)
             self.model.reset()
+            self._generation += 1
             self._dirty = True
         self.diag.count('resets')
         response.success = True
@@ -177,17 +186,21 @@ class FusionNode(Node):
                 return
             if rate <= 0:
                 continue
-            with self._lock:  # compute and publish under the lock: a reset cannot interleave
+            with self._lock:  # only a snapshot under the lock: the GP solve runs outside it
                 if not self._dirty:
                     continue
                 self._dirty = False
-                try:
-                    rows = contour_rows(self.model) if len(self.model) else None
-                except Exception as exc:  # noqa: BLE001
-                    self.diag.reject('contour_failed', repr(exc))
+                snapshot, generation = self.model.snapshot(), self._generation
+            try:
+                rows = contour_rows(snapshot) if len(snapshot) else None
+            except Exception as exc:  # noqa: BLE001
+                self.diag.reject('contour_failed', repr(exc))
+                continue
+            if rows is None:
+                rows = np.zeros(0, dtype=CONTOUR_DTYPE)
+            with self._lock:  # a reset (new generation) since the snapshot: drop this contour
+                if generation != self._generation:
                     continue
-                if rows is None:
-                    rows = np.zeros(0, dtype=CONTOUR_DTYPE)
                 self._contour_pub.publish(from_array(rows, self._frame_id, self._stamp))
             self.diag.count('contours')
             self.diag.set('contour_points', len(rows))

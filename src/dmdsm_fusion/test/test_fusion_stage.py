@@ -58,3 +58,20 @@ def test_validation_reasons():
     assert 'more than one' in validate_tof_rows(_rows([(1, 1, 0.01), (1, 1, 0.02)]))
     missing = np.zeros(1, np.dtype([('x', np.float32), ('y', np.float32)]))
     assert 'lacks fields' in validate_tof_rows(missing)
+
+
+def test_contour_snapshot_equals_and_is_independent():
+    from dmdsm_fusion.contour import ContourModel
+    from dmdsm_fusion.stage import add_fused, contour_rows
+
+    z = np.linspace(0.02, 0.06, 9)
+    fused = fuse_rows(_rows([(i, 2, 0.0) for i in range(9)]))
+    fused['z'] = z
+    fused['x'] = 0.033
+    fused['vx'], fused['vz'] = -1.0, 0.0
+    model = ContourModel()
+    add_fused(model, fused)
+    snap = model.snapshot()
+    assert contour_rows(snap).tobytes() == contour_rows(model).tobytes()
+    add_fused(model, fused[:3])
+    assert len(snap) == 9 and len(model) == 12

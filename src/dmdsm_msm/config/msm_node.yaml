@@ -28,5 +28,7 @@ msm_node:
     qos: reliable
     # most map rebuilds per second [Hz] [0.01, 100.0]
     map_rate: 2.0
+    # most messages waiting for the worker; beyond it a message is rejected and counted, never silently dropped [1, 100000000] (read-only)
+    queue_limit: 1000000
     # unmatched pulses kept per input while waiting for the other input [10, 10000000] (read-only)
     join_limit: 100000

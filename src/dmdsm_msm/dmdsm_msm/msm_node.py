@@ -57,6 +57,9 @@ NODE_TABLE = {
     'qos': ParamSpec('reliable', 'QoS of the per-pulse input topics', choices=QOS_CHOICES,
                      read_only=True),
     'map_rate': ParamSpec(2.0, 'most map rebuilds per second [Hz]', 0.01, 100.0),
+    'queue_limit': ParamSpec(1_000_000, 'most messages waiting for the worker; beyond it a '
+                             'message is rejected and counted, never silently dropped', 1,
+                             100_000_000, read_only=True),
     'join_limit': ParamSpec(100_000, 'unmatched pulses kept per input while waiting for the '
                             'other input', 10, 10_000_000, read_only=True),
 }
@@ -153,6 +156,9 @@ class MSMNode(Node):
         self.diag.count('received.raw')
         if self.stage is None:
             self.diag.reject('no_model', f'seq {msg.seq}: no usable classifier model')
+            return
+        if self._queue.qsize() >= self.values['queue_limit']:
+            self.diag.reject('queue_full', f"worker queue holds {self.values['queue_limit']}")
             return
         self._queue.put(msg)
 
