@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Regenerate every fixture bag in bags/ from its shipped scene.
-set -euo pipefail
+set -eo pipefail  # not -u: install/setup.bash reads unset variables
 cd "$(dirname "$0")/.."
 source scripts/env.sh
 for name in aluminum_slot water_bottle coke_bottle multi_material_blocks wire_cutter \

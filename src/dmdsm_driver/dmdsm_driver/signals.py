@@ -23,7 +23,7 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 __all__ = ['SensorModel', 'freq_axis', 'pulse_spectrum', 'oa_source_filter', 'air_attenuation',
-           'stack_reflection', 'spectra_to_time', 'cexp', 'delay_phasor', 'geometric',
+           'stack_reflection', 'oa_stack_emission', 'roughness_factor', 'spectra_to_time', 'cexp', 'delay_phasor', 'geometric',
            'main_bang', 'reference_pulse']
 
 _FWHM = 2.0 * np.sqrt(2.0 * np.log(2.0))  # Gaussian FWHM / sigma
@@ -44,7 +44,7 @@ class SensorModel:
     oa_bandwidth: float = 0.60           # -6 dB fractional bandwidth of the OA pulse
     us_bandwidth: float = 0.50           # -6 dB fractional bandwidth of the US pulse
     air_attenuation: float = 16.0        # Np/m at 1 MHz, scales with f^2 (1.4 dB/cm at 1 MHz)
-    oa_gain: float = 0.040               # V peak, OA strength 1, 10 mm, normal incidence
+    oa_gain: float = 0.100               # V peak, OA strength 1, 10 mm, normal incidence
     us_gain: float = 0.120               # V peak, |R| = 1, 10 mm, normal incidence
     noise_std: float = 1.0e-3            # V, white Gaussian
     main_bang: float = 0.3               # V, ring-down amplitude at t = 0
@@ -65,7 +65,8 @@ class SensorModel:
     beam_rays: int = 7                   # 1 (centre only) or 7 (centre + hexagonal ring)
     directivity_deg: float = 10.0        # deg, pulse-echo angular acceptance
     wall_coupling: float = 0.3           # effective T12*T21 of a hollow wall (physical ~5e-4)
-    solid_coupling: float = 0.05         # effective T12*T21 into a solid (back-face echoes)
+    solid_coupling: float = 0.05         # effective T12*T21 into a solid at Z = 2.4 MRayl, ~1/Z
+    roughness_jitter: float = 0.3        # relative, local rms roughness (scaled by variability)
     reverb_terms: int = 8                # internal wall reverberations summed
     reference_distance: float = 0.010    # m, where the gains are defined (1/d spreading)
     echo_threshold: float = 3.0          # noise-free peak / noise_std below which "no echo"
@@ -107,13 +108,24 @@ def pulse_spectrum(f: np.ndarray, f0: np.ndarray | float, frac_bw: float) -> np.
 
 
 def oa_source_filter(f: np.ndarray, mu_a: np.ndarray, c_mat: np.ndarray) -> np.ndarray:
-    """Zero-phase low pass of a distributed OA source: |1 / (1 + i w tau)|, tau = 1/(mu_a c).
+    """Magnitude |1 / (1 + i w tau)|, tau = 1/(mu_a c), of a distributed OA source.
 
     A weakly absorbing material heats a deep layer and emits a slow (low-frequency) pulse.
-    mu_a [1/m] and c_mat [m/s] are (N, 1); returns (N, F)."""
+    mu_a [1/m] and c_mat [m/s] are (N, 1); returns (N, F).  (The simulator uses the complex,
+    causal form inside ``oa_stack_emission``; this magnitude is for amplitude estimates.)"""
     with np.errstate(divide='ignore'):
         tau = np.where(mu_a > 0, 1.0 / (np.maximum(mu_a, 1e-300) * c_mat), 1e3)
     return 1.0 / np.sqrt(1.0 + (2 * np.pi * f * tau) ** 2)
+
+
+def roughness_factor(f: np.ndarray, sigma: np.ndarray, cos_i: np.ndarray,
+                     c_air: float) -> np.ndarray:
+    """Kirchhoff / Rayleigh coherent-reflection loss of a randomly rough surface,
+    exp(-2 (k sigma cos i)^2), k = 2 pi f / c_air (the wavenumber in the incident medium).
+
+    sigma [m] (rms height) and cos_i are (N, 1); returns real (N, F)."""
+    k = 2.0 * np.pi * f / c_air
+    return np.exp(-2.0 * (k * sigma * cos_i) ** 2)
 
 
 def air_attenuation(f: np.ndarray, path: np.ndarray, alpha_1mhz: float) -> np.ndarray:
@@ -143,6 +155,24 @@ def geometric(z: np.ndarray, n_freq: int) -> np.ndarray:
     return (big[:, :, None] * small[:, None, :]).reshape(len(z), nb * b)[:, :n_freq]
 
 
+def _layer_terms(f: np.ndarray, h: np.ndarray, c2: np.ndarray, att2: np.ndarray, x: np.ndarray,
+                 terms: int, max_delay: float) -> tuple[np.ndarray, np.ndarray]:
+    """E = exp(-2 h (alpha2(f) + i w / c2)) and S = sum_{k=0..K-1} (x E)^k (closed form) with
+    K = min(terms, floor(max_delay / (2 h / c2))) per row; x (N, 1) complex.  (N, F) each."""
+    dt = 2.0 * h / c2
+    kk = np.clip(np.floor(max_delay / dt), 0, terms)          # (N, 1) terms kept per row
+    f = np.asarray(f).reshape(-1)
+    df = f[1] - f[0]
+    # E is geometric in the bin index (alpha2 linear in f, f_k = k df)
+    zE = np.exp(-2.0 * h * att2 * 11.5129 * (df / 1e6) - 2j * np.pi * df * dt)
+    E = geometric(zE, f.size)
+    xE = x * E
+    xk = x ** kk * geometric(zE ** kk, f.size)
+    den = 1.0 - xE
+    small = np.abs(den) < 1e-12
+    return E, np.where(small, kk, (1.0 - xk) / np.where(small, 1.0, den))
+
+
 def stack_reflection(f: np.ndarray, z1: float, z2: np.ndarray, z3: np.ndarray,
                      h: np.ndarray, c2: np.ndarray, att2: np.ndarray,
                      coupling: float | np.ndarray,
@@ -153,25 +183,44 @@ def stack_reflection(f: np.ndarray, z1: float, z2: np.ndarray, z3: np.ndarray,
 
     i.e. the front echo plus K internal reverberations (the exact Airy series for
     kappa = T12 T21 = 1 - R12^2 and K -> inf).  Per row K is reduced so that no term's delay
-    2 K h / c2 exceeds ``max_delay`` (it would fall outside the record).  z2, z3, h, c2,
-    att2 [dB/(cm MHz)] and an array ``coupling`` are (N, 1); returns (N, F) complex.
+    2 K h / c2 exceeds ``max_delay`` (it would fall outside the record).  z2, z3 (real or
+    complex viscoelastic impedances), h, c2, att2 [dB/(cm MHz)] and an array ``coupling`` are
+    (N, 1); returns (N, F) complex.
     """
     r12 = (z2 - z1) / (z2 + z1)
     r21 = -r12
     r23 = (z3 - z2) / (z3 + z2)
-    dt = 2.0 * h / c2
-    kk = np.clip(np.floor(max_delay / dt), 0, terms)          # (N, 1) terms kept per row
-    f = np.asarray(f).reshape(-1)
-    df = f[1] - f[0]
-    # E = exp(-2 h alpha2(f) - i w dt) is geometric in the bin index (alpha2 linear in f)
-    zE = np.exp(-2.0 * h * att2 * 11.5129 * (df / 1e6) - 2j * np.pi * df * dt)
-    E = geometric(zE, f.size)
-    x = r21 * r23 * E
-    xk = (r21 * r23) ** kk * geometric(zE ** kk, f.size)
-    den = 1.0 - x
-    small = np.abs(den) < 1e-12
-    geo = np.where(small, kk, (1.0 - xk) / np.where(small, 1.0, den))
+    E, geo = _layer_terms(f, h, c2, att2, r21 * r23, terms, max_delay)
     return r12 + coupling * r23 * E * geo
+
+
+def oa_stack_emission(f: np.ndarray, mu_a: np.ndarray, z1: float, z2: np.ndarray,
+                      z3: np.ndarray, h: np.ndarray, c2: np.ndarray, att2: np.ndarray,
+                      terms: int, max_delay: float) -> np.ndarray:
+    """Complex, causal OA emission spectrum of a source mu_a exp(-mu_a z) in layer 2 (air 1 in
+    front, thickness h, backing 3), relative to the up-going wave of a thin source.
+
+    A plane source layer at depth z emits up- and down-going waves; referred to the front
+    face they sum to U0 = 1 / (1 + i w tau) (up) and D0 = 1 / (1 - i w tau) (down),
+    tau = 1/(mu_a c2).  The front face reflects with R21 (a free surface, R21 ~ -1, cancels
+    the down-going wave of a thin source: metals emit U0 whatever lies behind), the back face
+    with R23 after E = exp(-2 h (alpha2 + i w / c2)):
+
+        U = U0 + R23 E (D0 + R21 U0) sum_{k=0..K-1} (R21 R23 E)^k,
+
+    the exact layer recursion U = U0 + R23 E (D0 + R21 U) truncated to the terms inside the
+    record.  The transmission T21 into air is common to all materials and is in the gain.
+    mu_a, z2, z3 (complex allowed), h, c2, att2 are (N, 1); returns (N, F).
+    """
+    with np.errstate(divide='ignore'):
+        tau = np.where(mu_a > 0, 1.0 / (np.maximum(mu_a, 1e-300) * c2), 1e3)
+    wt = 2.0 * np.pi * np.asarray(f).reshape(1, -1) * tau
+    u0 = 1.0 / (1.0 + 1j * wt)
+    d0 = 1.0 / (1.0 - 1j * wt)
+    r21 = (z1 - z2) / (z1 + z2)
+    r23 = (z3 - z2) / (z3 + z2)
+    E, geo = _layer_terms(f, h, c2, att2, r21 * r23, terms, max_delay)
+    return u0 + r23 * E * (d0 + r21 * u0) * geo
 
 
 def spectra_to_time(spec: np.ndarray, model: SensorModel) -> np.ndarray:

@@ -30,7 +30,9 @@ from .signals import (
     freq_axis,
     main_bang,
     oa_source_filter,
+    oa_stack_emission,
     pulse_spectrum,
+    roughness_factor,
     spectra_to_time,
     stack_reflection,
 )
@@ -38,6 +40,7 @@ from .signals import (
 __all__ = ['PulseBatch', 'Simulator', 'BLOCK']
 
 BLOCK = 256  # pulses per noise block
+_Z_SOLID_REF = 2.4e6  # Rayl: impedance at which a solid's effective coupling is solid_coupling
 
 
 @dataclass
@@ -142,6 +145,8 @@ class Simulator:
         self._off, self._w = _hex_offsets(m)
         mats = [MATERIALS[n] for n in scene.materials]
         self._z = np.array([x.impedance for x in mats])
+        self._zc = np.array([x.impedance_complex for x in mats])   # viscoelastic Z*
+        self._rough = np.array([x.roughness for x in mats])
         self._c = np.array([x.sound_speed for x in mats])
         self._att = np.array([x.attenuation for x in mats])
         self._mua = np.array([x.optical_absorption for x in mats])
@@ -189,7 +194,7 @@ class Simulator:
         # draw every random number of the block in a fixed order
         enc_noise = rng.standard_normal((n, 4)) * np.r_[rig.sigma_xyz, rig.sigma_theta]
         point_noise = rng.standard_normal((n, 2)) * rig.sigma_beam
-        jit = rng.standard_normal((n, 10))               # column 8 unused (kept: stable draws)
+        jit = rng.standard_normal((n, 10))
         lap = rng.laplace(0.0, 1.0 / np.sqrt(2.0), n)     # unit-variance Laplace
         noise = rng.standard_normal((n, m.n_samples)) * m.noise_std
         # selection of the requested rows (all work below is on those rows only)
@@ -223,6 +228,7 @@ class Simulator:
         wobble = np.deg2rad(m.angle_wobble_deg) * var * jit[:, 5]
         ph_oa = m.oa_phase_jitter * jit[:, 6]
         ph_us = m.us_phase_jitter * jit[:, 7]
+        rough_f = np.clip(1.0 + m.roughness_jitter * var * jit[:, 8], 0.2, None)
 
         f = self._f[None, :]
         spec = np.zeros((n, self._f.size), complex)
@@ -249,10 +255,17 @@ class Simulator:
             wall = np.where(hit, hits.wall, 0)
             back = np.where(hit, hits.backing, 0)
             spread = m.reference_distance / d
-            coupling = np.where(hits.hollow, m.wall_coupling, m.solid_coupling)
-            # OA: one way, strength of the surface material, cos (Lambert-like) emission
-            a_oa = (w * m.oa_gain * self._oa[wall] * np.cos(np.minimum(inc, np.pi / 2))
-                    * spread * gain * hit)
+            # effective coupling into the first layer: a shell's knob, or for a solid the
+            # solid knob scaled like the physical T12 T21 ~ 4 Z_air / Z (only low-impedance
+            # solids show their internal echoes)
+            coupling = np.where(hits.hollow, m.wall_coupling,
+                                m.solid_coupling * np.minimum(1.0, _Z_SOLID_REF / self._z[wall]))
+            # OA: one way, Gamma x absorptance of the surface material (x the fraction absorbed
+            # within a thin wall), cos (Lambert-like) emission
+            thick_all = np.where(hit, hits.thickness, 1.0) * thick_f
+            absorbed = np.where(hits.hollow, -np.expm1(-self._mua[wall] * thick_all), 1.0)
+            a_oa = (w * m.oa_gain * self._oa[wall] * absorbed
+                    * np.cos(np.minimum(inc, np.pi / 2)) * spread * gain * hit)
             # US: round trip, pulse-echo directivity of a specular reflector tilted by inc
             a_us = (w * m.us_gain * np.exp(-(2.0 * inc / np.deg2rad(m.directivity_deg)) ** 2)
                     * spread * gain * hit)
@@ -263,19 +276,25 @@ class Simulator:
             dk = d[k, None]
             att = air_attenuation(f, dk, m.air_attenuation)          # one way, real
             q = delay_phasor(f, dk / c)                               # one way
+            wk = wall[k]
+            thick = thick_all[k, None]
+            z2 = self._zc[wk, None]
+            z3 = (self._zc[back[k]] * np.where(back[k] > 0, back_f[k], 1.0))[:, None]
+            c2, att2 = self._c[wk, None], self._att[wk, None]
             mag_oa = (a_oa[k, None] * h_oa[k] * att
-                      * oa_source_filter(f, self._mua[wall[k], None], self._c[wall[k], None]))
-            thick = hits.thickness[k] * thick_f[k]
-            z3 = self._z[back[k]] * np.where(back[k] > 0, back_f[k], 1.0)
-            refl = stack_reflection(f, self._z[0], self._z[wall[k], None], z3[:, None],
-                                    thick[:, None], self._c[wall[k], None],
-                                    self._att[wall[k], None], coupling[k, None],
+                      * oa_stack_emission(f, self._mua[wk, None], self._z[0], z2, z3, thick,
+                                          c2, att2, m.reverb_terms, max_delay))
+            refl = stack_reflection(f, self._z[0], z2, z3, thick, c2, att2, coupling[k, None],
                                     m.reverb_terms, max_delay)
+            refl = refl * roughness_factor(f, (self._rough[wk] * rough_f[k])[:, None],
+                                           np.cos(np.minimum(inc[k], np.pi / 2))[:, None], c)
             mag_us = a_us[k, None] * h_us[k] * att * att
             spec[k] += q * (mag_oa * j_oa[k] + mag_us * refl * q * j_us[k])
             if r == 0:
                 oa_amp[k] = a_oa[k]
-                us_amp[k] = a_us[k]
+                us_amp[k] = a_us[k] * roughness_factor(
+                    np.array([m.center_freq]), (self._rough[wk] * rough_f[k])[:, None],
+                    np.cos(np.minimum(inc[k], np.pi / 2))[:, None], c)[:, 0]
         volt = spectra_to_time(spec, m) + self._bang[None, :] + noise
 
         # truth

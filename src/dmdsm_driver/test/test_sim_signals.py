@@ -6,12 +6,15 @@ import numpy as np
 import pytest
 
 from dmdsm_driver.calibrate_sim import noise_free
+from dmdsm_driver.materials import MATERIALS
 from dmdsm_driver.scene import load_scene, scene_from_dict, scene_path
 from dmdsm_driver.signals import (
     SensorModel,
     freq_axis,
     pulse_spectrum,
+    oa_stack_emission,
     reference_pulse,
+    roughness_factor,
     stack_reflection,
 )
 from dmdsm_driver.simulator import Simulator
@@ -41,7 +44,15 @@ def test_noise_free_arrivals(name):
     has_oa = ~np.isnan(b.tof_oa)
     assert has_oa.sum() >= 0.8 * len(b)
     oa = matched_peak(b.voltage, fs, m.center_freq, m.oa_bandwidth, (19e-6, 40e-6))
-    assert np.all(np.abs(oa - d / sc.sound_speed * fs)[has_oa] <= 1.0)
+    # a deep (slow) OA source, tau = 1/(mu_a c) >= 20 ns (wood, ABS), arrives later by its
+    # source depth and carrier phase atan(w tau): physical, tested below; here fast sources only
+    tau = np.array([1.0 / (MATERIALS[x].optical_absorption * MATERIALS[x].sound_speed)
+                    for x in b.label_name])
+    fast = has_oa & (tau < 20e-9)
+    assert fast.sum() >= 0.5 * len(b)
+    assert np.all(np.abs(oa - d / sc.sound_speed * fs)[fast] <= 1.0)
+    slow = has_oa & ~fast
+    assert np.all((oa - d / sc.sound_speed * fs)[slow] >= -1.0)
     assert np.allclose(b.tof_oa[has_oa], d[has_oa] / sc.sound_speed)
 
 
@@ -148,3 +159,44 @@ def test_gain_knob_changes_amplitudes():
     w = slice(int(41e-6 * fs), int(78e-6 * fs))
     ratio = np.abs(hi.voltage[:, w]).max(1) / np.abs(lo.voltage[:, w]).max(1)
     assert np.allclose(ratio, 2.0, rtol=1e-3)
+
+
+def test_roughness_factor_is_kirchhoff_and_lowers_high_frequencies():
+    f = freq_axis(SensorModel())
+    g = roughness_factor(f[None, :], np.array([[20e-6]]), np.array([[1.0]]), 343.0)[0]
+    k = 2 * np.pi * f / 343.0
+    assert np.allclose(g, np.exp(-2 * (k * 20e-6) ** 2))
+    assert g[0] == 1.0 and np.all(np.diff(g) <= 0)
+    smooth = roughness_factor(f[None, :], np.array([[0.5e-6]]), np.array([[1.0]]), 343.0)
+    assert smooth.min() > 0.98
+
+
+def test_oa_stack_metal_ignores_backing_thin_absorber_layer_does_not():
+    """A strong absorber's source sits at the free surface: the backing cannot change its OA;
+    a 0.2 mm paper layer (1/mu_a = 0.1 mm) emits differently over air and over vinyl."""
+    m = SensorModel()
+    f = freq_axis(m)
+    M = MATERIALS
+
+    def em(wall, back, h):
+        w, b = M[wall], M[back]
+        return oa_stack_emission(f, np.array([[w.optical_absorption]]), M['air'].impedance,
+                                 np.array([[w.impedance_complex]]),
+                                 np.array([[b.impedance_complex]]), np.array([[h]]),
+                                 np.array([[w.sound_speed]]), np.array([[w.attenuation]]),
+                                 8, 1e-4)[0]
+    band = (f > 1.5e6) & (f < 3e6)
+    al_air, al_water = em('aluminum', 'air', 1e-3), em('aluminum', 'water', 1e-3)
+    assert np.max(np.abs(al_air - al_water)[band]) < 1e-3
+    p_air, p_vin = em('paper', 'air', 2e-4), em('paper', 'vinyl', 2e-4)
+    assert np.mean(np.abs(np.log(np.abs(p_air[band]) / np.abs(p_vin[band])))) > 0.2
+
+
+def test_eraser_classes_have_distinct_mean_spectra():
+    """paper|air, paper|vinyl and bare vinyl differ through the layer stack (OA and US)."""
+    b = Simulator(noise_free(load_scene(scene_path('eraser')))).run()
+    spec = np.log(np.abs(np.fft.rfft(b.voltage[:, 800:3100], 4096, axis=1))[:, 150:400] + 1e-6)
+    names = np.array(b.label_name)
+    mean = {c: spec[names == c].mean(0) for c in ('paper|air', 'paper|vinyl', 'vinyl')}
+    for a, c in [('paper|air', 'paper|vinyl'), ('paper|vinyl', 'vinyl'), ('paper|air', 'vinyl')]:
+        assert np.mean(np.abs(mean[a] - mean[c])) > 0.2, (a, c)
