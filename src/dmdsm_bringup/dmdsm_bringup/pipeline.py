@@ -173,7 +173,8 @@ def run(bag_path: Path, params_file: str | None = None,
             if rows is not None:
                 why = validate_tof_rows(rows)  # what fusion_node rejects is not fused here
                 if why is None:
-                    fused = fuse_rows(rows, params['fusion_node']['shared_pose'])
+                    fused = fuse_rows(rows, params['fusion_node']['shared_pose'],
+                                      params['fusion_node']['gate_chi2'])
                 else:
                     reason = f'fusion: {why}'
             if fused is not None and fused.size:

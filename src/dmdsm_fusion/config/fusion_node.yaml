@@ -2,6 +2,8 @@
 # Use: <node> --ros-args --params-file <this file>, or dmdsm run --params FILE.
 fusion_node:
   ros__parameters:
+    # OA/US consistency gate (chi^2, 3 dof; 16.266 = 99.9 %): an inconsistent pair becomes the moment-matched mixture of its two points instead of their MLE; 0 disables [0.0, 1000000.0]
+    gate_chi2: 16.266
     # fuse with the OA/US cross-covariance of the shared sensor pose (honest covariance); false: the paper's eq. 5-6 as printed
     shared_pose: true
     # interpolated points between consecutive scan points of one trajectory [0, 100]

@@ -168,7 +168,10 @@ class FusionNode(Node):
         if why is not None:
             self.diag.reject(reject_key(why), why)
             return
-        fused = fuse_rows(rows, self.values['shared_pose'])
+        stats: dict = {}
+        fused = fuse_rows(rows, self.values['shared_pose'], self.values['gate_chi2'], stats)
+        if stats.get('gated'):
+            self.diag.count('gated', stats['gated'])  # OA and US inconsistent: a mixture
         out = from_array(fused.astype(FUSED_DTYPE, copy=False), msg.header.frame_id,
                          msg.header.stamp)
         self._points_pub.publish(out)

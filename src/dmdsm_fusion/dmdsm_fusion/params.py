@@ -9,6 +9,9 @@ from dmdsm_common.params import ParamSpec
 from dmdsm_fusion.contour import ContourConfig
 
 TABLE: dict[str, ParamSpec] = {
+    'gate_chi2': ParamSpec(16.266, 'OA/US consistency gate (chi^2, 3 dof; 16.266 = 99.9 %): '
+                           'an inconsistent pair becomes the moment-matched mixture of its two '
+                           'points instead of their MLE; 0 disables', 0.0, 1e6),
     'shared_pose': ParamSpec(True, 'fuse with the OA/US cross-covariance of the shared sensor '
                              'pose (honest covariance); false: the paper\'s eq. 5-6 as printed'),
     'contour.per_gap': ParamSpec(3, 'interpolated points between consecutive scan points of '

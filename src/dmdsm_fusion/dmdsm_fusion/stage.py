@@ -59,7 +59,25 @@ def validate_tof_rows(rows: np.ndarray) -> str | None:
     return None
 
 
-def fuse_rows(rows: np.ndarray, shared_pose: bool = True) -> np.ndarray:
+#: chi^2 with 3 degrees of freedom at 99.9 %: the default consistency gate of fuse_rows.
+GATE_CHI2_999 = 16.266
+
+
+def consistency(x_o: np.ndarray, c_o: np.ndarray, x_u: np.ndarray, c_u: np.ndarray,
+                cross: np.ndarray | None) -> np.ndarray:
+    """Squared Mahalanobis distance of x_o - x_u under Cov(x_o - x_u) =
+    Sigma_o + Sigma_u - Sigma_ou - Sigma_ou^T (N,); chi^2 with 3 dof if both modalities see
+    the same surface point."""
+    d = x_o - x_u
+    s = c_o + c_u
+    if cross is not None:
+        s = s - cross - np.swapaxes(cross, 1, 2)
+    s = s + 1e-24 * np.eye(3)  # the shared pose part cancels; keep the solve regular
+    return np.einsum('ni,ni->n', d, np.linalg.solve(s, d[..., None])[..., 0])
+
+
+def fuse_rows(rows: np.ndarray, shared_pose: bool = True,
+              gate_chi2: float = GATE_CHI2_999, stats: dict | None = None) -> np.ndarray:
     """Fuse the OA and US rows of each pulse (rows grouped by ``seq``, any order).
 
     ``shared_pose``: the two points of a pulse share the sensor pose p_i, v_i, so their errors
@@ -69,8 +87,18 @@ def fuse_rows(rows: np.ndarray, shared_pose: bool = True) -> np.ndarray:
     pose part of eq. 4) enters the closed-form fusion; positions barely change, the
     covariance becomes honest. False gives the paper's literal eq. (5)-(6).
 
+    ``gate_chi2`` (0 disables): eq. (5) assumes both modalities measured the same point. At an
+    edge the beam footprint can hold two surfaces (OA from the nearer, stronger absorber, US
+    from the hit face), and the MLE gives a confident point on neither (seen on the blocks:
+    2 mm apart, NEES 885). Where the two points are inconsistent beyond the gate, the pulse is
+    represented by the moment-matched equal mixture of the two: mean (x_o + x_u)/2, covariance
+    (Sigma_o + Sigma_u)/2 + d d^T/4 with d = x_o - x_u (modality 3): honest about not knowing
+    which surface the beam's axis met. (Keeping the more precise point alone was measured to be
+    worse: NEES 13 on the blocks.)
+
     Returns one FUSED_DTYPE row per seq that has at least one modality, in order of first
-    appearance; modality 1 OA only, 2 US only, 3 fused.
+    appearance; modality 1 OA only, 2 US only, 3 fused. ``stats``, if given, receives
+    ``gated``: the number of pulses represented by the mixture.
     """
     if rows.size == 0:
         return np.zeros(0, FUSED_DTYPE)
@@ -100,6 +128,17 @@ def fuse_rows(rows: np.ndarray, shared_pose: bool = True) -> np.ndarray:
     beam[k] = np.stack([rows['vx'], rows['vy'], rows['vz']], axis=-1)
     cross = shared_pose_cross_cov(c_o, s_o, c_u, s_u, beam, 1.0) if shared_pose else None
     x, cov, mod = fuse(x_o, c_o, f_o, x_u, c_u, f_u, cross_cov=cross)
+    if gate_chi2 > 0:
+        both = np.flatnonzero(f_o & f_u)
+        if both.size:
+            d2 = consistency(x_o[both], c_o[both], x_u[both], c_u[both],
+                             None if cross is None else cross[both])
+            split = both[d2 > gate_chi2]
+            d = x_o[split] - x_u[split]
+            x[split] = 0.5 * (x_o[split] + x_u[split])
+            cov[split] = 0.5 * (c_o[split] + c_u[split]) + 0.25 * d[:, :, None] * d[:, None, :]
+            if stats is not None:
+                stats['gated'] = int(split.size)
     keep = mod > 0
     out = np.zeros(int(keep.sum()), FUSED_DTYPE)
     out['x'], out['y'], out['z'] = x[keep, 0], x[keep, 1], x[keep, 2]

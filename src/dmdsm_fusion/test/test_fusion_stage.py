@@ -21,7 +21,7 @@ def _rows(spec: list[tuple[int, int, float]]) -> np.ndarray:
 
 def test_fuses_per_seq_in_order_of_first_appearance():
     rows = _rows([(7, 1, 0.010), (7, 2, 0.012), (3, 2, 0.020), (5, 1, 0.030)])
-    out = fuse_rows(rows, shared_pose=False)
+    out = fuse_rows(rows, shared_pose=False, gate_chi2=0.0)  # the plain MLE of eq. (5)-(6)
     assert out.dtype == FUSED_DTYPE
     assert list(out['seq']) == [7, 3, 5]
     assert list(out['modality']) == [3, 2, 1]
@@ -75,3 +75,20 @@ def test_contour_snapshot_equals_and_is_independent():
     assert contour_rows(snap).tobytes() == contour_rows(model).tobytes()
     add_fused(model, fused[:3])
     assert len(snap) == 9 and len(model) == 12
+
+
+def test_inconsistent_modalities_become_a_mixture_not_an_mle():
+    # OA 2 mm in front of US (two surfaces in the footprint); each sigma = 0.1 mm
+    rows = _rows([(1, 1, 0.010), (1, 2, 0.012), (2, 1, 0.010), (2, 2, 0.01001)])
+    stats: dict = {}
+    out = fuse_rows(rows, shared_pose=False, stats=stats)
+    assert stats['gated'] == 1
+    assert list(out['modality']) == [3, 3]
+    assert np.isclose(out['z'][0], 0.011, atol=1e-9)
+    # mixture: (s^2 + s^2) / 2 + d^2 / 4 = 1e-8 + 1e-6 along z; an MLE would give 0.5e-8
+    assert np.isclose(out['cov_zz'][0], 1e-8 + 1e-6, rtol=1e-4)
+    assert np.isclose(out['cov_xx'][0], 1e-8, rtol=1e-4)
+    ungated = fuse_rows(rows, shared_pose=False, gate_chi2=0.0)
+    assert np.isclose(ungated['cov_zz'][0], 0.5e-8, rtol=1e-4)
+    # the consistent pulse 2 is an ordinary MLE either way
+    assert out[1:].tobytes() == ungated[1:].tobytes()
