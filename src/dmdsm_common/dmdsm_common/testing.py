@@ -305,6 +305,26 @@ class Graph:
                    f'{count} messages on {collector.topic} (have {len(collector)})', processes)
         return collector.snapshot()
 
+    def publish_until(self, publisher: Any, msg: Any, collector: Collector, count: int = 1,
+                      timeout: float = 30.0, period: float = 0.1,
+                      processes: Sequence[NodeProcess] | None = None) -> list[Any]:
+        """Publish ``msg`` every ``period`` [s] until ``collector`` holds ``count`` messages.
+
+        Seeing a remote publisher in the graph does not mean it has matched our subscription
+        (discovery is asymmetric); a volatile message sent before the match is dropped. For a
+        request/echo check, repeat the request until the answer comes.
+        """
+        deadline = time.monotonic() + timeout
+        while len(collector) < count:
+            publisher.publish(msg)
+            time.sleep(period)
+            for proc in (self.processes if processes is None else processes):
+                proc.check_alive()
+            if time.monotonic() > deadline:
+                raise HarnessError(f'no {count} answers on {collector.topic} after '
+                                   f'{timeout:.0f} s of publishing')
+        return collector.snapshot()
+
     def wait_until(self, predicate: Callable[[], bool], timeout: float, what: str,
                    processes: Sequence[NodeProcess] | None = None) -> None:
         """Wait for any condition, failing early if a watched process dies."""

@@ -66,6 +66,5 @@ def test_pubsub_between_processes_over_dds():
         pub = g.publisher('/dmdsm_test/in', String)
         g.wait_for_subscribers(pub, 1, processes=[proc])
         g.wait_for_publishers(out, 1, processes=[proc])
-        pub.publish(String(data='hello'))
-        msgs = g.wait_for_count(out, 1, timeout=20, processes=[proc])
+        msgs = g.publish_until(pub, String(data='hello'), out, timeout=60, processes=[proc])
         assert msgs[0].data == 'HELLO'

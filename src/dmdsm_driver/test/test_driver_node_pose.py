@@ -362,7 +362,7 @@ def test_bad_start_parameters_are_refused_with_a_clear_message(tmp_path):
                                   '-p', f'{name}:={value}'], f'driver_{i}')
                  for i, (name, value) in enumerate(BAD_START)]
         for (name, _), proc in zip(BAD_START, procs):
-            rc = wait_exit(proc, 30)
+            rc = wait_exit(proc, 180)  # bounds a hang; 8 starts at once on 2 loaded cores
             out = proc.output(20000)
             assert rc == 2, f'{name}: {out}'
             assert 'Traceback' not in out, out

@@ -7,7 +7,6 @@ import array
 import math
 import os
 import signal
-import time
 from pathlib import Path
 from typing import Any
 
@@ -42,10 +41,18 @@ def start_player(g: Graph, bag: Path, **params: Any):
 
 
 def arrivals(g: Graph, topic: str, msg_type: Any):
-    """Subscribe the probe; returns a list that fills with (monotonic time, message)."""
+    """Subscribe the probe; returns a list that fills with (send time [s], message).
+
+    The send time is the DDS source timestamp, i.e. when the player published: that is the
+    player's timing. Probe arrival times would add the machine's delivery jitter (on a loaded
+    2-core machine, bursts of 0.1 s) and test the scheduler instead of the player.
+    """
     got: list[tuple[float, Any]] = []
-    g.node.create_subscription(msg_type, topic, lambda m: got.append((time.monotonic(), m)),
-                               reliable_keep_all())
+
+    def on_message(msg: Any, info: Any) -> None:
+        got.append((int(info['source_timestamp']) * 1e-9, msg))
+
+    g.node.create_subscription(msg_type, topic, on_message, reliable_keep_all())
     return got
 
 
