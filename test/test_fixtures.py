@@ -56,3 +56,28 @@ def test_fixture_regenerates_identically(name, tmp_path):
             got = [_fields(m, info.msgtype) for m in a.decoded(topic)]
             want = [_fields(m, info.msgtype) for m in b.decoded(topic)]
             assert got == want, f'{name}: {topic} differs from a fresh simulation'
+
+
+@pytest.mark.parametrize('name', sorted(FIXTURES))
+def test_fixture_reads_with_mcap_and_mcap_ros2(name):
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    counts: dict[str, int] = {}
+    seqs = []
+    with open(next((ROOT / 'bags' / name).glob('*.mcap')), 'rb') as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for schema, channel, _, msg in reader.iter_decoded_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            if channel.topic == '/dmdsm/raw':
+                assert schema.name == 'dmdsm_msgs/msg/RawScan'
+                assert len(msg.voltage) == 4096 and msg.sample_rate == 40e6
+                assert len(msg.position_covariance) == 9
+                seqs.append(msg.seq)
+            elif channel.topic == '/dmdsm/sim/truth':
+                assert schema.name == 'dmdsm_msgs/msg/GroundTruth'
+                assert isinstance(msg.label_name, str) and isinstance(msg.hit, bool)
+    n = FIXTURES[name]
+    assert counts == {'/dmdsm/raw': n, '/dmdsm/sim/truth': n, '/dmdsm/sim/classes': 1,
+                      '/dmdsm/sim/scene': 1}
+    assert seqs == list(range(n))
