@@ -325,6 +325,34 @@ class Graph:
                                    f'{timeout:.0f} s of publishing')
         return collector.snapshot()
 
+    def call(self, client: Any, request: Any, timeout: float = 30.0) -> Any:
+        """Call a service from the probe node and wait for the response."""
+        self._wait(client.service_is_ready, timeout, f'service {client.srv_name}', None)
+        future = client.call_async(request)
+        self._wait(future.done, timeout, f'response of {client.srv_name}', None)
+        return future.result()
+
+    def set_parameter(self, client: Any, name: str, value: Any,
+                      timeout: float = 30.0) -> Any:
+        """SetParameters with one parameter through ``client`` (a
+        ``rcl_interfaces/srv/SetParameters`` client); returns its SetParametersResult."""
+        from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+        from rcl_interfaces.srv import SetParameters
+
+        pv = ParameterValue()
+        if isinstance(value, bool):
+            pv.type, pv.bool_value = ParameterType.PARAMETER_BOOL, value
+        elif isinstance(value, int):
+            pv.type, pv.integer_value = ParameterType.PARAMETER_INTEGER, value
+        elif isinstance(value, float):
+            pv.type, pv.double_value = ParameterType.PARAMETER_DOUBLE, value
+        else:
+            pv.type, pv.string_value = ParameterType.PARAMETER_STRING, str(value)
+        res = self.call(client, SetParameters.Request(
+            parameters=[Parameter(name=name, value=pv)]), timeout)
+        assert len(res.results) == 1
+        return res.results[0]
+
     def wait_until(self, predicate: Callable[[], bool], timeout: float, what: str,
                    processes: Sequence[NodeProcess] | None = None) -> None:
         """Wait for any condition, failing early if a watched process dies."""

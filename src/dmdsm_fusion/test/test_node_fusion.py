@@ -21,7 +21,6 @@ from typing import Any
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
-from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import PointCloud2, PointField
@@ -93,28 +92,6 @@ def offline_contour(fused: list[np.ndarray]) -> np.ndarray:
     return contour_rows(model)
 
 
-def call(g: Graph, client: Any, request: Any, timeout: float = TIMEOUT) -> Any:
-    """Call a service from the probe node (spun in the harness's thread) and wait."""
-    g.wait_until(client.service_is_ready, timeout, f'service {client.srv_name}')
-    future = client.call_async(request)
-    g.wait_until(future.done, timeout, f'response of {client.srv_name}')
-    return future.result()
-
-
-def set_param(g: Graph, client: Any, name: str, value: Any) -> Any:
-    """SetParameters with one parameter; returns its SetParametersResult."""
-    pv = ParameterValue()
-    if isinstance(value, bool):
-        pv.type, pv.bool_value = ParameterType.PARAMETER_BOOL, value
-    elif isinstance(value, int):
-        pv.type, pv.integer_value = ParameterType.PARAMETER_INTEGER, value
-    elif isinstance(value, float):
-        pv.type, pv.double_value = ParameterType.PARAMETER_DOUBLE, value
-    else:
-        pv.type, pv.string_value = ParameterType.PARAMETER_STRING, str(value)
-    res = call(g, client, SetParameters.Request(parameters=[Parameter(name=name, value=pv)]))
-    assert len(res.results) == 1
-    return res.results[0]
 
 
 def latest_values(diag: Any, name: str) -> dict[str, str] | None:
@@ -229,7 +206,7 @@ class FusionGraph:
         deadline = time.monotonic() + timeout
         while True:
             start = len(self.contour)
-            res = call(self.g, self.reset, Trigger.Request())
+            res = self.g.call(self.reset, Trigger.Request())
             assert res.success, res.message
             try:
                 self.wait_contour(start, lambda rows: rows.size == 0,
@@ -405,7 +382,7 @@ def test_bad_clouds_rejected_counted_node_keeps_going(graph: FusionGraph,
 def test_bad_parameter_rejected_node_keeps_running(graph: FusionGraph, raws: list[RawScan],
                                                    name: str, value: Any) -> None:
     """A refused set_parameters leaves the node running and fusing as before."""
-    result = set_param(graph.g, graph.params, name, value)
+    result = graph.g.set_parameter(graph.params, name, value)
     assert not result.successful, f'{name} = {value!r} was accepted'
     assert result.reason
     (rows,) = offline_tof([copy_raw(raws[3], 7_000)])
@@ -425,7 +402,7 @@ def test_contour_parameter_change_takes_effect(graph: FusionGraph,
     c0 = len(graph.contour)
     try:
         for name, value in (('contour.per_gap', 0), ('contour.per_gap_across', 0)):
-            assert set_param(graph.g, graph.params, name, value).successful
+            assert graph.g.set_parameter(graph.params, name, value).successful
         for r in rows:
             graph.tof_pub.publish(from_array(r, 'base'))
         live = graph.wait_contour(c0, lambda c: scan_part(c).size == len(rows),
@@ -433,7 +410,7 @@ def test_contour_parameter_change_takes_effect(graph: FusionGraph,
         assert live.size == len(rows)  # no interpolated point
     finally:
         for name in ('contour.per_gap', 'contour.per_gap_across'):
-            assert set_param(graph.g, graph.params, name, FUSION_TABLE[name].default).successful
+            assert graph.g.set_parameter(graph.params, name, FUSION_TABLE[name].default).successful
     c1 = len(graph.contour)
     live = graph.wait_contour(c1, lambda c: c.size > len(rows),
                               'the contour recomputed with interpolation')

@@ -22,7 +22,6 @@ from typing import Any
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
-from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import PointCloud2
@@ -78,28 +77,6 @@ def copy_raw(msg: RawScan, seq: int) -> RawScan:
     return out
 
 
-def call(g: Graph, client: Any, request: Any, timeout: float = TIMEOUT) -> Any:
-    """Call a service from the probe node (spun in the harness's thread) and wait."""
-    g.wait_until(client.service_is_ready, timeout, f'service {client.srv_name}')
-    future = client.call_async(request)
-    g.wait_until(future.done, timeout, f'response of {client.srv_name}')
-    return future.result()
-
-
-def set_param(g: Graph, client: Any, name: str, value: Any) -> Any:
-    """SetParameters with one parameter; returns its SetParametersResult."""
-    pv = ParameterValue()
-    if isinstance(value, bool):
-        pv.type, pv.bool_value = ParameterType.PARAMETER_BOOL, value
-    elif isinstance(value, int):
-        pv.type, pv.integer_value = ParameterType.PARAMETER_INTEGER, value
-    elif isinstance(value, float):
-        pv.type, pv.double_value = ParameterType.PARAMETER_DOUBLE, value
-    else:
-        pv.type, pv.string_value = ParameterType.PARAMETER_STRING, str(value)
-    res = call(g, client, SetParameters.Request(parameters=[Parameter(name=name, value=pv)]))
-    assert len(res.results) == 1
-    return res.results[0]
 
 
 def latest_status(diag: Any, name: str) -> tuple[int, str, dict[str, str]] | None:
@@ -183,7 +160,7 @@ class MSMGraph:
         deadline = time.monotonic() + timeout
         while True:
             start = len(self.map)
-            assert call(self.g, self.reset, Trigger.Request()).success
+            assert self.g.call(self.reset, Trigger.Request()).success
             try:
                 self.wait_map(start, lambda r: r.size == 0, 'the empty map after a reset',
                               timeout=5.0)
@@ -318,7 +295,7 @@ def test_parameter_change_rebuilds_map(graph: MSMGraph, offline: Offline) -> Non
     m0 = len(graph.map)
     try:
         for name in ('lnf.enable', 'mbs.enable'):
-            assert set_param(graph.g, graph.params, name, False).successful
+            assert graph.g.set_parameter(graph.params, name, False).successful
         plain = MSMStage(offline.stage.model, replace(base, use_lnf=False, use_mbs=False))
         fused = np.concatenate([offline.fused[i] for i in offline.scan])
         probs = np.concatenate([offline.stage.classify(raw_to_arrays([offline.raws[i]]).voltage)
@@ -332,7 +309,7 @@ def test_parameter_change_rebuilds_map(graph: MSMGraph, offline: Offline) -> Non
     finally:
         m1 = len(graph.map)
         for name in ('lnf.enable', 'mbs.enable'):
-            assert set_param(graph.g, graph.params, name, True).successful
+            assert graph.g.set_parameter(graph.params, name, True).successful
     live = graph.wait_map(m1, lambda r: r.size == want.size
                           and np.array_equal(r['label'], want['label'])
                           and np.array_equal(r['bcc'], want['bcc']),
@@ -344,7 +321,7 @@ def test_reset_clears_map(graph: MSMGraph, offline: Offline, raws: list[RawScan]
     """After /dmdsm/msm/reset the next map is empty; new pulses then give a map of only
     them (no contour: it was cleared too), equal to the offline map of those pulses."""
     m0 = len(graph.map)
-    res = call(graph.g, graph.reset, Trigger.Request())
+    res = graph.g.call(graph.reset, Trigger.Request())
     assert res.success, res.message
     graph.wait_map(m0, lambda r: r.size == 0, 'the empty map after reset')
     idx = offline.scan[:12]
@@ -371,11 +348,11 @@ def test_reset_clears_map(graph: MSMGraph, offline: Offline, raws: list[RawScan]
 def test_bad_parameter_rejected_node_keeps_running(graph: MSMGraph, name: str,
                                                    value: Any) -> None:
     """Out of range, wrong type or read-only: refused, and the node keeps running."""
-    result = set_param(graph.g, graph.params, name, value)
+    result = graph.g.set_parameter(graph.params, name, value)
     assert not result.successful, f'{name} = {value!r} was accepted'
     assert result.reason
     graph.msm.check_alive()
-    res = call(graph.g, graph.reset, Trigger.Request())  # still serving
+    res = graph.g.call(graph.reset, Trigger.Request())  # still serving
     assert res.success
 
 

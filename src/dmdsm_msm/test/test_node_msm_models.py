@@ -53,13 +53,6 @@ def copy_raw(msg: RawScan, seq: int) -> RawScan:
     return out
 
 
-def call(g: Graph, client: Any, request: Any, timeout: float = TIMEOUT) -> Any:
-    """Call a service from the probe node (spun in the harness's thread) and wait."""
-    g.wait_until(client.service_is_ready, timeout, f'service {client.srv_name}')
-    future = client.call_async(request)
-    g.wait_until(future.done, timeout, f'response of {client.srv_name}')
-    return future.result()
-
 
 def latest_status(diag: Any, name: str) -> tuple[int, str, dict[str, str]] | None:
     """(level, message, key/values) of the newest /diagnostics status called ``name``."""
@@ -211,7 +204,7 @@ def test_refused_nodes_publish_no_map_and_serve_reset(graph: ModelsGraph) -> Non
     """A node without a model publishes no map, and its reset service still answers."""
     for name in ('msm_nomodel', 'msm_mismatch'):
         client = graph.g.node.create_client(Trigger, f'/{name}/reset')
-        res = call(graph.g, client, Trigger.Request())
+        res = graph.g.call(client, Trigger.Request())
         assert res.success, res.message
     assert len(graph.map) == 0  # none of them got a fused point: no map from any
     for proc in graph.procs:

@@ -20,7 +20,6 @@ from typing import Any
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
-from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import PointCloud2
@@ -68,29 +67,6 @@ def offline_rows(msgs: list[RawScan]) -> list[np.ndarray | None]:
     return [rows for rows, _ in stage.process_messages(msgs)]
 
 
-def call(g: Graph, client: Any, request: Any, timeout: float = TIMEOUT) -> Any:
-    """Call a service from the probe node (spun in the harness's thread) and wait."""
-    g.wait_until(client.service_is_ready, timeout, f'service {client.srv_name}')
-    future = client.call_async(request)
-    g.wait_until(future.done, timeout, f'response of {client.srv_name}')
-    return future.result()
-
-
-def set_param(g: Graph, client: Any, name: str, value: Any) -> Any:
-    """SetParameters on the node with one parameter; returns its SetParametersResult."""
-    pv = ParameterValue()
-    if isinstance(value, bool):
-        pv.type, pv.bool_value = ParameterType.PARAMETER_BOOL, value
-    elif isinstance(value, int):
-        pv.type, pv.integer_value = ParameterType.PARAMETER_INTEGER, value
-    elif isinstance(value, float):
-        pv.type, pv.double_value = ParameterType.PARAMETER_DOUBLE, value
-    else:
-        pv.type, pv.string_value = ParameterType.PARAMETER_STRING, str(value)
-    req = SetParameters.Request(parameters=[Parameter(name=name, value=pv)])
-    res = call(g, client, req)
-    assert len(res.results) == 1
-    return res.results[0]
 
 
 def latest_status(diag: Any, name: str) -> tuple[int, dict[str, str]] | None:
@@ -319,7 +295,7 @@ def test_bad_parameter_rejected_node_keeps_running(tof: ToFGraph, raws: list[Raw
                                                    name: str, value: Any) -> None:
     """Out of range / wrong type / not a choice / read-only / inconsistent (d_min > d_max):
     refused by set_parameters, not applied, and the node keeps giving the same rows."""
-    result = set_param(tof.g, tof.params, name, value)
+    result = tof.g.set_parameter(tof.params, name, value)
     assert not result.successful, f'{name} = {value!r} was accepted'
     assert result.reason
     start = len(tof.clouds())
@@ -334,7 +310,7 @@ def test_valid_parameter_change_takes_effect(tof: ToFGraph, raws: list[RawScan])
     """An accepted change is applied to the next pulses (snr_min above any echo: no rows);
     restoring it restores the rows."""
     try:
-        assert set_param(tof.g, tof.params, 'snr_min', 1e6).successful
+        assert tof.g.set_parameter(tof.params, 'snr_min', 1e6).successful
         start = len(tof.clouds())
         msgs = [copy_raw(raws[6], 4_000)]
         tof.send(msgs)
@@ -342,7 +318,7 @@ def test_valid_parameter_change_takes_effect(tof: ToFGraph, raws: list[RawScan])
         assert key_of(cloud) == key_of(msgs[0])
         assert to_array(cloud).size == 0
     finally:
-        assert set_param(tof.g, tof.params, 'snr_min', TABLE['snr_min'].default).successful
+        assert tof.g.set_parameter(tof.params, 'snr_min', TABLE['snr_min'].default).successful
     start = len(tof.clouds())
     msgs = [copy_raw(raws[6], 4_001)]
     tof.send(msgs)
