@@ -11,8 +11,8 @@ from dmdsm_driver.scene import load_scene, scene_from_dict, scene_path
 from dmdsm_driver.signals import (
     SensorModel,
     freq_axis,
-    pulse_spectrum,
     oa_stack_emission,
+    pulse_spectrum,
     reference_pulse,
     roughness_factor,
     stack_reflection,
