@@ -23,8 +23,8 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 __all__ = ['SensorModel', 'freq_axis', 'pulse_spectrum', 'oa_source_filter', 'air_attenuation',
-           'stack_reflection', 'oa_stack_emission', 'roughness_factor', 'spectra_to_time', 'cexp', 'delay_phasor', 'geometric',
-           'main_bang', 'reference_pulse']
+           'stack_reflection', 'oa_stack_emission', 'roughness_factor', 'spectra_to_time',
+           'cexp', 'delay_phasor', 'geometric', 'main_bang', 'reference_pulse']
 
 _FWHM = 2.0 * np.sqrt(2.0 * np.log(2.0))  # Gaussian FWHM / sigma
 
