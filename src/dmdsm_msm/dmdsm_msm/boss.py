@@ -18,6 +18,9 @@ Pipeline per pulse (a voltage time series o_i, M samples [V], sample 0 = laser t
    ``n_bins - 1`` edges at equi-depth quantiles (``np.percentile``, linear interpolation);
    symbol = number of edges strictly below the value (pyts' ``np.digitize(right=True)``).
 5. a word is the integer ``sum_j symbol_j * n_bins**(word_size-1-j)`` (+ segment offset);
+   with ``level_bins`` > 0 (an extension, off by default) the word also carries a quantised
+   per-window level symbol, ``word * level_bins + level`` (MCB's equi-depth quantiles put
+   every strong window into the top bin of Re0, so absolute levels are otherwise lost);
    numerosity reduction keeps one word per run of identical consecutive words.
 6. histogram of words over the vocabulary seen in training (unknown words are dropped).
 
@@ -41,7 +44,7 @@ Nothing here imports pyts (the reference implementation) or rclpy.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import minimize_scalar
@@ -64,12 +67,15 @@ class SFASegment:
     start, stop: slice of the *preprocessed* series (after decimation) [samples].
     support: indices of the kept DFT coefficients in the pyts layout, shape (word_size,).
     bin_edges: MCB edges, shape (word_size, n_bins - 1), non-decreasing along axis 1.
+    level_edges: edges of the per-window level symbol, shape (level_bins - 1,),
+        non-decreasing (empty without a level symbol).
     """
 
     start: int
     stop: int
     support: np.ndarray
     bin_edges: np.ndarray
+    level_edges: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
 def sfa_coefficients(
@@ -127,6 +133,10 @@ class BOSSClassifier(ClassifierMixin, BaseEstimator):
     n_neighbors, alpha: kNN vote size and Laplace smoothing (``'knn'`` only).
     cv: folds used to fit the softmax temperature (``'bossvs'`` only).
     prob_floor: mixing weight with the uniform distribution (min probability prob_floor / H).
+    level_bins: 0 (plain BOSS) or the alphabet size of a per-window level symbol appended to
+        every SFA word: the window's mean (log-spectrum view: its mean log-magnitude) or
+        log RMS (other views), quantised with ``level_bins - 1`` equi-depth edges learnt on
+        the training windows of the segment.  Word = ``sfa_word * level_bins + level``.
     """
 
     def __init__(
@@ -151,6 +161,7 @@ class BOSSClassifier(ClassifierMixin, BaseEstimator):
         alpha: float = 1.0,
         cv: int = 3,
         prob_floor: float = 1e-3,
+        level_bins: int = 0,
     ) -> None:
         self.word_size = word_size
         self.n_bins = n_bins
@@ -172,6 +183,7 @@ class BOSSClassifier(ClassifierMixin, BaseEstimator):
         self.alpha = alpha
         self.cv = cv
         self.prob_floor = prob_floor
+        self.level_bins = level_bins
 
     # ------------------------------------------------------------------ checks
     def _check_params(self) -> None:
@@ -183,11 +195,14 @@ class BOSSClassifier(ClassifierMixin, BaseEstimator):
             raise ValueError("window_size must be >= word_size (+1 with drop_sum)")
         if int(self.window_step) < 1 or int(self.decimate) < 1:
             raise ValueError("window_step and decimate must be >= 1")
+        if int(self.level_bins) != 0 and not 2 <= int(self.level_bins) <= 26:
+            raise ValueError(f"level_bins must be 0 (off) or in 2..26, got {self.level_bins}")
         if self.method not in ('bossvs', 'knn'):
             raise ValueError(f"method must be 'bossvs' or 'knn', got {self.method!r}")
         if not 0.0 <= float(self.prob_floor) < 1.0:
             raise ValueError("prob_floor must be in [0, 1)")
-        if float(self.n_bins) ** float(self.word_size) * 64 > 2.0 ** 62:
+        if (float(self.n_bins) ** float(self.word_size) * max(1, int(self.level_bins)) * 64
+                > 2.0 ** 62):
             raise ValueError("n_bins ** word_size too large for int64 word codes")
 
     # -------------------------------------------------------------- transform
@@ -257,30 +272,58 @@ class BOSSClassifier(ClassifierMixin, BaseEstimator):
                 bool(self.norm_std))
         return out
 
-    def _words(self, coefs: np.ndarray, seg: SFASegment, seg_index: int) -> np.ndarray:
+    def _levels(self, Xs: np.ndarray) -> np.ndarray:
+        """(n, n_windows) level of every window: its mean for a log-spectrum view (the mean
+        log-magnitude), else its log RMS (the window's log-energy / 2)."""
+        w, step = int(self.window_size), int(self.window_step)
+        x = Xs if self.spectrum else Xs * Xs
+        c = np.concatenate([np.zeros((x.shape[0], 1)), np.cumsum(x, axis=1)], axis=1)
+        m = ((c[:, w:] - c[:, :-w]) / w)[:, ::step]
+        return m if self.spectrum else 0.5 * np.log(m + 1e-30)
+
+    def _word_space(self) -> int:
+        """Number of word codes per segment."""
+        return int(self.n_bins) ** int(self.word_size) * max(1, int(self.level_bins))
+
+    def _words(self, coefs: np.ndarray, seg: SFASegment, seg_index: int,
+               levels: np.ndarray | None = None) -> np.ndarray:
         # symbol = number of edges strictly below the value (np.digitize right=True)
         sym = (coefs[..., None] > seg.bin_edges[None, None]).sum(axis=-1)
         base = int(self.n_bins)
         powers = base ** np.arange(int(self.word_size) - 1, -1, -1, dtype=np.int64)
-        return (sym.astype(np.int64) * powers).sum(axis=-1) + seg_index * base ** int(
-            self.word_size)
+        words = (sym.astype(np.int64) * powers).sum(axis=-1)
+        if int(self.level_bins):
+            lsym = (levels[..., None] > seg.level_edges[None, None]).sum(axis=-1)
+            words = words * int(self.level_bins) + lsym.astype(np.int64)
+        return words + seg_index * self._word_space()
 
     def _fit_sfa(self, views: list[np.ndarray], bounds: list[tuple[int, int]]
                  ) -> list[SFASegment]:
         segs = []
         nb = int(self.n_bins)
         for (a, b), v in zip(bounds, views):
-            coefs = self._coefficients(v).reshape(-1, int(self.word_size))
-            edges = np.percentile(coefs, np.linspace(0, 100, nb + 1)[1:-1], axis=0).T
+            c3 = self._coefficients(v)
+            edges = self._quantile_edges(c3.reshape(-1, int(self.word_size)), nb)
+            lev = np.zeros(0)
+            if int(self.level_bins):
+                lev = self._quantile_edges(self._levels(v).reshape(-1, 1),
+                                           int(self.level_bins))[0]
             segs.append(SFASegment(a, b, np.arange(int(self.word_size)),
-                                   np.ascontiguousarray(edges, dtype=np.float64)))
+                                   np.ascontiguousarray(edges, dtype=np.float64),
+                                   np.ascontiguousarray(lev, dtype=np.float64)))
         return segs
+
+    @staticmethod
+    def _quantile_edges(vals: np.ndarray, nb: int) -> np.ndarray:
+        """MCB edges (n_features, nb - 1): equi-depth quantiles of vals (n_values, n_features)."""
+        return np.percentile(vals, np.linspace(0, 100, nb + 1)[1:-1], axis=0).T
 
     def _word_matrix(self, views: list[np.ndarray]) -> list[np.ndarray]:
         """Per segment, word codes (n, n_windows) int64 with -1 for numerosity-removed words."""
         out = []
         for s, (seg, v) in enumerate(zip(self.sfa_, views)):
-            words = self._words(self._coefficients(v), seg, s)
+            lev = self._levels(v) if int(self.level_bins) else None
+            words = self._words(self._coefficients(v), seg, s, lev)
             if self.numerosity_reduction:
                 dup = np.zeros(words.shape, dtype=bool)
                 dup[:, 1:] = words[:, 1:] == words[:, :-1]

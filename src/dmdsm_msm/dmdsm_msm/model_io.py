@@ -1,4 +1,4 @@
-"""Model files for :class:`dmdsm_msm.boss.BOSSClassifier` (format ``dmdsm-msm-boss``, v1).
+"""Model files for :class:`dmdsm_msm.boss.BOSSClassifier` (format ``dmdsm-msm-boss``, v2).
 
 A model file is a single ``.npz`` (zip of ``.npy``) read with ``allow_pickle=False``; it is
 untrusted input: every array is checked for presence, dtype, shape and finiteness, and the
@@ -8,7 +8,7 @@ Members:
 
 ``header``        0-d unicode array, a JSON object::
 
-                    {"format": "dmdsm-msm-boss", "version": 1,
+                    {"format": "dmdsm-msm-boss", "version": 2,
                      "params": {...BOSSClassifier.get_params()...},
                      "classes": [0, 1], "classes_kind": "int" | "str",
                      "class_names": ["pet|air", "pet|water"],
@@ -17,11 +17,16 @@ Members:
 ``seg_bounds``    int64 (S, 2)           segment [start, stop) in raw samples
 ``seg_support``   int64 (S, word_size)   kept DFT coefficients (pyts layout)
 ``seg_edges``     float64 (S, word_size, n_bins - 1)  MCB edges, non-decreasing
-``vocabulary``    int64 (V,)             sorted unique word codes, 0 <= code < S * n_bins**l
+``seg_level_edges`` float64 (S, max(level_bins - 1, 0))  level-symbol edges, non-decreasing
+``vocabulary``    int64 (V,)             sorted unique word codes,
+                                         0 <= code < S * n_bins**l * max(level_bins, 1)
 ``idf``           float64 (V,)
 ``class_tfidf``   float64 (H, V)         BOSS VS class vectors (zeros for method 'knn')
 ``train_hist``    float64 (n_train, V)   kNN training histograms (0 rows for 'bossvs')
 ``train_y``       int64 (n_train,)       kNN training labels, 0 <= y < H
+
+Version 2 added the ``level_bins`` parameter and ``seg_level_edges``.  Version 1 files (no
+level symbol) still load, as ``level_bins = 0``; any other version is rejected.
 
 ``classes`` are the estimator's ``classes_`` (the y values it was fitted on: integers or
 strings).  ``class_names`` (one non-empty unique string per class) is what a ClassSet
@@ -44,7 +49,8 @@ from .boss import BOSSClassifier, SFASegment
 __all__ = ['FORMAT', 'VERSION', 'ModelFormatError', 'save_model', 'load_model']
 
 FORMAT = 'dmdsm-msm-boss'
-VERSION = 1
+VERSION = 2
+_READABLE = (1, 2)
 _MAX_HEADER = 1_000_000
 _ARRAYS = ('seg_bounds', 'seg_support', 'seg_edges', 'vocabulary', 'idf', 'class_tfidf',
            'train_hist', 'train_y')
@@ -54,8 +60,9 @@ _PARAM_TYPES: dict[str, tuple[type, ...]] = {
     'numerosity_reduction': (bool,), 'segments': (list, type(None)), 'decimate': (int,),
     'envelope': (bool,), 'znorm': (bool,), 'spectrum': (bool,), 'n_fft': (int,),
     'n_freq': (int,), 'method': (str,), 'n_neighbors': (int,), 'alpha': (float, int),
-    'cv': (int,), 'prob_floor': (float, int),
+    'cv': (int,), 'prob_floor': (float, int), 'level_bins': (int,),
 }
+_V2_ONLY_PARAMS = ('level_bins',)
 
 
 class ModelFormatError(ValueError):
@@ -103,6 +110,8 @@ def save_model(path: str | os.PathLike, clf: BOSSClassifier,
         'seg_bounds': np.array([[s.start, s.stop] for s in clf.sfa_], dtype=np.int64),
         'seg_support': np.stack([s.support for s in clf.sfa_]).astype(np.int64),
         'seg_edges': np.stack([s.bin_edges for s in clf.sfa_]).astype(np.float64),
+        'seg_level_edges': np.stack([np.asarray(s.level_edges, np.float64).reshape(-1)
+                                     for s in clf.sfa_]),
         'vocabulary': clf.vocabulary_.astype(np.int64),
         'idf': clf.idf_.astype(np.float64),
         'class_tfidf': clf.class_tfidf_.astype(np.float64),
@@ -136,6 +145,8 @@ def load_model(path: str | os.PathLike) -> BOSSClassifier:
             if missing:
                 raise _fail(path, f'missing members {sorted(missing)}')
             raw = {k: z[k] for k in ('header', *_ARRAYS)}
+            if 'seg_level_edges' in names:
+                raw['seg_level_edges'] = z['seg_level_edges']
     except ModelFormatError:
         raise
     except FileNotFoundError:
@@ -153,12 +164,20 @@ def load_model(path: str | os.PathLike) -> BOSSClassifier:
         raise _fail(path, 'header must be a JSON object')
     if hdr.get('format') != FORMAT:
         raise _fail(path, f'not a {FORMAT} model (format={hdr.get("format")!r})')
-    if hdr.get('version') != VERSION:
-        raise _fail(path, f'unsupported model version {hdr.get("version")!r} '
-                          f'(this code reads version {VERSION})')
+    version = hdr.get('version')
+    if isinstance(version, bool) or version not in _READABLE:
+        raise _fail(path, f'unsupported model version {version!r} '
+                          f'(this code reads versions {list(_READABLE)})')
     params = hdr.get('params')
-    if not isinstance(params, dict) or set(params) != set(_PARAM_TYPES):
-        raise _fail(path, 'header params missing or with unknown keys')
+    expected = set(_PARAM_TYPES) - (set(_V2_ONLY_PARAMS) if version == 1 else set())
+    if not isinstance(params, dict) or set(params) != expected:
+        raise _fail(path, f'header params missing or with unknown keys (version {version})')
+    if version == 1:  # v1: plain BOSS, no level symbol
+        params = {**params, 'level_bins': 0}
+        if 'seg_level_edges' in raw:
+            raise _fail(path, "version 1 file with a 'seg_level_edges' member")
+    elif 'seg_level_edges' not in raw:
+        raise _fail(path, "missing members ['seg_level_edges']")
     for k, types in _PARAM_TYPES.items():
         v = params[k]
         if not isinstance(v, types) or (bool not in types and isinstance(v, bool)):
@@ -201,10 +220,13 @@ def load_model(path: str | os.PathLike) -> BOSSClassifier:
     if not isinstance(n_in, int) or n_in < 1:
         raise _fail(path, 'n_features_in must be a positive integer')
     H, ws, nb = len(classes), params['word_size'], params['n_bins']
+    nl = params['level_bins']
+    lev = raw.get('seg_level_edges', np.zeros((n_seg, 0)))
     V = raw['vocabulary'].shape[0] if raw['vocabulary'].ndim == 1 else -1
     _check_array(path, 'seg_bounds', raw['seg_bounds'], 'i', (n_seg, 2))
     _check_array(path, 'seg_support', raw['seg_support'], 'i', (n_seg, ws))
     _check_array(path, 'seg_edges', raw['seg_edges'], 'f', (n_seg, ws, nb - 1))
+    _check_array(path, 'seg_level_edges', lev, 'f', (n_seg, max(nl - 1, 0)))
     _check_array(path, 'vocabulary', raw['vocabulary'], 'i', (None,))
     _check_array(path, 'idf', raw['idf'], 'f', (V,))
     _check_array(path, 'class_tfidf', raw['class_tfidf'], 'f', (H, V))
@@ -212,17 +234,19 @@ def load_model(path: str | os.PathLike) -> BOSSClassifier:
     n_tr = raw['train_hist'].shape[0]
     _check_array(path, 'train_y', raw['train_y'], 'i', (n_tr,))
     voc = raw['vocabulary']
-    if V and (np.any(np.diff(voc) <= 0) or voc[0] < 0 or voc[-1] >= n_seg * nb ** ws):
+    if V and (np.any(np.diff(voc) <= 0) or voc[0] < 0 or voc[-1] >= n_seg * nb ** ws * max(nl, 1)):
         raise _fail(path, 'vocabulary must be sorted, unique and within the word space')
     if np.any(np.diff(raw['seg_edges'], axis=2) < 0):
         raise _fail(path, 'seg_edges must be non-decreasing')
+    if np.any(np.diff(lev, axis=1) < 0):
+        raise _fail(path, 'seg_level_edges must be non-decreasing')
     b = raw['seg_bounds']
     if np.any(b[:, 0] < 0) or np.any(b[:, 1] <= b[:, 0]):
         raise _fail(path, 'seg_bounds must be non-negative, non-empty intervals')
     if np.any(b[:, 1] > n_in):
         raise _fail(path, 'seg_bounds exceed n_features_in')
     if not np.array_equal(raw['seg_support'], np.broadcast_to(np.arange(ws), (n_seg, ws))):
-        raise _fail(path, 'seg_support must be 0..word_size-1 (v1 has no ANOVA selection)')
+        raise _fail(path, 'seg_support must be 0..word_size-1 (no ANOVA selection in this format)')
     if n_tr and (raw['train_y'].min() < 0 or raw['train_y'].max() >= H):
         raise _fail(path, 'train_y out of range')
     if params['method'] == 'knn' and n_tr == 0:
@@ -231,7 +255,8 @@ def load_model(path: str | os.PathLike) -> BOSSClassifier:
     clf.n_features_in_ = n_in
     clf.temperature_ = float(temp)
     clf.sfa_ = [SFASegment(int(b[s, 0]), int(b[s, 1]), raw['seg_support'][s].copy(),
-                           raw['seg_edges'][s].copy()) for s in range(n_seg)]
+                           raw['seg_edges'][s].copy(), lev[s].astype(np.float64))
+                for s in range(n_seg)]
     clf.vocabulary_ = voc.astype(np.int64)
     clf.idf_ = raw['idf'].astype(np.float64)
     clf.class_tfidf_ = raw['class_tfidf'].astype(np.float64)

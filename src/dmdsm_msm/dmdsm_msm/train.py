@@ -9,6 +9,9 @@ A model is trained with ``y`` = label index into the scene's class list (the sam
 the fixture's ``classes``), so ``predict_proba`` column h is ``class_names[h]``.
 
     python -m dmdsm_msm.train            # rebuild every config/<fixture>.model.npz
+
+Each label set's view is chosen among ``PARAM_GRID`` by cross-scene validation on its
+training scenes (:func:`select_params`); the choice is recorded in the model's metadata.
 """
 
 from __future__ import annotations
@@ -23,9 +26,9 @@ import numpy as np
 from .boss import BOSSClassifier
 from .model_io import save_model
 
-__all__ = ['TrainingSet', 'DEFAULT_PARAMS', 'LABEL_SETS', 'training_scene_dir',
-           'training_scenes', 'simulate_training_set', 'fit_classifier', 'train_label_set',
-           'main']
+__all__ = ['TrainingSet', 'DEFAULT_PARAMS', 'PARAM_GRID', 'LABEL_SETS', 'select_params',
+           'training_scene_dir', 'training_scenes', 'simulate_training_set', 'fit_classifier',
+           'train_label_set', 'main']
 
 # Chosen by cross-scene validation on the training scenes only (docs/msm.md, "view").
 # View: log-magnitude spectra (2048-point rfft, first 200 bins = 0-3.9 MHz) of the OA window
@@ -34,6 +37,16 @@ DEFAULT_PARAMS: dict[str, Any] = dict(
     segments=[(800, 1600), (1630, 3100)], spectrum=True, znorm=False, n_fft=2048, n_freq=200,
     decimate=1, window_size=32, word_size=6, n_bins=4, norm_mean=False, drop_sum=False,
     method='knn', n_neighbors=5, alpha=1.0)
+
+# Candidates for the per-label-set model selection (BOSS chooses window and word length per
+# data set by validation on the training data, Schaefer 2015 sec. 4): overrides of
+# DEFAULT_PARAMS, in preference order (ties -> first).  ``level_bins`` appends a quantised
+# per-window level symbol to every SFA word (docs/msm.md, "Level symbol").
+PARAM_GRID: list[dict[str, Any]] = [
+    {},
+    dict(level_bins=24),
+    dict(window_size=64, word_size=4, level_bins=24),
+]
 
 # fixture scene name -> training scenes prefix (one label set each)
 LABEL_SETS = ['aluminum_slot', 'water_bottle', 'coke_bottle', 'multi_material_blocks',
@@ -111,16 +124,47 @@ def fit_classifier(voltage: np.ndarray, y: np.ndarray, class_names: list[str],
     return clf
 
 
+def select_params(ts: TrainingSet, grid: list[dict[str, Any]] | None = None
+                  ) -> tuple[dict[str, Any], list[float]]:
+    """Cross-scene model selection: for every candidate in ``grid`` (default PARAM_GRID),
+    fit on all training scenes but one, test on that one, mean accuracy over the scenes.
+
+    Returns (best overrides, scores); ties -> the first candidate.  With one training scene
+    there is nothing to validate on: (grid[0], []).
+    """
+    grid = PARAM_GRID if grid is None else grid
+    scenes = np.unique(ts.source)
+    if scenes.size < 2:
+        return dict(grid[0]), []
+    scores = []
+    for p in grid:
+        accs = []
+        for s in scenes:
+            te = ts.source == s
+            clf = BOSSClassifier(**{**DEFAULT_PARAMS, **p}).fit(ts.voltage[~te], ts.y[~te])
+            accs.append(float(np.mean(clf.predict(ts.voltage[te]) == ts.y[te])))
+        scores.append(float(np.mean(accs)))
+    return dict(grid[int(np.argmax(scores))]), scores
+
+
 def train_label_set(label_set: str, out: Path | None = None, repeats: int = 2,
                     params: dict[str, Any] | None = None) -> BOSSClassifier:
-    """Train the model of one label set from its training scenes; optionally save it."""
+    """Train the model of one label set from its training scenes; optionally save it.
+
+    ``params`` None: the overrides are chosen by :func:`select_params` (cross-scene).
+    """
     paths = training_scenes(label_set)
     ts = simulate_training_set(paths, repeats=repeats)
+    scores: list[float] = []
+    if params is None:
+        params, scores = select_params(ts)
     clf = fit_classifier(ts.voltage, ts.y, ts.class_names, params)
+    clf.selection_scores_ = scores
     if out is not None:
         save_model(out, clf, metadata={
             'label_set': label_set, 'training_scenes': [p.name for p in paths],
-            'repeats': repeats, 'n_train': int(ts.y.size)})
+            'repeats': repeats, 'n_train': int(ts.y.size),
+            'selected_params': params, 'selection_scores': scores})
     return clf
 
 
@@ -136,7 +180,9 @@ def main(argv: list[str] | None = None) -> None:
     for ls in a.label_sets:
         path = a.out_dir / f'{ls}.model.npz'
         clf = train_label_set(ls, path, repeats=a.repeats)
-        print(f'{path}: classes {clf.class_names_}, T = {clf.temperature_:.4g}')
+        sel = {k: clf.get_params()[k] for k in ('window_size', 'word_size', 'level_bins')}
+        print(f'{path}: classes {clf.class_names_}, {sel}, cross-scene '
+              f'{[round(x, 3) for x in clf.selection_scores_]}', flush=True)
 
 
 if __name__ == '__main__':

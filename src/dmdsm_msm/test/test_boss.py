@@ -112,6 +112,39 @@ def test_sklearn_params_and_clone():
     assert c2.word_size == 6 and c2.window_size == 12
 
 
+def test_level_symbol_by_hand():
+    """level_bins: word = sfa_word * L + (number of level edges strictly below the window
+    mean); edges = equi-depth quantiles of all training-window means of the segment."""
+    X, y = _toy(m=128)
+    X = X * np.where(y == 1, 3.0, 1.0)[:, None]
+    plain = BOSSClassifier(window_size=16, word_size=2, n_bins=3, spectrum=True, n_fft=128,
+                           n_freq=64, numerosity_reduction=False).fit(X, y)
+    lev = clone(plain).set_params(level_bins=5).fit(X, y)
+    v = lev._views(X)[0]
+    win = np.lib.stride_tricks.sliding_window_view(v, 16, axis=1)
+    means = win.mean(axis=2)
+    edges = np.percentile(means.ravel(), [20, 40, 60, 80])
+    np.testing.assert_allclose(lev.sfa_[0].level_edges, edges)
+    np.testing.assert_array_equal(lev.sfa_[0].bin_edges, plain.sfa_[0].bin_edges)
+    wp = plain._word_matrix(plain._views(X))[0]
+    wl = lev._word_matrix(lev._views(X))[0]
+    np.testing.assert_array_equal(wl, wp * 5 + (means[..., None] > edges).sum(axis=-1))
+    # time-domain view: log RMS of the window
+    td = BOSSClassifier(window_size=16, level_bins=4).fit(X, y)
+    w = np.lib.stride_tricks.sliding_window_view(X, 16, axis=1)
+    np.testing.assert_allclose(td._levels(X), 0.5 * np.log((w ** 2).mean(axis=2) + 1e-30))
+    # contract: rows sum to 1, floor, row independence
+    for clf in (lev, clone(lev).set_params(method='knn', n_neighbors=3).fit(X, y)):
+        P = clf.predict_proba(X)
+        np.testing.assert_allclose(P.sum(axis=1), 1.0)
+        assert P.min() >= clf.prob_floor / 2
+        np.testing.assert_array_equal(np.vstack([clf.predict_proba(X[i:i + 1])
+                                                 for i in range(5)]), P[:5])
+    with pytest.raises(ValueError, match='level_bins'):
+        BOSSClassifier(level_bins=1).fit(X, y)
+    assert BOSSClassifier().level_bins == 0
+
+
 def test_segments_views_and_errors():
     X, y = _toy(m=256)
     clf = BOSSClassifier(window_size=16, segments=[(0, 128), (128, 256)], decimate=2,

@@ -22,7 +22,9 @@ def _data(seed=0):
 
 @pytest.mark.parametrize('kw', [dict(), dict(method='knn', n_neighbors=3),
                                 dict(segments=[(0, 150), (150, 300)], spectrum=True,
-                                     n_fft=256, n_freq=100, znorm=True, window_size=16)])
+                                     n_fft=256, n_freq=100, znorm=True, window_size=16),
+                                dict(method='knn', n_neighbors=3, level_bins=6,
+                                     segments=[(0, 150), (150, 300)])])
 def test_round_trip_identical(tmp_path, kw):
     X, y = _data()
     clf = BOSSClassifier(window_size=kw.pop('window_size', 20), **kw).fit(X, y)
@@ -97,7 +99,53 @@ def test_wrong_version_rejected(tmp_path, saved):
     _, m = saved
     with pytest.raises(ModelFormatError, match='unsupported model version 99'):
         load_model(_write(tmp_path, _with_header(m, version=99)))
-    assert VERSION == 1
+    assert VERSION == 2
+
+
+def _as_v1(m):
+    """A version-1 file (before the level symbol) of a plain-BOSS model."""
+    hdr = json.loads(str(m['header']))
+    hdr['version'] = 1
+    hdr['params'].pop('level_bins')
+    return {**{k: v for k, v in m.items() if k != 'seg_level_edges'},
+            'header': np.array(json.dumps(hdr))}
+
+
+def test_version_1_file_still_loads(tmp_path, saved):
+    path, m = saved
+    old = load_model(_write(tmp_path, _as_v1(m), 'v1.npz'))
+    assert old.level_bins == 0
+    X, _ = _data(1)
+    np.testing.assert_array_equal(old.predict_proba(X), load_model(path).predict_proba(X))
+    # a v1 header with v2 members or params is not a v1 file
+    with pytest.raises(ModelFormatError, match='seg_level_edges'):
+        load_model(_write(tmp_path, {**_as_v1(m), 'seg_level_edges': m['seg_level_edges']}))
+    hdr = json.loads(str(m['header']))
+    with pytest.raises(ModelFormatError, match='unknown keys'):
+        load_model(_write(tmp_path, _with_header(m, version=1)))
+    assert hdr['version'] == 2
+
+
+def test_level_edges_validated(tmp_path):
+    X, y = _data()
+    clf = BOSSClassifier(window_size=20, level_bins=5).fit(X, y)
+    path = tmp_path / 'lev.npz'
+    save_model(path, clf)
+    with np.load(path, allow_pickle=False) as z:
+        m = {k: z[k] for k in z.files}
+    assert m['seg_level_edges'].shape == (1, 4)
+    with pytest.raises(ModelFormatError, match="'seg_level_edges' has shape"):
+        load_model(_write(tmp_path, {**m, 'seg_level_edges': m['seg_level_edges'][:, :-1]}))
+    rev = m['seg_level_edges'][:, ::-1].copy()
+    with pytest.raises(ModelFormatError, match='non-decreasing'):
+        load_model(_write(tmp_path, {**m, 'seg_level_edges': rev}))
+    with pytest.raises(ModelFormatError, match='missing members'):
+        load_model(_write(tmp_path, {k: v for k, v in m.items() if k != 'seg_level_edges'}))
+    hdr = json.loads(str(m['header']))
+    with pytest.raises(ModelFormatError, match='word space'):  # codes need the level factor
+        load_model(_write(tmp_path, _with_header(
+            m, params={**hdr['params'], 'level_bins': 0},
+        ) | {'seg_level_edges': np.zeros((1, 0))}))
 
 
 def test_wrong_format_rejected(tmp_path, saved):

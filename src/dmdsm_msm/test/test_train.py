@@ -7,7 +7,15 @@ import pytest
 
 import dmdsm_driver.scene as scene_mod  # noqa: E402 - a dependency, never a skip
 from dmdsm_msm.model_io import load_model
-from dmdsm_msm.train import LABEL_SETS, fit_classifier, simulate_training_set, training_scenes
+from dmdsm_msm.train import (
+    LABEL_SETS,
+    PARAM_GRID,
+    TrainingSet,
+    fit_classifier,
+    select_params,
+    simulate_training_set,
+    training_scenes,
+)
 
 CONFIG = Path(__file__).resolve().parent.parent / 'config'
 
@@ -41,3 +49,22 @@ def test_training_set_and_fit_on_simulated_pulses():
     assert (clf.predict(ts.voltage) == ts.y).mean() > 0.8  # training fit, sanity only
     with pytest.raises(ValueError, match='every class'):
         fit_classifier(ts.voltage[ts.y == 0], ts.y[ts.y == 0], ts.class_names)
+
+
+def test_select_params_cross_scene():
+    ts = simulate_training_set(training_scenes('wire_cutter'), repeats=1)
+    grid = [dict(level_bins=4), {}]
+    best, scores = select_params(ts, grid)
+    assert len(scores) == 2 and all(0.0 <= s <= 1.0 for s in scores)
+    assert best == grid[int(np.argmax(scores))]  # ties -> first candidate
+    one = ts.source == ts.source[0]
+    single = TrainingSet(ts.voltage[one], ts.y[one], ts.class_names, ts.source[one])
+    assert select_params(single, grid) == (grid[0], [])
+
+
+@pytest.mark.parametrize('label_set', LABEL_SETS)
+def test_shipped_model_records_its_selection(label_set):
+    clf = load_model(CONFIG / f'{label_set}.model.npz')
+    sel = clf.metadata_['selected_params']
+    assert sel in [dict(p) for p in PARAM_GRID]
+    assert all(clf.get_params()[k] == v for k, v in sel.items())
