@@ -167,6 +167,10 @@ def run(opts: RunOptions, say=print) -> RunReport:
                     pub.publish(m)
             source = _start_source(g, opts, scene, link, n_stage_subs + (1 if opts.record
                                                                         else 0))
+            if opts.source == 'play':
+                # done when every RawScan of the bag is fused, whether or not the player has
+                # exited yet (its final acknowledgement wait can linger)
+                expected = _bag_count(opts.bag, RAW)
             say(f'graph up in {time.monotonic() - t0:.1f} s; logs in {g.log_dir}')
             _wait_done(g, opts, expected, source, fused, contour, maps if msm_on else None,
                        procs, stop, say)
@@ -176,6 +180,15 @@ def run(opts: RunOptions, say=print) -> RunReport:
         signal.signal(s, handler)
     return RunReport(expected, len(fused), opts.record, log_dir or Path('.'),
                      time.monotonic() - t0, msm_on)
+
+
+def _bag_count(bag: Path, topic: str) -> int | None:
+    """Messages of ``topic`` in a bag (None if it has none)."""
+    from dmdsm_driver.bag import BagReader
+
+    with BagReader(bag) as reader:
+        info = reader.topics.get(topic)
+    return info.count if info is not None else None
 
 
 def _bag_classes(bag: Path) -> list[str] | None:
@@ -266,10 +279,22 @@ def _wait_done(g: Graph, opts: RunOptions, expected: int | None, source: Any, fu
                 say(f'  done: {n} pulses, {n_scan} scan points in the final contour and map')
                 return
         if now > deadline:
-            raise HarnessError(f'dmdsm run: not done after {opts.timeout_s:.0f} s '
-                               f'({n} pulses fused)')
+            n_scan = sum(_count_scan(to_array(m)) for m in fused.snapshot())
+            state = (f'{n} pulses fused ({n_scan} scan points); last contour holds '
+                     f'{_last_scan(contour)}, last map {_last_scan(maps)} scan points')
+            logs = '\n'.join(f'--- {p.name}:\n{p.output(1500)}' for p in procs
+                             if p.name in ('fusion_node', 'msm_node'))
+            raise HarnessError(f'dmdsm run: not done after {opts.timeout_s:.0f} s: {state}\n'
+                               f'{logs}')
         time.sleep(0.05)
     say('  interrupted: stopping the graph')
+
+
+def _last_scan(collector) -> str:
+    if collector is None:
+        return 'n/a'
+    msgs = collector.snapshot()
+    return str(_count_scan(to_array(msgs[-1]))) if msgs else 'none'
 
 
 def _final(collector, n_scan: int) -> bool:
