@@ -1,0 +1,397 @@
+"""The live graph at rising pulse rates: loss, latency, CPU and memory per node.
+
+    python bench/bench_live.py [--quick] [--duration S] [--rates 500,1000,2000,5000]
+                               [--all-rates] [--no-reset] [--json OUT]
+
+For each rate the graph of ``dmdsm run --sim`` is started with the process harness
+(:class:`dmdsm_common.testing.Graph`): ``virtual_device`` serving a synthetic scene (the
+half-filled water bottle, 10 turntable rings, 2 000 pulses, repeated with seq continuing) on
+a pseudo-terminal at ``--rate`` for ``--duration`` seconds (default 60, ``--quick`` 10),
+``driver_node`` reading it byte for byte, ``tof_node``, ``fusion_node``, ``msm_node``
+(shipped water_bottle model) and ``recorder_node`` recording every topic. Default
+parameters everywhere.
+
+Counted end to end: frames the device sent (its ``--report``), RawScans the driver published
+and pulses the tof node published (their /diagnostics counters), fused-point messages the
+probe received (one per pulse, also for a pulse without echo) and messages in the recorded
+bag (its metadata). ``lost`` = sent - fused received by the end of the drain (all received,
+no new fused message for 20 s, or 30 s after the device finished): pulses still queued in
+the KEEP_ALL queues then count as lost. A rate whose backlog exceeds 10 s of pulses after
+15 s of streaming is aborted (the device is stopped) and counts as lossy. Latency: probe
+receive time (wall clock) - header stamp (the device's trigger time on the wall clock) of
+every fused message. CPU per node:
+utime + stime from /proc/<pid>/stat between the first fused message and the end of the drain,
+in cores (1.0 = one core busy; the device: its last reading before it exited, over the
+same window). Before the recorder is stopped (last), the bench waits until its per-pulse
+``recorded/<topic>`` counters have not grown for 3 s (at most 30 s), so that a recorder
+backlog still in DDS is not cut off by the stop. Memory: RSS at the first fused message
+and at the end.
+
+Each repetition of the scene is one object scan: unless ``--no-reset``, the probe calls
+``/dmdsm/fusion/reset`` and ``/dmdsm/msm/reset`` every 2 000 fused pulses, as a robot does
+between objects (without it the contour and map grow to rate x duration points, which no
+real scan has).
+
+The escalation stops after the first rate at or above the 1000/s target that loses pulses
+(``--all-rates`` runs them all); the lower rates and 1000/s always run. When none of them is
+lossless, ``--fallback-rate`` (default 100/s) is tried, so the result names a working rate.
+Peer run (unless ``--no-peer``): 1000 pulses/s, at most 30 s, with fusion_node's contour
+off (``contour_rate:=0``), to separate the per-pulse path from the contour thread.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import numpy as np  # noqa: E402
+from bench_util import (  # noqa: E402
+    CACHE,
+    arg_parser,
+    cpu_seconds,
+    ring_scene,
+    rss_mb,
+    say,
+    scene_file,
+    write_fragment,
+)
+
+TARGET_RATE = 1000
+TARGET_P99_MS = 20.0
+SCENE_POINTS = 2000
+FUSED = '/dmdsm/fusion/points'
+RAW = '/dmdsm/raw'
+QUIET_S = 20.0     # drain: stop after this long without a new fused message
+DRAIN_S = 30.0     # drain: at most this long after the device finished
+BACKLOG_AFTER_S = 15.0
+BACKLOG_S = 10.0   # abort a rate whose backlog exceeds this many seconds of pulses
+#: /diagnostics counters sampled once a second (per-stage rates during the run)
+SERIES = (('driver_node', 'published'), ('tof_node', 'received'), ('tof_node', 'published'),
+          ('fusion_node', 'received'), ('fusion_node', 'published'),
+          ('msm_node', 'received.raw'), ('msm_node', 'received.fused'),
+          ('msm_node', 'classified'), ('recorder_node', 'recorded/dmdsm/raw'),
+          ('recorder_node', 'recorded/dmdsm/fusion/points'))
+NODES = ('driver_node', 'tof_node', 'fusion_node', 'msm_node', 'recorder_node',
+         'virtual_device')
+
+
+class FusedProbe:
+    """Receive times and header stamps of every fused-point message."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.recv_ns: list[int] = []
+        self.stamp_ns: list[int] = []
+
+    def __call__(self, msg: Any) -> None:
+        t = time.time_ns()
+        s = msg.header.stamp
+        with self.lock:
+            self.recv_ns.append(t)
+            self.stamp_ns.append(s.sec * 1_000_000_000 + s.nanosec)
+
+    def __len__(self) -> int:
+        with self.lock:
+            return len(self.recv_ns)
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        with self.lock:
+            return np.array(self.recv_ns, np.int64), np.array(self.stamp_ns, np.int64)
+
+
+class DiagProbe:
+    """Last /diagnostics key/values per status name."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.last: dict[str, dict[str, str]] = {}
+
+    def __call__(self, msg: Any) -> None:
+        with self.lock:
+            for st in msg.status:
+                self.last[st.name] = {kv.key: kv.value for kv in st.values}
+
+    def snapshot(self) -> dict[str, dict[str, str]]:
+        with self.lock:
+            return {k: dict(v) for k, v in self.last.items()}
+
+    def get(self, node: str, key: str) -> int | None:
+        with self.lock:
+            v = self.last.get('/' + node, {}).get(key)
+        return int(v) if v is not None and v.lstrip('-').isdigit() else None
+
+
+def _percentiles(lat_ms: np.ndarray) -> dict[str, float | None]:
+    if lat_ms.size == 0:
+        return {k: None for k in ('p50', 'p90', 'p99', 'max', 'mean')}
+    return {'p50': float(np.percentile(lat_ms, 50)), 'p90': float(np.percentile(lat_ms, 90)),
+            'p99': float(np.percentile(lat_ms, 99)), 'max': float(lat_ms.max()),
+            'mean': float(lat_ms.mean())}
+
+
+def bag_counts(bag: Path) -> dict[str, int]:
+    """Messages per topic of a closed bag (its summary), {} if unreadable."""
+    from dmdsm_driver.bag import BagReader
+
+    try:
+        with BagReader(bag) as r:
+            return {t: info.count for t, info in r.topics.items()}
+    except Exception as exc:  # noqa: BLE001 - report, do not crash the bench
+        say(f'  cannot read the recorded bag {bag}: {exc}')
+        return {}
+
+
+def run_rate(rate: float, duration: float, scene_path: Path, reset_every: int | None,
+             work: Path, fusion_params: dict[str, Any] | None = None) -> dict[str, Any]:
+    """One run of the graph at ``rate`` pulses/s for ``duration`` s; see module doc.
+    ``fusion_params``: parameter overrides of fusion_node (the peer run)."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import PointCloud2
+    from std_srvs.srv import Trigger
+
+    from dmdsm_common.qos import reliable_keep_all
+    from dmdsm_common.testing import Graph, executable
+    from dmdsm_driver.driver_node import rig_parameters
+    from dmdsm_driver.scene import load_scene
+
+    scene = load_scene(scene_path)
+    count = int(round(rate * duration))
+    tag = f'{int(rate)}' + ('_peer' if fusion_params else '')
+    record = work / f'rec_{tag}'
+    report_path = work / f'device_{tag}.json'
+    for p in (record, report_path):
+        if p.is_dir():
+            shutil.rmtree(p)
+        elif p.exists():
+            p.unlink()
+    log_dir = work / f'logs_{tag}'
+    shutil.rmtree(log_dir, ignore_errors=True)
+    out: dict[str, Any] = {'rate': rate, 'duration_s': duration, 'count': count,
+                           'fusion_params': fusion_params or {}}
+    probe, diag = FusedProbe(), DiagProbe()
+    with Graph(name='bench_live_probe', log_dir=log_dir) as g:
+        g.node.create_subscription(PointCloud2, FUSED, probe, reliable_keep_all())
+        g.node.create_subscription(DiagnosticArray, '/diagnostics', diag, 100)
+        resets = [g.node.create_client(Trigger, s) for s in ('/dmdsm/fusion/reset',
+                                                              '/dmdsm/msm/reset')]
+        procs = {'recorder_node': g.start('dmdsm_driver', 'recorder_node',
+                                          params={'output': str(record)})}
+        procs['tof_node'] = g.start('dmdsm_tof', 'tof_node')
+        procs['fusion_node'] = g.start('dmdsm_fusion', 'fusion_node',
+                                       params=fusion_params or None)
+        procs['msm_node'] = g.start('dmdsm_msm', 'msm_node', params={'model': 'water_bottle'})
+        plist = list(procs.values())
+        g.wait_until(lambda: g.node.count_subscribers(RAW) >= 2, 60.0, 'tof + msm on raw', plist)
+        g.wait_until(lambda: g.node.count_publishers(FUSED) >= 1, 60.0, 'fusion_node', plist)
+        link = log_dir / 'sensor.pty'
+        procs['driver_node'] = g.start('dmdsm_driver', 'driver_node', params={
+            'port': str(link), 'frame_id': scene.frame_id, 'reconnect_max_s': 0.2,
+            **rig_parameters(scene.rig)})
+        plist = list(procs.values())
+        g.wait_until(lambda: g.node.count_subscribers(RAW) >= 3, 60.0,
+                     'tof, msm and the recorder on raw', plist)
+        g.wait_until(lambda: g.node.count_subscribers(FUSED) >= 3, 60.0,
+                     'probe, msm and the recorder on fused', plist)
+        t_dev = time.monotonic()
+        procs['virtual_device'] = g.start_command(
+            [str(executable('dmdsm_driver', 'virtual_device')), '--scene', str(scene_path),
+             '--count', str(count), '--rate', str(rate), '--link', str(link), '--report',
+             str(report_path)], 'virtual_device')
+        g.wait_until(lambda: len(probe) >= 1, 120.0, 'the first fused point', plist)
+        t0 = time.monotonic()
+        out['device_start_to_first_fused_s'] = t0 - t_dev
+        pids = {k: p.pid for k, p in procs.items()}
+        cpu0 = {k: cpu_seconds(pid) for k, pid in pids.items()}
+        rss0 = {k: rss_mb(pid) for k, pid in pids.items()}
+        next_reset = reset_every
+        n_resets = 0
+        last_n, last_change = 0, time.monotonic()
+        dev = procs['virtual_device']
+        t_dev_end = None
+        rss_peak = dict(rss0)
+        cpu_dev_last = cpu0['virtual_device']
+        series: list[tuple[float, dict[str, int | None]]] = []
+        next_sample = time.monotonic()
+        while True:
+            now = time.monotonic()
+            n = len(probe)
+            if n != last_n:
+                last_n, last_change = n, now
+            if next_reset is not None and n >= next_reset:
+                for c in resets:
+                    if c.service_is_ready():
+                        c.call_async(Trigger.Request())
+                n_resets += 1
+                next_reset += reset_every
+            for k, pid in pids.items():
+                r = rss_mb(pid)
+                if r is not None and (rss_peak.get(k) or 0) < r:
+                    rss_peak[k] = r
+            c = cpu_seconds(pids['virtual_device'])
+            if c is not None:
+                cpu_dev_last = c
+            if now >= next_sample:
+                series.append((now - t0, {f'{nd}:{k}': diag.get(nd, k) for nd, k in SERIES}
+                               | {'probe:fused': n}))
+                next_sample = now + 1.0
+            if t_dev_end is None and not dev.alive():
+                t_dev_end = now
+            backlog = min(count, rate * (now - t0)) - n
+            if t_dev_end is None and now - t0 > BACKLOG_AFTER_S and backlog > BACKLOG_S * rate:
+                out['aborted'] = (f'backlog of {backlog:.0f} pulses ({backlog / rate:.0f} s) '
+                                  f'after {now - t0:.0f} s: the graph does not keep up')
+                say(f'  rate {rate}: {out["aborted"]}; stopping this rate')
+                dev.stop(timeout=10.0)
+                t_dev_end = time.monotonic()
+            if t_dev_end is not None and (n >= count or now - last_change > QUIET_S
+                                          or now - t_dev_end > DRAIN_S):
+                break
+            for k, p in procs.items():
+                if k != 'virtual_device' and not p.alive():
+                    out['died'] = f'{k}: {p.output(1500)}'
+                    break
+            if 'died' in out:
+                break
+            time.sleep(0.05)
+        t1 = time.monotonic()
+        cpu1 = {k: cpu_seconds(pid) for k, pid in pids.items()}
+        cpu1['virtual_device'] = cpu_dev_last  # it has exited: its last reading
+        rss1 = {k: rss_mb(pid) for k, pid in pids.items()}
+        # let the recorder catch up with what DDS still holds for it (its counter stops
+        # growing), so that stopping it does not cut off a backlog
+        def per_pulse_recorded() -> tuple:
+            return tuple(diag.get('recorder_node', 'recorded' + t)
+                         for t in (RAW, '/dmdsm/tof/points', FUSED))
+
+        t_rec = time.monotonic()
+        last_rec, last_rec_change = per_pulse_recorded(), time.monotonic()
+        while time.monotonic() - last_rec_change < 3.0 and time.monotonic() - t_rec < DRAIN_S:
+            time.sleep(0.2)
+            cur = per_pulse_recorded()
+            if cur != last_rec:
+                last_rec, last_rec_change = cur, time.monotonic()
+        out['recorder_catch_up_s'] = last_rec_change - t_rec
+        time.sleep(1.5)  # one more /diagnostics period for the final counters
+        out['driver_published'] = diag.get('driver_node', 'published')
+        out['tof_published'] = diag.get('tof_node', 'published')
+        out['fusion_published'] = diag.get('fusion_node', 'published')
+        out['msm_classified'] = diag.get('msm_node', 'classified')
+        out['msm_maps'] = diag.get('msm_node', 'maps')
+        out['fusion_contours'] = diag.get('fusion_node', 'contours')
+        out['recorder_recorded'] = diag.get('recorder_node', 'recorded')
+        window = t1 - t0
+        out['window_s'] = window
+        out['cpu_cores'] = {k: (None if cpu1[k] is None or cpu0[k] is None
+                                else (cpu1[k] - cpu0[k]) / window) for k in pids}
+        out['rss_mb'] = {k: {'start': rss0[k], 'end': rss1[k], 'peak': rss_peak.get(k)}
+                         for k in pids}
+        out['resets'] = n_resets
+        out['counter_series'] = series
+        # stop in pipeline order, the recorder last (it closes the bag)
+        for name in ('virtual_device', 'driver_node', 'tof_node', 'fusion_node', 'msm_node',
+                     'recorder_node'):
+            procs[name].stop(timeout=20.0)
+    recv, stamp = probe.arrays()
+    lat_ms = (recv - stamp) / 1e6
+    out['fused_received'] = int(recv.size)
+    try:
+        rep = json.loads(report_path.read_text())
+        out['device_sent'] = int(rep.get('frames_sent', -1))
+    except (OSError, ValueError):
+        out['device_sent'] = None
+    sent = out['device_sent'] if out['device_sent'] is not None else count
+    out['lost'] = int(sent - recv.size)
+    counts = bag_counts(record)
+    out['recorded'] = {t: counts.get(t) for t in (RAW, '/dmdsm/tof/points', FUSED)}
+    out['recorded_all_topics'] = counts
+    out['latency_ms'] = _percentiles(lat_ms)
+    k = max(1, lat_ms.size // 20)
+    out['latency_ms_last_5pct_median'] = float(np.median(lat_ms[-k:])) if lat_ms.size else None
+    if recv.size > 1:
+        out['achieved_rate_hz'] = float((recv.size - 1) / ((recv[-1] - recv[0]) / 1e9))
+    rec_ok = all(v == sent for v in out['recorded'].values())
+    out['zero_loss'] = bool(out['lost'] == 0 and rec_ok and 'died' not in out)
+    out['keeps_up'] = bool(out['zero_loss'] and (out['latency_ms_last_5pct_median'] or 1e9)
+                           < 500.0)
+    shutil.rmtree(record, ignore_errors=True)
+    return out
+
+
+def main() -> int:
+    ap = arg_parser(__doc__)
+    ap.add_argument('--duration', type=float, default=None,
+                    help='seconds of streaming per rate (default 60; --quick 10)')
+    ap.add_argument('--rates', default='500,1000,2000,5000', help='pulse rates [1/s]')
+    ap.add_argument('--all-rates', action='store_true',
+                    help='run every rate even after one lost pulses')
+    ap.add_argument('--fallback-rate', type=float, default=100.0,
+                    help='rate tried when no rate of --rates is lossless (0: none)')
+    ap.add_argument('--contour-off', action='store_true',
+                    help='run every rate with fusion_node contour_rate:=0')
+    ap.add_argument('--no-peer', action='store_true',
+                    help='skip the peer run at 1000/s with the contour off')
+    ap.add_argument('--no-reset', action='store_true',
+                    help='never reset fusion / msm (contour and map keep growing)')
+    args = ap.parse_args()
+    duration = args.duration or (10.0 if args.quick else 60.0)
+    rates = [float(r) for r in args.rates.split(',') if r.strip()]
+    scene_path = scene_file(ring_scene(SCENE_POINTS, rings=10))
+    work = CACHE / 'live'
+    work.mkdir(parents=True, exist_ok=True)
+    runs = []
+    for rate in rates:
+        say(f'live: {rate:.0f} pulses/s for {duration:.0f} s ...')
+        r = run_rate(rate, duration, scene_path, None if args.no_reset else SCENE_POINTS, work,
+                     fusion_params={'contour_rate': 0.0} if args.contour_off else None)
+        lat = r['latency_ms']
+        say(f"  sent {r['device_sent']}  driver {r['driver_published']}  tof "
+            f"{r['tof_published']}  fused {r['fused_received']}  recorded {r['recorded']}  "
+            f"lost {r['lost']}  p50 {lat['p50']} p99 {lat['p99']} ms  last "
+            f"{r['latency_ms_last_5pct_median']} ms  cpu {r['cpu_cores']}")
+        runs.append(r)
+        if not r['zero_loss'] and not args.all_rates and rate >= TARGET_RATE:
+            say('  pulses lost: stopping the escalation')
+            break
+    if args.fallback_rate > 0 and not any(r['zero_loss'] for r in runs):
+        say(f'live: no tested rate was lossless; trying {args.fallback_rate:.0f} pulses/s ...')
+        r = run_rate(args.fallback_rate, duration, scene_path,
+                     None if args.no_reset else SCENE_POINTS, work)
+        r['fallback'] = True
+        say(f"  sent {r['device_sent']} fused {r['fused_received']} lost {r['lost']} p99 "
+            f"{r['latency_ms']['p99']} ms")
+        runs.append(r)
+    peer = None
+    if not args.no_peer:
+        d_peer = min(duration, 30.0)
+        say(f'live peer: 1000 pulses/s for {d_peer:.0f} s with the contour off '
+            '(fusion_node contour_rate:=0) ...')
+        peer = run_rate(1000.0, d_peer, scene_path, None if args.no_reset else SCENE_POINTS,
+                        work, fusion_params={'contour_rate': 0.0})
+        say(f"  peer: sent {peer['device_sent']} fused {peer['fused_received']} lost "
+            f"{peer['lost']} p99 {peer['latency_ms']['p99']} ms cpu {peer['cpu_cores']}")
+    ok = [r['rate'] for r in runs if r['zero_loss']]
+    up = [r['rate'] for r in runs if r['keeps_up']]
+    at_1k = next((r for r in runs if r['rate'] == 1000), None)
+    res = {'runs': runs, 'peer_contour_off_1k': peer,
+           'scene': str(scene_path), 'scene_points': SCENE_POINTS,
+           'reset_every': None if args.no_reset else SCENE_POINTS,
+           'live_max_rate_zero_loss': max(ok) if ok else 0,
+           'live_max_rate_keeps_up': max(up) if up else 0,
+           'live_p99_ms': at_1k['latency_ms']['p99'] if at_1k else None,
+           'targets': {'live_max_rate_zero_loss': f'>= {TARGET_RATE}',
+                       'live_p99_ms': f'<= {TARGET_P99_MS} (at 1000/s)'}}
+    if at_1k:
+        res['live_cpu_cores_1k'] = at_1k['cpu_cores']
+        res['live_rss_mb_1k'] = at_1k['rss_mb']
+    write_fragment(args.json, res)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
