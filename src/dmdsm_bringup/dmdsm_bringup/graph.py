@@ -116,10 +116,6 @@ def run(opts: RunOptions, say=print) -> RunReport:
             contour = g.collect(CONTOUR, _cloud_type(), qos=_throttled())
             maps = g.collect(MAP, _cloud_type(), qos=_throttled())
             procs = []
-            if opts.record:
-                procs.append(g.start('dmdsm_driver', 'recorder_node',
-                                     params={'output': str(opts.record)},
-                                     ros_args=_ros_args(opts)))
             scene = None
             truth_plan = []
             if opts.source == 'sim':
@@ -148,6 +144,11 @@ def run(opts: RunOptions, say=print) -> RunReport:
                          f'{n_stage_subs} stage subscriber(s) on {RAW}', procs)
             g.wait_until(lambda: g.node.count_publishers(FUSED) >= 1, 60.0,
                          'fusion_node', procs)
+            _warm_up(g, opts, scene, [fused, contour, maps], maps if msm_on else fused, procs)
+            if opts.record:
+                procs.append(g.start('dmdsm_driver', 'recorder_node',
+                                     params={'output': str(opts.record)},
+                                     ros_args=_ros_args(opts)))
             # The recorder subscribes to what it sees published: start the driver (which
             # waits for its port) and let the recorder join before any pulse flows.
             link = g.log_dir / 'dmdsm_sensor.pty'
@@ -180,6 +181,80 @@ def run(opts: RunOptions, say=print) -> RunReport:
         signal.signal(s, handler)
     return RunReport(expected, len(fused), opts.record, log_dir or Path('.'),
                      time.monotonic() - t0, msm_on)
+
+
+WARM_SEQ = 0xFFFFFFFF
+
+
+def _first_raw(opts: RunOptions, scene: Any) -> Any:
+    """A sample RawScan of the source (None for a serial port)."""
+    from rclpy.serialization import deserialize_message
+
+    from dmdsm_msgs.msg import RawScan
+
+    if opts.source == 'sim':
+        from dmdsm_common.messages import batch_to_raw
+        from dmdsm_driver.simulator import Simulator
+
+        return batch_to_raw(Simulator(scene, seed=opts.seed).pulses(0, 1))[0]
+    if opts.source == 'play':
+        from dmdsm_driver.bag import BagReader
+
+        with BagReader(opts.bag) as reader:
+            for rec in reader.records([RAW]):
+                return deserialize_message(rec.data, RawScan)
+    return None
+
+
+def _warm_up(g: Graph, opts: RunOptions, scene: Any, collectors: list, last: Any,
+             procs: list, timeout: float = 120.0) -> None:
+    """Prove the stage chain before anything is recorded or sent.
+
+    A subscriber seen in the graph may not yet be matched by the publisher that feeds it
+    (discovery is asymmetric), and a VOLATILE sample published before the match is never
+    delivered: a fresh graph could lose the first pulses between two stages. So one sample
+    pulse (seq WARM_SEQ) is sent repeatedly until it comes out of the last stage (the map,
+    or the fused points without msm_node); then fusion and msm are reset and the probe's
+    collectors cleared. The recorder starts only after this, so it records none of it.
+    """
+    import numpy as np
+    from std_srvs.srv import Trigger
+
+    from dmdsm_msgs.msg import RawScan
+
+    msg = _first_raw(opts, scene)
+    if msg is None:
+        return
+    msg.seq = WARM_SEQ
+    pub = g.publisher(RAW, RawScan)
+
+    def came_out() -> bool:
+        for m in last.snapshot()[-3:]:
+            rows = to_array(m)
+            if rows.size and np.any(rows['seq'] == WARM_SEQ):
+                return True
+        return False
+
+    deadline = time.monotonic() + timeout
+    while not came_out():
+        pub.publish(msg)
+        try:
+            g.wait_until(came_out, 0.5, 'the warm-up pulse', procs)
+        except HarnessError:
+            if time.monotonic() > deadline:
+                raise
+    for service in ('/dmdsm/fusion/reset', '/dmdsm/msm/reset'):
+        client = g.node.create_client(Trigger, service)
+        if client.wait_for_service(timeout_sec=2.0):
+            g.call(client, Trigger.Request())
+        g.node.destroy_client(client)
+    whole_state = collectors[1:]  # contour and map: after the reset their last message is empty
+    g.wait_until(lambda: all(not c.snapshot() or to_array(c.snapshot()[-1]).size == 0
+                             for c in whole_state), 30.0, 'the reset graph', procs)
+    g.node.destroy_publisher(pub)
+    for c in collectors:
+        with c.lock:
+            c.messages.clear()
 
 
 def _bag_count(bag: Path, topic: str) -> int | None:
