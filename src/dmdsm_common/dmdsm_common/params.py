@@ -147,3 +147,9 @@ def load_params_file(path: str, node_name: str) -> dict[str, Any]:
         if isinstance(section, dict):
             out.update(section.get('ros__parameters', {}) or {})
     return out
+
+
+#: The bounded worker queue of a processing node (fusion_node, msm_node): one definition.
+QUEUE_LIMIT = ParamSpec(1_000_000, 'most messages waiting for the worker; beyond it a message '
+                        'is rejected and counted, never silently dropped', 1, 100_000_000,
+                        read_only=True)

@@ -34,7 +34,7 @@ from std_srvs.srv import Trigger
 
 from dmdsm_common.diagnostics import Diagnostics
 from dmdsm_common.node import run_node
-from dmdsm_common.params import ParamSpec, declare_table
+from dmdsm_common.params import QUEUE_LIMIT, ParamSpec, declare_table
 from dmdsm_common.pointcloud import PointCloudError, from_array, to_array
 from dmdsm_common.qos import QOS_CHOICES, stream_profile, throttled
 from dmdsm_fusion.contour import ContourModel
@@ -55,9 +55,7 @@ NODE_TABLE = {
                      read_only=True),
     'contour_rate': ParamSpec(2.0, 'most contour recomputations per second [Hz]; 0 disables '
                               'the contour', 0.0, 100.0),
-    'queue_limit': ParamSpec(1_000_000, 'most messages waiting for the worker; beyond it a '
-                             'message is rejected and counted, never silently dropped', 1,
-                             100_000_000, read_only=True),
+    'queue_limit': QUEUE_LIMIT,
 }
 #: Kept for importers (bench/bench_nodes.py): the fields checked by validate_tof_rows.
 REQUIRED_FIELDS = TOF_FIELDS

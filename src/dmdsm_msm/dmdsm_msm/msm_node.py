@@ -37,7 +37,7 @@ from visualization_msgs.msg import MarkerArray
 from dmdsm_common.diagnostics import ERROR, OK, Diagnostics
 from dmdsm_common.messages import raw_to_arrays
 from dmdsm_common.node import run_node
-from dmdsm_common.params import ParamSpec, declare_table
+from dmdsm_common.params import QUEUE_LIMIT, ParamSpec, declare_table
 from dmdsm_common.pointcloud import PointCloudError, from_array, to_array
 from dmdsm_common.qos import QOS_CHOICES, latched, stream_profile, throttled
 from dmdsm_msgs.msg import ClassSet, RawScan
@@ -57,9 +57,7 @@ NODE_TABLE = {
     'qos': ParamSpec('reliable', 'QoS of the per-pulse input topics', choices=QOS_CHOICES,
                      read_only=True),
     'map_rate': ParamSpec(2.0, 'most map rebuilds per second [Hz]', 0.01, 100.0),
-    'queue_limit': ParamSpec(1_000_000, 'most messages waiting for the worker; beyond it a '
-                             'message is rejected and counted, never silently dropped', 1,
-                             100_000_000, read_only=True),
+    'queue_limit': QUEUE_LIMIT,
     'join_limit': ParamSpec(100_000, 'unmatched pulses kept per input while waiting for the '
                             'other input', 10, 10_000_000, read_only=True),
 }
