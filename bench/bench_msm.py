@@ -105,7 +105,7 @@ def msm_breakdown(x: np.ndarray, A: np.ndarray, extra: np.ndarray, cfg) -> dict[
     out['mbs_pam'] = time.perf_counter() - t
     t = time.perf_counter()
     l11 = np.argmax(A_hat, axis=1)
-    planes = fit_boundaries(x, l11, cfg.svm_c, cfg.svm_loss)
+    planes = fit_boundaries(x, l11, cfg.svm_c, cfg.svm_loss, cfg.svm_trim)
     out['svm'] = time.perf_counter() - t
     t = time.perf_counter()
     assign_labels(x, x, l11, planes)

@@ -23,7 +23,9 @@ msm_node:
     # distance normalisation of eq. 9 [m] [1e-06, 10.0]
     mbs.dist_scale: 0.005
     # soft-margin penalty of the boundary SVM [1e-06, 1000000.0]
-    svm.C: 10.0
+    svm.C: 1000.0
+    # boundary SVM refits without the scan points the previous hyperplane misclassifies (0 = one soft-margin fit) [0, 20]
+    svm.trim: 3
     # QoS of the per-pulse input topics (reliable | sensor_data) (read-only)
     qos: reliable
     # most map rebuilds per second [Hz] [0.01, 100.0]

@@ -27,9 +27,14 @@ Steps (``msm_labels``):
 5. Scan labels eq. (11): ``l_i = argmax_h a_hat_i`` (ties: lowest class index).
 6. Medium boundaries eq. (12): one linear soft-margin SVM (``sklearn.svm.LinearSVC``) per
    pair: coordinates centred on the pair's mean and divided by their RMS spread (isotropic,
-   so the geometry is kept), ``C = svm_c`` (default 10, chosen on the training scenes),
-   squared-hinge loss solved in the
-   primal (default; ``svm_loss='hinge'`` gives the classic L1 soft margin, ~70x slower).
+   so the geometry is kept), ``C = svm_c`` (default 1000, chosen on the training scenes:
+   close to eq. 12's hard margin), squared-hinge loss solved in the primal (default;
+   ``svm_loss='hinge'`` gives the classic L1 soft margin, ~70x slower).  Eq. 12's hard margin
+   has no solution when a label is wrong away from the boundary, and a soft margin is
+   dragged towards such a point, so the fit is *trimmed*: the points the plane puts on the
+   wrong side are left out and the SVM refitted, up to ``svm_trim`` (default 3) times,
+   stopping when nothing changes or a class would be left without points.  The left-out
+   points still get their label from the plane in step 7.
    Measured on 5,000 noisy collinear points: libsvm ``SVC(kernel='linear')`` 60 s, hinge dual
    0.3 s, squared hinge primal 4 ms, all three at the same boundary (+-0.1 mm).  One SVM
    per *adjacent* pair of classes present in the scan labels.  Classes c and c' are adjacent
@@ -80,8 +85,10 @@ class MBSConfig:
     lam: float = 1.0                      # weight of the KL term [1 / nat]
     dist_scale: float | None = 0.005      # [m] distance normalisation of eq. 9; None = median
                                           # nearest-neighbour spacing of the scan
-    svm_c: float = 10.0                   # soft-margin penalty (RMS-normalised coordinates)
+    svm_c: float = 1000.0                 # soft-margin penalty (RMS-normalised coordinates)
     svm_loss: str = 'squared_hinge'       # or 'hinge' (slower dual solver)
+    svm_trim: int = 3                     # refits without the points the last plane
+                                          # misclassifies (0 = one plain soft-margin fit)
     pam_max_n: int = 400                  # above this many points PAM runs as CLARA
     seed: int = 0                         # CLARA sampling seed
 
@@ -223,9 +230,32 @@ def _nearest_other(x: np.ndarray, labels: np.ndarray, q: np.ndarray, q_labels: n
     return out
 
 
+def _fit_pair(z: np.ndarray, y: np.ndarray, C: float, loss: str, trim: int
+              ) -> tuple[np.ndarray, float]:
+    """(w, w0) of ``w . z + w0 >= 0 <=> y == 1`` on normalised coordinates z (n, 3).
+
+    Eq. (12) is a hard margin, infeasible when a label is wrong far from the boundary; a
+    soft margin lets such a point drag the plane towards it (squared hinge: by its squared
+    distance).  So after each fit the points the plane puts on the wrong side are left out
+    and the SVM is refitted, at most ``trim`` times, stopping when nothing changes or one
+    class would be left out entirely.
+    """
+    keep = np.ones(y.size, dtype=bool)
+    for _ in range(trim + 1):
+        svm = LinearSVC(C=C, loss=loss, dual=(loss == 'hinge'), intercept_scaling=10.0,
+                        max_iter=20000).fit(z[keep], y[keep])
+        w, w0 = svm.coef_[0], float(svm.intercept_[0])
+        right = (z @ w + w0 >= 0.0) == (y == 1)
+        if np.array_equal(right, keep) or np.unique(y[right]).size < 2:
+            break
+        keep = right
+    return w, w0
+
+
 def fit_boundaries(x: np.ndarray, labels: np.ndarray, C: float = 1.0,
-                   loss: str = 'squared_hinge') -> list[Hyperplane]:
-    """Eq. (12): one linear SVM hyperplane per adjacent pair of labels (see module doc)."""
+                   loss: str = 'squared_hinge', trim: int = 0) -> list[Hyperplane]:
+    """Eq. (12): one linear SVM hyperplane per adjacent pair of labels (see module doc);
+    ``trim`` refits without the points the previous plane misclassifies (:func:`_fit_pair`)."""
     x = np.asarray(x, dtype=np.float64)
     labels = np.asarray(labels)
     if np.unique(labels).size < 2:
@@ -241,10 +271,9 @@ def fit_boundaries(x: np.ndarray, labels: np.ndarray, C: float = 1.0,
         xs = x[sel]
         mu = xs.mean(axis=0)
         unit = float(np.sqrt(((xs - mu) ** 2).sum(axis=1).mean())) or 1.0  # RMS spread [m]
-        svm = LinearSVC(C=C, loss=loss, dual=(loss == 'hinge'), intercept_scaling=10.0,
-                        max_iter=20000).fit((xs - mu) / unit, (labels[sel] == b).astype(int))
-        w = svm.coef_[0] / unit                      # [1/m]
-        off = float(svm.intercept_[0]) - float(w @ mu)  # w . x + off >= 0 -> b
+        wz, wz0 = _fit_pair((xs - mu) / unit, (labels[sel] == b).astype(int), C, loss, trim)
+        w = wz / unit                                # [1/m]
+        off = wz0 - float(w @ mu)                    # w . x + off >= 0 -> b
         nrm = float(np.linalg.norm(w))
         if nrm == 0.0:
             continue
@@ -304,7 +333,7 @@ def msm_labels(x: np.ndarray, A: np.ndarray, x_extra: np.ndarray | None = None,
                                                      cfg.k_s, cfg.pam_max_n, cfg.seed)
         A_hat[bcc_final] = A[bcc_final]
     l11 = np.argmax(A_hat, axis=1).astype(np.int64)
-    planes = fit_boundaries(x, l11, cfg.svm_c, cfg.svm_loss)
+    planes = fit_boundaries(x, l11, cfg.svm_c, cfg.svm_loss, cfg.svm_trim)
     labels = assign_labels(x, x, l11, planes)
     labels_extra = assign_labels(extra, x, l11, planes)
     return MBSResult(labels, l11, labels_extra, A_hat, planes, bcc_final, bcc_initial, clusters)

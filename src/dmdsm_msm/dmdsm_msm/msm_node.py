@@ -15,7 +15,7 @@ on /diagnostics and rejects pulses with reason ``no_model``. A RawScan whose len
 from the model's, or whose voltage holds NaN/Inf, is rejected alone (the other pulses of its
 batch are classified).
 
-Parameters that are not read-only (``lnf.*``, ``mbs.*``, ``svm.C``, ``map_rate``) may be
+Parameters that are not read-only (``lnf.*``, ``mbs.*``, ``svm.*``, ``map_rate``) may be
 changed at run time; the map is rebuilt with the new values.
 """
 

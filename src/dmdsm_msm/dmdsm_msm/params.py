@@ -27,4 +27,6 @@ TABLE: dict[str, ParamSpec] = {
     'mbs.dist_scale': ParamSpec(float(_D.dist_scale), 'distance normalisation of eq. 9 [m]',
                                 1e-6, 10.0),
     'svm.C': ParamSpec(float(_D.svm_c), 'soft-margin penalty of the boundary SVM', 1e-6, 1e6),
+    'svm.trim': ParamSpec(_D.svm_trim, 'boundary SVM refits without the scan points the '
+                          'previous hyperplane misclassifies (0 = one soft-margin fit)', 0, 20),
 }

@@ -82,6 +82,51 @@ def test_svm_hyperplane_separates_toy_set():
     assert abs(hp.k[2]) > 0.9 and 0.005 < hp.b / hp.k[2] < 0.015
 
 
+def _outlier_line():
+    """20 points 1 mm apart on z (x = 30 mm): class 1 for z <= 9 mm, 0 above, and one
+    wrong label at z = 0, 9.5 mm from the true boundary (9.5 mm, midway between 9 and 10)."""
+    z = np.arange(20) * 1e-3
+    x = np.c_[np.full(20, 0.03), np.zeros(20), z]
+    lab = (z <= 0.0090001).astype(int)
+    lab[0] = 0
+    return x, lab
+
+
+def _boundary_z(hp):
+    return hp.b / hp.k[2]  # k is (0, 0, +-1) on a vertical line: b / k_z is the crossing [m]
+
+
+def test_trimmed_svm_ignores_a_far_wrong_label():
+    x, lab = _outlier_line()
+    (plain,) = fit_boundaries(x, lab, C=1000.0, trim=0)
+    (trimmed,) = fit_boundaries(x, lab, C=1000.0, trim=3)
+    # the soft margin is dragged towards the wrong label at z = 0 ...
+    assert _boundary_z(plain) < 0.0090
+    # ... the refit without it is the hard-margin boundary of eq. 12 on the other 19 points
+    assert _boundary_z(trimmed) == pytest.approx(0.0095, abs=1e-4)
+    got = assign_labels(x, x, lab, [trimmed])
+    np.testing.assert_array_equal(got, (x[:, 2] <= 0.0090001).astype(int))
+
+
+def test_trim_stops_before_a_class_vanishes():
+    # the only point of class 1 sits among class 0: a plane may misclassify it, but trimming
+    # must not remove the last point of a class (the refit would have one class)
+    z = np.arange(11) * 1e-3
+    x = np.c_[np.zeros(11), np.zeros(11), z]
+    lab = np.zeros(11, int)
+    lab[5] = 1
+    planes = fit_boundaries(x, lab, C=1.0, trim=5)
+    assert len(planes) == 1 and {planes[0].c1, planes[0].c2} == {0, 1}
+
+
+def test_separable_labels_unchanged_by_trimming():
+    x, lab = _outlier_line()
+    lab[0] = 1  # now separable
+    (a,) = fit_boundaries(x, lab, C=1000.0, trim=0)
+    (b,) = fit_boundaries(x, lab, C=1000.0, trim=3)
+    assert _boundary_z(a) == pytest.approx(_boundary_z(b), abs=1e-12)
+
+
 def test_eq13_assignment_and_boundary_convention():
     x = np.array([[0, 0, 0.0], [0, 0, 0.01]])
     lab = np.array([0, 1])

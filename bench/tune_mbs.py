@@ -1,0 +1,97 @@
+"""Choose the LNF / MBS / SVM defaults on the training scenes (never on the fixtures).
+
+    PYTHONPATH=src/dmdsm_msm:src/dmdsm_driver .venv/bin/python bench/tune_mbs.py [--seeds 3]
+
+Protocol (docs/msm.md, "Parameters chosen on the training scenes"): for every label set with
+two training scenes, a BOSS model with the label set's shipped view parameters is fitted on
+one scene's training pulses and applied to fresh simulations (other seeds) of the other scene;
+positions are the simulator's true surface points + N(0, (0.1 mm)^2) noise; every scan point
+and every 5th point (fixture-like spacing).  Printed: mean TPR of initial / LNF / MBS /
+LNF + MBS per candidate configuration, and in how many cases LNF + MBS is below an ablation.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+for pkg in ('dmdsm_msm', 'dmdsm_driver'):
+    if str(ROOT / 'src' / pkg) not in sys.path:
+        sys.path.insert(0, str(ROOT / 'src' / pkg))
+
+from dmdsm_driver.scene import load_scene  # noqa: E402
+from dmdsm_driver.simulator import Simulator  # noqa: E402
+from dmdsm_msm.boss import BOSSClassifier  # noqa: E402
+from dmdsm_msm.mbs import MBSConfig, msm_labels  # noqa: E402
+from dmdsm_msm.model_io import load_model  # noqa: E402
+from dmdsm_msm.train import LABEL_SETS, simulate_training_set, training_scenes  # noqa: E402
+
+CANDIDATES: dict[str, dict] = {
+    'trim0 C10': dict(svm_trim=0),
+    'trim1 C10': dict(svm_trim=1),
+    'trim3 C10': dict(svm_trim=3),
+    'trim3 C1': dict(svm_trim=3, svm_c=1.0),
+    'trim3 C100': dict(svm_trim=3, svm_c=100.0),
+    'trim3 C1000': dict(svm_trim=3, svm_c=1000.0),
+    'trim9 C100': dict(svm_trim=9, svm_c=100.0),
+    'trim0 C100': dict(svm_trim=0, svm_c=100.0),
+}
+VARIANTS = {'lnf': (True, False), 'mbs': (False, True), 'lnf_mbs': (True, True)}
+
+
+def cases(seeds: int) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:
+    """(label set, A, truth, positions) for every held-out scene, seed and spacing."""
+    out = []
+    rng = np.random.default_rng(0)
+    for ls in LABEL_SETS:
+        paths = training_scenes(ls)
+        if len(paths) < 2:
+            continue
+        params = load_model(ROOT / 'src/dmdsm_msm/config' / f'{ls}.model.npz').get_params()
+        ts = simulate_training_set(paths, repeats=2)
+        for p in paths:
+            scene = load_scene(p)
+            train = ts.source != scene.name
+            clf = BOSSClassifier(**params).fit(ts.voltage[train], ts.y[train])
+            for k in range(seeds):
+                b = Simulator(scene, scene.seed + 555 + k).run()
+                keep = np.asarray(b.hit, bool)
+                A = clf.predict_proba(b.voltage[keep])
+                y = b.label[keep].astype(np.int64)
+                x = b.surface_point[keep]
+                for step in (1, 5):
+                    xs = x[::step] + rng.normal(0.0, 1e-4, x[::step].shape)
+                    out.append((ls, A[::step], y[::step], xs))
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument('--seeds', type=int, default=3)
+    a = ap.parse_args(argv)
+    warnings.filterwarnings('ignore', module='sklearn')
+    data = cases(a.seeds)
+    print(f'{len(data)} cases (label sets x held-out scene x seed x spacing)')
+    print(f'{"candidate":12s} {"initial":>8s} {"lnf":>8s} {"mbs":>8s} {"lnf_mbs":>8s} below')
+    for name, over in CANDIDATES.items():
+        rows = []
+        for _, A, y, x in data:
+            r = [float(np.mean(A.argmax(axis=1) == y))]
+            for lnf_on, mbs_on in VARIANTS.values():
+                cfg = MBSConfig(**{**over, 'use_lnf': lnf_on, 'use_mbs': mbs_on})
+                r.append(float(np.mean(msm_labels(x, A, config=cfg).labels == y)))
+            rows.append(r)
+        m = 100 * np.mean(rows, axis=0)
+        rows = np.asarray(rows)
+        below = int(np.sum(rows[:, 3] < rows[:, 1:3].max(axis=1) - 1e-12))
+        print(f'{name:12s} ' + ' '.join(f'{v:8.2f}' for v in m) + f' {below:3d}/{len(rows)}',
+              flush=True)
+
+
+if __name__ == '__main__':
+    main()
