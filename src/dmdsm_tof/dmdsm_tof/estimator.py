@@ -11,7 +11,13 @@ Per modality the estimator
    real FFT correlation (``rfft(block) * conj(rfft(template))``), in float32,
 3. picks the peak (``'ours'``: by default the maximum of the correlation envelope, |analytic
    correlation|, which is immune to carrier-phase wobble and cannot cycle-skip; optionally the
-   carrier peak nearest the envelope maximum; ``'paper'``: plain integer argmax of eq. 1),
+   carrier peak nearest the envelope maximum; ``'paper'``: plain integer argmax of eq. 1).
+   The default envelope peak does not evaluate the envelope at every position: the
+   correlation spectrum is band-limited by the template, so :class:`BandEnvelope` finds the
+   maximum on a coarse grid (every 4th position, from the lowest quarter of the spectrum,
+   for the shipped templates) and evaluates the same
+   band-limited envelope exactly at every sample around it (and around any other lobe that
+   might be higher); ``EstimatorConfig(envelope='full')`` is the full-rate reference,
 4. refines it to a fractional sample (``'ours'`` only: least-squares parabola on the log
    envelope, or a cosine / parabolic three-point fit on the carrier peak),
 5. converts to time: ``t_o = j_o / f_s`` and ``t_u = j_u / (2 f_s)`` (the US result is the one-way
@@ -34,6 +40,8 @@ from pathlib import Path
 import numpy as np
 
 __all__ = [
+    'BandEnvelope',
+    'EnvelopePeak',
     'EstimatorConfig',
     'ModalityResult',
     'Staircase',
@@ -60,6 +68,7 @@ STAIRCASE_FILE = 'g_eta.json'
 MODALITIES = ('oa', 'us')
 METHODS = ('ours', 'paper', 'threshold')
 REFINES = ('envelope', 'cosine', 'parabolic', 'none')
+ENVELOPES = ('band', 'full')
 
 
 def _config_path(name: str) -> Path:
@@ -202,6 +211,11 @@ class EstimatorConfig:
     envelope; immune to carrier-phase wobble), ``'cosine'`` (carrier peak, three-point
     cosine fit, exact for a sampled sinusoid), ``'parabolic'`` (carrier peak, parabola) or
     ``'none'`` (integer carrier peak).
+    ``envelope`` (``refine='envelope'`` only): ``'band'`` (default; the maximum is searched
+    on a coarse grid of the template-band-limited envelope and |z| is evaluated exactly at
+    every sample around it, see :class:`BandEnvelope`) or ``'full'`` (|z| at every window
+    position from the full spectrum: the reference, about 2.5x slower; on the simulated
+    scenes both give the same detections and ToFs within 3e-3 samples, < 1e-4 sigma_tof).
     ``peak`` (carrier refinements only): ``'envelope'`` (the carrier peak nearest the
     envelope maximum) or ``'carrier'`` (global argmax).
     ``background``: [start, end) of the noise-only window used by eq. (3) [s].
@@ -222,6 +236,7 @@ class EstimatorConfig:
     method: str = 'ours'
     refine: str = 'envelope'
     peak: str = 'envelope'
+    envelope: str = 'band'
     snr_min: float = 10.0
     ncc_min: float = 0.5
     background: tuple[float, float] = (5.0e-6, 18.0e-6)
@@ -236,6 +251,8 @@ class EstimatorConfig:
             raise ValueError(f'refine must be one of {REFINES}, got {self.refine!r}')
         if self.peak not in ('envelope', 'carrier'):
             raise ValueError(f'peak must be envelope|carrier, got {self.peak!r}')
+        if self.envelope not in ENVELOPES:
+            raise ValueError(f'envelope must be one of {ENVELOPES}, got {self.envelope!r}')
         if not 0 < self.d_min < self.d_max:
             raise ValueError(f'need 0 < d_min < d_max, got {self.d_min}, {self.d_max}')
         for name in ('sound_speed', 'sample_rate'):
@@ -442,6 +459,31 @@ def snr_eq3(window: np.ndarray, background: np.ndarray) -> np.ndarray:
 
 
 ENV_HALF_WIDTH = 6  # samples each side of the envelope maximum used by the log-parabola fit
+ENV_BAND_TOL = 1e-6  # template energy fraction a band-limited envelope may leave out
+ENV_MAX_DECIMATION = 4  # coarsest envelope grid [samples] of the band-limited search
+# Assumed bound on how far a lobe of the envelope can rise above its highest sample on the
+# coarse grid (measured: <= 1.11 at decimation 4 on simulated echoes and white noise).
+ENV_LOBE_EXCESS = 1.25
+
+
+def _lsq_vertex(win: np.ndarray, h: int, log: bool = False) -> np.ndarray:
+    """Sub-sample vertex in [-h, h] of a least-squares parabola through the rows of ``win``
+    (N, 2h+1), sample offsets -h..h (through their logarithm if ``log``); 0 where the fit
+    has no maximum."""
+    j = np.arange(-h, h + 1, dtype=np.float64)
+    design = np.stack([j * j, j, np.ones_like(j)], axis=1)
+    pinv = np.linalg.pinv(design)                     # (3, 2h+1)
+    win = win.astype(np.float64)
+    if log:
+        win = np.log(np.maximum(win, 1e-300))
+    # Per-row reduction, not ``pinv @ win.T``: a BLAS product blocks the batch dimension, so a
+    # pulse's result would depend (in the last bits) on how many pulses share its batch, and
+    # the live node (any batch) and dmdsm process (chunks of 256) would differ.
+    a = np.sum(win * pinv[0], axis=1)
+    b = np.sum(win * pinv[1], axis=1)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        d = np.where(a < 0, -b / (2.0 * a), 0.0)
+    return np.clip(np.nan_to_num(d), -h, h)
 
 
 def _refine_lsq(y: np.ndarray, k: np.ndarray, h: int, log: bool = False) -> np.ndarray:
@@ -453,23 +495,224 @@ def _refine_lsq(y: np.ndarray, k: np.ndarray, h: int, log: bool = False) -> np.n
     h of the edge are returned unrefined.
     """
     n, p = y.shape
-    j = np.arange(-h, h + 1, dtype=np.float64)
-    design = np.stack([j * j, j, np.ones_like(j)], axis=1)
-    pinv = np.linalg.pinv(design)                     # (3, 2h+1)
     kk = np.clip(k, h, p - 1 - h)
     win = y[np.arange(n)[:, None], kk[:, None] + np.arange(-h, h + 1)[None, :]]
-    win = win.astype(np.float64)
-    if log:
-        win = np.log(np.maximum(win, 1e-300))
-    # Per-row reduction, not ``pinv @ win.T``: a BLAS product blocks the batch dimension, so a
-    # pulse's result would depend (in the last bits) on how many pulses share its batch, and
-    # the live node (any batch) and dmdsm process (chunks of 256) would differ.
-    a = np.sum(win * pinv[0], axis=1)
-    b = np.sum(win * pinv[1], axis=1)
-    with np.errstate(divide='ignore', invalid='ignore'):
-        d = np.where(a < 0, -b / (2.0 * a), 0.0)
-    d = np.clip(np.nan_to_num(d), -h, h)
-    return np.where(kk == k, d, 0.0)
+    return np.where(kk == k, _lsq_vertex(win, h, log), 0.0)
+
+
+def _window_energy(block: np.ndarray, k: np.ndarray, length: int) -> np.ndarray:
+    """Energy [V^2] of ``block[i, k_i : k_i + length]`` (N,), float64, per-row sums."""
+    seg = np.take_along_axis(block, k[:, None] + np.arange(length)[None, :], axis=1)
+    return np.sum(np.square(seg, dtype=np.float64), axis=1)
+
+
+if hasattr(np, 'matvec'):  # numpy >= 2.2: one BLAS matrix-vector product per row
+    def _rowwise_matvec(a: np.ndarray, x: np.ndarray) -> np.ndarray:
+        return np.matvec(a, x)
+else:  # pragma: no cover - older numpy: stacked (1, n) @ (n, m) products, also per row
+    def _rowwise_matvec(a: np.ndarray, x: np.ndarray) -> np.ndarray:
+        return np.matmul(x[:, None, :], a.T)[:, 0, :]
+
+
+@dataclass
+class EnvelopePeak:
+    """Result of :meth:`BandEnvelope.peak`, per row (N,).
+
+    ``index``: integer window position of the envelope maximum, in [0, P); ``window``
+    (N, 2h+1) float64: the envelope |z| [V x template units] at ``index - h .. index + h``
+    (positions outside [0, P) hold -1; every row's window is complete when ``index`` is at
+    least h positions from both ends); ``peak``: |z| at ``index`` (float64); ``full_rate``:
+    the row's maximum was taken from the envelope at every window position (step 5 of
+    :class:`BandEnvelope`).
+    """
+
+    index: np.ndarray
+    window: np.ndarray
+    peak: np.ndarray
+    full_rate: np.ndarray
+
+
+class BandEnvelope:
+    """Maximum of the correlation envelope of eq. (1) without the envelope at every position.
+
+    The analytic correlation ``z[i, k]`` of ``block[i]`` with the template (real part: eq. 1,
+    ``C[i, k] = sum_n t[n] block[i, k + n]``; modulus: the envelope that
+    ``correlate_batch(..., analytic=True)`` gives) has the spectrum ``X_i(f) conj(T(f))``
+    (positive frequencies, doubled), which the template band-limits. Keeping the lowest
+    ``bins = nfft / decimation`` bins, with the largest ``decimation <= max_decimation``
+    whose discarded bins hold at most ``band_tol`` of the template's energy (``leakage``: the
+    fraction actually discarded; 2.6e-9 OA and 5.3e-7 US for the shipped templates), defines
+    the band-limited analytic correlation, a trigonometric polynomial of those bins that can
+    be evaluated exactly at any position. Per batch:
+
+    1. one real FFT of the windows (length ``nfft``, a fast length >= W, as
+       ``correlate_batch``), times ``conj(T)``, the analytic weights and ``1 / nfft``;
+    2. |z| on the grid of every ``decimation``-th position: one complex inverse FFT of
+       ``bins`` points;
+    3. |z| at each of the ``2 (decimation + half_width) + 1`` positions around the grid
+       maximum, exactly, by a small per-row DFT of the bins (a tabulated phase ramp times a
+       fixed matrix); the lobe maximum is the largest value within one grid step;
+    4. the same for every other lobe of the grid (a grid local maximum two or more steps
+       away) whose grid value times ``lobe_excess`` reaches the best value found: on
+       simulated echoes and white noise a lobe never rose more than 11 % above its highest
+       grid sample (decimation 4), so this finds the maximum over all positions;
+    5. a row whose envelope still rises at the end of an examined span (the lobe maximum is
+       not within one grid step of a grid maximum; rare) gets |z| at every position from an
+       inverse FFT of ``nfft`` points of the same bins.
+
+    ``template`` (L,) [template units], ``width`` W >= L: the window length [samples];
+    positions ``P = W - L + 1``. With ``decimation == 1`` (a template that is not band-limited
+    to ``band_tol``) every position is evaluated. Rows are independent: a row's result does
+    not depend on the other rows of its batch (no BLAS product spans rows).
+    """
+
+    def __init__(self, template: np.ndarray, width: int, half_width: int = ENV_HALF_WIDTH,
+                 band_tol: float = ENV_BAND_TOL, max_decimation: int = ENV_MAX_DECIMATION,
+                 lobe_excess: float = ENV_LOBE_EXCESS) -> None:
+        t = np.asarray(template, dtype=np.float64).ravel()
+        width = int(width)
+        if t.size < 1 or t.size > width:
+            raise ValueError(f'template ({t.size}) longer than window ({width}) or empty')
+        if half_width < 1 or max_decimation < 1 or not lobe_excess >= 1.0:
+            raise ValueError('need half_width >= 1, max_decimation >= 1, lobe_excess >= 1')
+        self.length, self.width, self.half_width = t.size, width, int(half_width)
+        self.positions = width - t.size + 1
+        self.lobe_excess = float(lobe_excess)
+        self.nfft = nfft = _fast_len(width)
+        nbins = nfft // 2 + 1
+        tspec = np.fft.rfft(t, n=nfft)
+        power = np.abs(tspec) ** 2
+        power[1:nbins - (nfft % 2 == 0)] *= 2.0  # one-sided: count negative frequencies
+        tail = np.concatenate([np.cumsum(power[::-1])[::-1], [0.0]]) / power.sum()
+        d = 1
+        for cand in range(min(int(max_decimation), nfft // 2), 1, -1):
+            if nfft % cand == 0 and tail[nfft // cand] <= band_tol:
+                d = cand
+                break
+        self.decimation = d
+        self.bins = nfft // d if d > 1 else nbins
+        self.leakage = float(tail[self.bins]) if self.bins < nbins else 0.0
+        hw = np.full(nbins, 2.0)
+        hw[0] = 1.0
+        if nfft % 2 == 0:
+            hw[-1] = 1.0
+        # conj(T) x analytic weights / nfft: then an unscaled inverse transform gives z
+        self._kern = (np.conj(tspec) * hw / nfft)[:self.bins].astype(np.complex64)
+        self._grid = (self.positions + d - 1) // d     # grid points D q < P
+        r = d + self.half_width
+        self._r = r
+        f = np.arange(self.bins)
+        # fine lags k0 - r + j, j = 0..2r: a per-row phase ramp (grid point k0 - r) times a
+        # fixed (2r+1, bins) matrix
+        self._dft = np.exp(2j * np.pi * np.arange(2 * r + 1)[:, None] * f[None, :] / nfft
+                           ).astype(np.complex64)
+        q = np.arange(self._grid)
+        if self._grid * self.bins <= 1 << 18:
+            self._tab_hi = None
+            self._tab = np.exp(2j * np.pi * f[None, :] * (d * q - r)[:, None] / nfft
+                               ).astype(np.complex64)
+        else:  # a large window: the ramp of grid point q = a s + b as a product of two tables
+            s = int(np.ceil(np.sqrt(self._grid)))
+            self._split = s
+            a = np.arange((self._grid + s - 1) // s)
+            self._tab_hi = np.exp(2j * np.pi * f[None, :] * (d * s * a - r)[:, None] / nfft
+                                  ).astype(np.complex64)
+            self._tab = np.exp(2j * np.pi * f[None, :] * (d * np.arange(s))[:, None] / nfft
+                               ).astype(np.complex64)
+
+    def spectrum(self, block: np.ndarray) -> np.ndarray:
+        """(N, bins) complex64: the kept bins of the analytic correlation spectrum (/ nfft)."""
+        block = np.asarray(block, dtype=np.float32)
+        if block.ndim != 2 or block.shape[1] != self.width:
+            raise ValueError(f'block must be (N, {self.width}), got shape {block.shape}')
+        return np.fft.rfft(block, n=self.nfft, axis=-1)[:, :self.bins] * self._kern
+
+    def _full_rate(self, spec: np.ndarray) -> np.ndarray:
+        return np.abs(np.fft.ifft(spec, n=self.nfft, axis=-1, norm='forward')
+                      )[:, :self.positions]
+
+    def envelope(self, block: np.ndarray) -> np.ndarray:
+        """(N, P) float32: the band-limited envelope |z| at every window position (the
+        reference the fast search reproduces; ``abs(correlate_batch(block, template, True))``
+        up to the discarded ``leakage``)."""
+        return self._full_rate(self.spectrum(block))
+
+    def _ramp(self, q: np.ndarray) -> np.ndarray:
+        if self._tab_hi is None:
+            return self._tab[q]
+        return self._tab_hi[q // self._split] * self._tab[q % self._split]
+
+    def _lobes(self, spec: np.ndarray, rows: np.ndarray, q: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Examine the lobe at grid point ``q`` (M,) of spectrum row ``rows`` (M,): |z| at the
+        2r+1 positions ``decimation * q - r ..``. Returns the position of the maximum within
+        one grid step, the 2h+1 values around it (float32, -1 outside [0, P)), the largest
+        value of the whole span and the value at the maximum."""
+        h, d, r = self.half_width, self.decimation, self._r
+        k0 = d * q
+        fine = np.abs(_rowwise_matvec(self._dft, spec[rows] * self._ramp(q)))
+        lag = k0[:, None] + np.arange(-r, r + 1)[None, :]
+        fine = np.where((lag >= 0) & (lag < self.positions), fine, np.float32(-1.0))
+        jc = np.argmax(fine[:, r - d:r + d + 1], axis=1) + (r - d)
+        win = fine[np.arange(q.size)[:, None], jc[:, None] + np.arange(-h, h + 1)[None, :]]
+        return k0 - r + jc, win, np.max(fine, axis=1), win[:, h]
+
+    def peak(self, block: np.ndarray) -> EnvelopePeak:
+        """Integer maximum over all window positions of the band-limited envelope of every
+        row of ``block`` (N, W) [V], and the envelope around it (see the class docstring).
+
+        Ties go to the lowest position, as ``np.argmax`` of the full-rate envelope would.
+        """
+        spec = self.spectrum(block)
+        n = spec.shape[0]
+        h, d = self.half_width, self.decimation
+        rows = np.arange(n)
+        if d == 1:
+            env = self._full_rate(spec)
+            k = np.argmax(env, axis=1)
+            win = self._gather(env, k).astype(np.float64)
+            return EnvelopePeak(k, win, win[:, h].copy(), np.ones(n, bool))
+        grid = np.abs(np.fft.ifft(spec, axis=-1, norm='forward'))[:, :self._grid]
+        q0 = np.argmax(grid, axis=1)
+        k, win, top, best = self._lobes(spec, rows, q0)
+        # the envelope still rises at the ends of the examined lags: the lobe is not where
+        # the grid says (rare)
+        full = top > best
+        # every other lobe of the grid (a grid local maximum two or more steps away) that
+        # might top the best value found gets the same examination
+        g = grid.shape[1]
+        lobe = np.zeros(grid.shape, bool)
+        lobe[:, 1:-1] = (grid[:, 1:-1] >= grid[:, :-2]) & (grid[:, 1:-1] >= grid[:, 2:])
+        if g > 1:
+            lobe[:, 0] = grid[:, 0] >= grid[:, 1]
+            lobe[:, -1] = grid[:, -1] >= grid[:, -2]
+        lobe &= (grid > 0) & (grid * np.float32(self.lobe_excess) >= best[:, None])
+        lobe[rows[:, None], np.clip(q0[:, None] + np.arange(-1, 2)[None, :], 0, g - 1)] = False
+        ri, qi = np.nonzero(lobe)
+        if ri.size:
+            kc, wc, tc, bc = self._lobes(spec, ri, qi)
+            full[ri[(tc > bc) & (tc * np.float32(self.lobe_excess) >= best[ri])]] = True
+            # per row the best lobe: highest value, then lowest position
+            order = np.lexsort((kc, -bc, ri))
+            first = order[np.r_[True, np.diff(ri[order]) != 0]]
+            rc = ri[first]
+            take = (bc[first] > best[rc]) | ((bc[first] == best[rc]) & (kc[first] < k[rc]))
+            sel = first[take]
+            k[ri[sel]], win[ri[sel]] = kc[sel], wc[sel]
+        if np.any(full):
+            sel = np.flatnonzero(full)
+            env = self._full_rate(spec[sel])
+            k[sel] = np.argmax(env, axis=1)
+            win[sel] = self._gather(env, k[sel])
+        win = win.astype(np.float64)
+        return EnvelopePeak(k, win, win[:, h].copy(), full)
+
+    def _gather(self, env: np.ndarray, k: np.ndarray) -> np.ndarray:
+        h = self.half_width
+        j = k[:, None] + np.arange(-h, h + 1)[None, :]
+        ok = (j >= 0) & (j < env.shape[1])
+        out = env[np.arange(env.shape[0])[:, None], np.clip(j, 0, env.shape[1] - 1)]
+        return np.where(ok, out, np.float32(-1.0))
 
 
 def _refine(c: np.ndarray, k: np.ndarray, how: str) -> np.ndarray:
@@ -524,6 +767,13 @@ class ToFEstimator:
         self._bg = (b0, b1)
         if uw.stop > cfg.n_samples:
             raise ValueError(f'US window ends at sample {uw.stop} > record length {cfg.n_samples}')
+        self._band: dict[str, BandEnvelope] = {}
+        if cfg.method == 'ours' and cfg.refine == 'envelope' and cfg.envelope == 'band':
+            for name in MODALITIES:
+                w = self.windows[name]
+                band = BandEnvelope(templates[name].samples, w.stop - w.start)
+                if band.decimation > 1:  # else: not band-limited, the full path is as fast
+                    self._band[name] = band
 
     def _windows(self, fs: float) -> dict[str, Windows]:
         cfg = self.config
@@ -575,15 +825,40 @@ class ToFEstimator:
 
     def _modality(self, v: np.ndarray, bg: np.ndarray, name: str) -> ModalityResult:
         cfg = self.config
-        fs = cfg.sample_rate
         w = self.windows[name]
         t = self.templates[name]
         block = v[:, w.start:w.stop]
-        n = v.shape[0]
         snr = snr_eq3(block, bg)
         scale = 2.0 if name == 'us' else 1.0
         if cfg.method == 'threshold':
             return self._threshold(block, bg, w, t, snr, scale)
+        if name in self._band:
+            res = self._band[name].peak(block)
+            k = res.index
+            p = w.stop - w.start - t.length + 1
+            kk = np.clip(k, ENV_HALF_WIDTH, p - 1 - ENV_HALF_WIDTH)
+            frac = np.where(kk == k, _lsq_vertex(res.window, ENV_HALF_WIDTH, log=True), 0.0)
+            peak = res.peak
+        else:
+            k, frac, peak = self._peak_full(block, t, name)
+        # normalised correlation at the integer peak; for method='ours' the phase-insensitive
+        # |z|, so carrier-phase wobble of a genuine echo does not read as a poor match
+        e = _window_energy(block, k, t.length)
+        with np.errstate(divide='ignore', invalid='ignore'):
+            ncc = peak / np.sqrt(np.maximum(e, 1e-300)) / np.linalg.norm(t.samples)
+        ncc = np.nan_to_num(ncc).astype(np.float64)
+        index = w.start + k + t.label + frac
+        found = (snr >= cfg.snr_min) & (ncc >= cfg.ncc_min)
+        return self._pack(index, snr, ncc, found, scale, name)
+
+    def _peak_full(self, block: np.ndarray, t: Template,
+                   name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Integer peak, fractional offset and correlation value at the peak from the
+        correlation at every window position (methods 'paper', 'ours' with a carrier
+        refinement or ``envelope='full'``)."""
+        cfg = self.config
+        fs = cfg.sample_rate
+        n = block.shape[0]
         use_env = cfg.method == 'ours' and (cfg.peak == 'envelope' or cfg.refine == 'envelope')
         c = correlate_batch(block, t.samples, analytic=use_env)
         creal = np.real(c)
@@ -605,19 +880,8 @@ class ToFEstimator:
             frac = _refine_lsq(env, k, ENV_HALF_WIDTH, log=True)
         elif cfg.method == 'ours' and cfg.refine != 'none':
             frac = _refine(creal, k, cfg.refine)
-        # normalised correlation at the integer peak
-        sq = np.concatenate([np.zeros((n, 1)), np.cumsum(np.square(block, dtype=np.float64),
-                                                         axis=1)], axis=1)
-        e = sq[rows, k + t.length] - sq[rows, k]
-        # phase-insensitive |z| when the envelope is used, so carrier-phase wobble of a genuine
-        # echo does not read as a poor match
         peak = env[rows, k] if use_env else creal[rows, k]
-        with np.errstate(divide='ignore', invalid='ignore'):
-            ncc = peak / np.sqrt(np.maximum(e, 1e-300)) / np.linalg.norm(t.samples)
-        ncc = np.nan_to_num(ncc).astype(np.float64)
-        index = w.start + k + t.label + frac
-        found = (snr >= cfg.snr_min) & (ncc >= cfg.ncc_min)
-        return self._pack(index, snr, ncc, found, scale, name)
+        return k, frac, peak.astype(np.float64)
 
     @staticmethod
     def _carrier_hz(t: Template) -> float:

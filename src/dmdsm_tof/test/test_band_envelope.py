@@ -1,0 +1,232 @@
+"""The band-limited envelope search (BandEnvelope, the default 'ours' path) against the
+full-rate FFT envelope of ``correlate_batch(..., analytic=True)``."""
+
+import numpy as np
+import pytest
+
+from dmdsm_tof.calibration import synthetic_pulses, synthetic_waveform
+from dmdsm_tof.estimator import (
+    ENV_BAND_TOL,
+    ENV_HALF_WIDTH,
+    BandEnvelope,
+    EstimatorConfig,
+    Staircase,
+    Template,
+    ToFEstimator,
+    correlate_batch,
+)
+
+FS = 40e6
+C = 343.0
+M = 4096
+H = ENV_HALF_WIDTH
+TPL = synthetic_waveform((np.arange(128) - 16) / FS)
+W = 900  # window length [samples]; 773 positions
+
+
+def full_rate(block: np.ndarray, template: np.ndarray = TPL) -> np.ndarray:
+    """The reference: |analytic correlation| at every position, from the full spectrum."""
+    return np.abs(correlate_batch(block, template, analytic=True))
+
+
+def around(env: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """env[i, k_i - H : k_i + H + 1], -1 outside the positions (as EnvelopePeak.window)."""
+    j = k[:, None] + np.arange(-H, H + 1)[None, :]
+    ok = (j >= 0) & (j < env.shape[1])
+    return np.where(ok, env[np.arange(len(k))[:, None], np.clip(j, 0, env.shape[1] - 1)], -1.0)
+
+
+def echoes(at: np.ndarray, amp: np.ndarray, width: int = W) -> np.ndarray:
+    """(N, width) echoes of the template waveform with their onset at sample ``at``."""
+    u = np.arange(width)[None, :] / FS - at[:, None] / FS
+    return amp[:, None] * synthetic_waveform(u)
+
+
+def band_noise(rng, n: int, width: int = W) -> np.ndarray:
+    """White noise filtered by the template: band-limited like a real echo."""
+    x = rng.standard_normal((n, width + TPL.size))
+    y = np.fft.irfft(np.fft.rfft(x) * np.fft.rfft(TPL, n=x.shape[1]), n=x.shape[1])
+    return y[:, :width] / np.std(y)
+
+
+def two_echoes(n: int, seed: int, noise: float = 0.01) -> np.ndarray:
+    """Two overlapping echoes of nearly equal amplitude 3-14 samples apart: the envelope has
+    close or merged lobes of similar height, the hard case for a coarse grid."""
+    rng = np.random.default_rng(seed)
+    d = rng.uniform(100, 700, n)
+    sep = rng.uniform(3, 14, n) * rng.choice([-1, 1], n)
+    v = echoes(d, np.ones(n)) + echoes(d + sep, rng.uniform(0.8, 1.2, n))
+    return (v + noise * rng.standard_normal((n, W))).astype(np.float32)
+
+
+def make_estimator(**kw) -> ToFEstimator:
+    t = Template(TPL, 16, FS)
+    stairs = {'ours': {'oa': Staircase(np.array([0.0, 1e9]), np.array([2e-9])),
+                       'us': Staircase(np.array([0.0, 1e9]), np.array([1e-9]))}}
+    return ToFEstimator(EstimatorConfig(templates={'oa': t, 'us': t}, staircase=stairs, **kw))
+
+
+def test_decimation_follows_the_template_band():
+    b = BandEnvelope(TPL, W)
+    assert b.decimation == 4 and b.bins == b.nfft // 4 and b.positions == W - TPL.size + 1
+    assert b.leakage <= ENV_BAND_TOL
+    # a white template is not band-limited: every sample is a grid point
+    white = BandEnvelope(np.random.default_rng(0).standard_normal(128), W)
+    assert white.decimation == 1 and white.leakage == 0.0
+    # the estimator uses the band path for band-limited templates only
+    assert {b.decimation for b in ToFEstimator()._band.values()} == {4}  # shipped templates
+    assert make_estimator(envelope='full')._band == {}
+    noise_tpl = Template(np.random.default_rng(1).standard_normal(96), 48, FS)
+    assert ToFEstimator(EstimatorConfig(templates={'oa': noise_tpl, 'us': noise_tpl},
+                                        staircase={}))._band == {}
+    with pytest.raises(ValueError, match='envelope'):
+        EstimatorConfig(envelope='coarse')
+    with pytest.raises(ValueError, match='longer'):
+        BandEnvelope(TPL, 100)
+    with pytest.raises(ValueError, match=r'\(N, 900\)'):
+        b.peak(np.zeros((2, 901), np.float32))
+
+
+def test_envelope_equals_full_rate_fft_envelope_on_band_limited_signals():
+    rng = np.random.default_rng(2)
+    n = 300
+    v = band_noise(rng, n) * rng.uniform(0.01, 1.0, (n, 1))
+    v += echoes(rng.uniform(-50, 850, n), rng.uniform(0.0, 2.0, n))
+    v = v.astype(np.float32)
+    b = BandEnvelope(TPL, W)
+    ref = full_rate(v)
+    env = b.envelope(v)
+    scale = ref.max(axis=1, keepdims=True)
+    assert np.max(np.abs(env - ref) / scale) < 2e-5
+    r = b.peak(v)
+    np.testing.assert_array_equal(r.index, np.argmax(ref, axis=1))
+    np.testing.assert_allclose(r.window, around(ref, r.index), rtol=0,
+                               atol=2e-5 * scale.max())
+    np.testing.assert_allclose(r.peak, ref[np.arange(n), r.index], rtol=2e-5)
+
+
+def test_competing_lobes_and_ambiguous_grid_maxima_are_resolved():
+    b = BandEnvelope(TPL, W)
+    # two echoes 80-84 samples apart, the second 0.1-3 % stronger, its maximum anywhere
+    # between grid points: the grid maximum is often on the weaker echo
+    s = np.repeat(np.linspace(0, 4, 17), 4)
+    ratio = np.tile([1.001, 1.003, 1.01, 1.03], 17)
+    far = (echoes(np.full(s.size, 300.0), np.ones(s.size)) + echoes(380.0 + s, ratio))
+    # two overlapping echoes 3-14 samples apart: close or merged lobes
+    v = np.concatenate([far.astype(np.float32), two_echoes(4000, seed=1)])
+    r = b.peak(v)
+    ref = full_rate(v)
+    k = np.argmax(ref, axis=1)
+    np.testing.assert_array_equal(r.index, k)
+    np.testing.assert_allclose(r.window, around(ref, k), rtol=0, atol=2e-5 * ref.max())
+    # both resolution paths were exercised: the lobe of another grid maximum won, and
+    # rows whose lobe lies off the grid maximum got the full-rate envelope
+    q0 = np.argmax(b.envelope(v)[:, ::b.decimation], axis=1)
+    assert np.sum(np.abs(k[:s.size] - b.decimation * q0[:s.size]) > 2 * b.decimation) >= 8
+    assert 5 <= r.full_rate.sum() < 0.05 * len(v)
+
+
+@pytest.mark.parametrize('onset', [-60.0, -25.0, -16.0, -14.3, -12.0, 3.7, 640.0, 755.2,
+                                   757.0, 760.0, 790.0, 850.0])
+def test_peak_at_the_window_edges(onset):
+    # the envelope maximum at (or pushed against) the first / last positions
+    rng = np.random.default_rng(3)
+    v = (echoes(np.full(8, onset), np.ones(8)) + 1e-3 * band_noise(rng, 8)).astype(np.float32)
+    b = BandEnvelope(TPL, W)
+    r = b.peak(v)
+    ref = full_rate(v)
+    k = np.argmax(ref, axis=1)
+    np.testing.assert_array_equal(r.index, k)
+    np.testing.assert_allclose(r.window, around(ref, k), rtol=0, atol=2e-5 * ref.max())
+    assert np.all((r.window == -1.0) == (around(ref, k) == -1.0))
+
+
+def test_estimator_at_the_search_edges_same_as_full_path():
+    # echoes at the ends of the OA search range and beyond (maximum at the window edge: no
+    # sub-sample refinement, as before)
+    band, full = make_estimator(snr_min=0.0, ncc_min=0.0), make_estimator(
+        envelope='full', snr_min=0.0, ncc_min=0.0)
+    w = band.windows['oa']
+    onset = np.r_[w.arrival_lo - 30, w.arrival_lo - 3, w.arrival_lo + 2.5, w.arrival_hi - 3,
+                  w.arrival_hi, w.arrival_hi + 30] - 16
+    v = synthetic_pulses(onset / FS, np.full(onset.size, 2 * 0.01 / C), 1.0, 1.0, 0.002,
+                         seed=4)
+    a, b = band.estimate(v, FS).oa, full.estimate(v, FS).oa
+    np.testing.assert_allclose(a.index, b.index, rtol=0, atol=1e-4)
+    frac = a.index - np.round(a.index)
+    at_edge = (np.round(a.index) - w.start - 16 < H) | (
+        np.round(a.index) - w.start - 16 > w.stop - w.start - 128 - H)
+    assert at_edge.sum() >= 2 and np.all(frac[at_edge] == 0.0)
+
+
+def test_no_echo():
+    rng = np.random.default_rng(5)
+    b = BandEnvelope(TPL, W)
+    v = (0.01 * rng.standard_normal((500, W))).astype(np.float32)  # white: many equal lobes
+    r = b.peak(v)
+    ref = full_rate(v)
+    np.testing.assert_array_equal(r.index, np.argmax(ref, axis=1))
+    z = b.peak(np.zeros((3, W), np.float32))
+    np.testing.assert_array_equal(z.index, 0)
+    np.testing.assert_array_equal(z.peak, 0.0)
+    # whole records: nothing found either way, same peak_corr (but for the odd float32 tie
+    # of two adjacent positions: the maximum then moves by one sample, and the energy window
+    # of the normalisation with it)
+    vv = (0.01 * rng.standard_normal((400, M))).astype(np.float32)
+    res = {e: make_estimator(envelope=e).estimate(vv, FS) for e in ('band', 'full')}
+    for m in ('oa', 'us'):
+        assert not res['band'][m].found.any() and not res['full'][m].found.any()
+        same = np.isclose(res['band'][m].peak_corr, res['full'][m].peak_corr, rtol=1e-4)
+        assert same.mean() >= 0.99
+
+
+@pytest.mark.parametrize('noise', [0.002, 0.05, 0.12, 0.25])
+def test_band_path_same_tof_as_full_rate_path(noise):
+    rng = np.random.default_rng(6)
+    n = 300
+    d = rng.uniform(0.0072, 0.0128, n)
+    v = synthetic_pulses(d / C, 2 * d / C, rng.uniform(0.3, 1.0, n), 1.0, noise, seed=7)
+    a = make_estimator().estimate(v, FS)
+    b = make_estimator(envelope='full').estimate(v, FS)
+    for m in ('oa', 'us'):
+        np.testing.assert_array_equal(a[m].found, b[m].found)
+        np.testing.assert_allclose(a[m].index, b[m].index, rtol=0, atol=1e-4)  # samples
+        np.testing.assert_allclose(a[m].peak_corr, b[m].peak_corr, rtol=0, atol=1e-5)
+        np.testing.assert_array_equal(a[m].snr, b[m].snr)
+        np.testing.assert_array_equal(a[m].sigma_tof, b[m].sigma_tof)
+
+
+def test_band_path_same_tof_as_full_rate_path_shipped_calibration():
+    from dmdsm_driver.scene import load_scene, scene_path
+    from dmdsm_driver.simulator import Simulator
+
+    scene = load_scene(scene_path('multi_material_blocks'))
+    v = np.concatenate([Simulator(scene, seed=s).run().voltage for s in (1, 2)])
+    a = ToFEstimator().estimate(v, FS)
+    b = ToFEstimator(EstimatorConfig(envelope='full')).estimate(v, FS)
+    for m in ('oa', 'us'):
+        assert a[m].found.sum() > 0.5 * len(v)
+        np.testing.assert_array_equal(a[m].found, b[m].found)
+        # the shipped US template leaves 5e-7 of its energy above f_s / 4
+        np.testing.assert_allclose(a[m].index, b[m].index, rtol=0, atol=5e-3)
+        ok = a[m].found
+        assert np.max(np.abs(a[m].tof[ok] - b[m].tof[ok]) / a[m].sigma_tof[ok]) < 1e-3
+
+
+def test_band_path_rows_are_independent_of_the_batch():
+    rng = np.random.default_rng(8)
+    b = BandEnvelope(TPL, W)
+    v = np.concatenate([two_echoes(600, seed=1), (0.01 * rng.standard_normal((40, W))),
+                        echoes(np.array([-20.0, 3.0, 757.0, 800.0]), np.ones(4)),
+                        np.zeros((2, W))]).astype(np.float32)
+    v = v[rng.permutation(len(v))]
+    whole = b.peak(v)
+    assert whole.full_rate.any() and not whole.full_rate.all()
+    parts = [b.peak(v[lo:lo + 37]) for lo in range(0, len(v), 37)]
+    for name in ('index', 'window', 'peak', 'full_rate'):
+        joined = np.concatenate([getattr(p, name) for p in parts])
+        assert joined.tobytes() == getattr(whole, name).tobytes(), name
+    for i in np.r_[np.flatnonzero(whole.full_rate)[:3], 0, 5, len(v) - 1]:
+        one = b.peak(v[i:i + 1])
+        assert one.index[0] == whole.index[i]
+        assert one.window.tobytes() == whole.window[i:i + 1].tobytes()
