@@ -47,6 +47,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy import sparse
 from scipy.optimize import minimize_scalar
 from scipy.signal import hilbert
 from scipy.special import log_softmax, softmax
@@ -102,12 +103,29 @@ def sfa_coefficients(
     return lay[..., first:first + n_coefs]
 
 
-def boss_distance(query: np.ndarray, train: np.ndarray) -> np.ndarray:
-    """BOSS distance matrix (n_query, n_train): sum over words with query count > 0 of (q-t)^2."""
-    q = np.asarray(query, dtype=np.float64)
+def _train_terms(train: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(t.T, (t*t).T) of training histograms t (n_train, V), C-contiguous."""
     t = np.asarray(train, dtype=np.float64)
-    mask = (q > 0).astype(np.float64)
-    d = (q * q).sum(axis=1)[:, None] - 2.0 * q @ t.T + mask @ (t * t).T
+    return np.ascontiguousarray(t.T), np.ascontiguousarray((t * t).T)
+
+
+def boss_distance(query: np.ndarray | sparse.spmatrix, train: np.ndarray,
+                  terms: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+    """BOSS distance matrix (n_query, n_train): sum over words with query count > 0 of (q-t)^2.
+
+    ``sum_w q_w^2 - 2 q . t + sum_{w: q_w > 0} t_w^2`` with the query as a sparse matrix (a
+    pulse uses a few dozen of thousands of words), so the cost is nnz(query) x n_train.
+    Histograms are word counts, so every product and sum is an exact integer in float64 and
+    the result does not depend on the summation order.  ``terms``: ``_train_terms(train)``,
+    precomputed once per model.
+    """
+    q = sparse.csr_matrix(query, dtype=np.float64)
+    q.eliminate_zeros()
+    tT, tsqT = _train_terms(train) if terms is None else terms
+    mask = q.copy()
+    mask.data[:] = 1.0
+    qq = np.asarray(q.multiply(q).sum(axis=1)).ravel()
+    d = qq[:, None] - 2.0 * np.asarray(q @ tT) + np.asarray(mask @ tsqT)
     return np.maximum(d, 0.0)
 
 
@@ -331,7 +349,8 @@ class BOSSClassifier(ClassifierMixin, BaseEstimator):
             out.append(words)
         return out
 
-    def _histograms(self, views: list[np.ndarray]) -> np.ndarray:
+    def _sparse_histograms(self, views: list[np.ndarray]) -> sparse.csr_matrix:
+        """Word counts (n_series, n_vocabulary) as CSR (duplicates summed)."""
         words = np.concatenate(self._word_matrix(views), axis=1)
         vocab = self.vocabulary_
         n, v = words.shape[0], vocab.size
@@ -339,8 +358,19 @@ class BOSSClassifier(ClassifierMixin, BaseEstimator):
         colc = np.minimum(col, max(v - 1, 0))
         ok = (words >= 0) & (v > 0) & (vocab[colc] == words if v else False)
         rows = np.broadcast_to(np.arange(n)[:, None], words.shape)
-        flat = rows[ok] * v + colc[ok]
-        return np.bincount(flat, minlength=n * v).reshape(n, v).astype(np.float64)
+        return sparse.csr_matrix((np.ones(int(ok.sum())), (rows[ok], colc[ok])),
+                                 shape=(n, v), dtype=np.float64)
+
+    def _histograms(self, views: list[np.ndarray]) -> np.ndarray:
+        return self._sparse_histograms(views).toarray()
+
+    def _knn_distance(self, views: list[np.ndarray]) -> np.ndarray:
+        """BOSS distances (n, n_train) of the series to the training histograms."""
+        cache = getattr(self, '_terms_cache', None)
+        if cache is None or cache[0] is not self.train_hist_:
+            cache = (self.train_hist_, _train_terms(self.train_hist_))
+            self._terms_cache = cache
+        return boss_distance(self._sparse_histograms(views), self.train_hist_, cache[1])
 
     def transform(self, X: np.ndarray) -> np.ndarray:
         """Bag-of-words histograms (n_series, n_vocabulary) [word counts]."""
@@ -430,7 +460,7 @@ class BOSSClassifier(ClassifierMixin, BaseEstimator):
         views = self._fitted_views(X)
         if self.method == 'bossvs':
             return self._similarity(views)
-        d = boss_distance(self._histograms(views), self.train_hist_)
+        d = self._knn_distance(views)
         out = np.full((d.shape[0], self.classes_.size), -np.inf)
         for h in range(self.classes_.size):
             sel = self.train_y_ == h
@@ -449,7 +479,7 @@ class BOSSClassifier(ClassifierMixin, BaseEstimator):
         if self.method == 'bossvs':
             p = softmax(self._similarity(views) / self.temperature_, axis=1)
         else:
-            d = boss_distance(self._histograms(views), self.train_hist_)
+            d = self._knn_distance(views)
             k = int(min(self.n_neighbors, d.shape[1]))
             # stable: ties broken by training index
             nn = np.argsort(d, axis=1, kind='stable')[:, :k]

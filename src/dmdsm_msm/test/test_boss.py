@@ -40,6 +40,25 @@ def test_sfa_coefficients_layout_matches_rfft():
     np.testing.assert_allclose(c2, expect[..., 1:5], atol=1e-9)
 
 
+def test_boss_distance_equals_brute_force_dense_and_sparse():
+    from scipy import sparse
+
+    rng = np.random.default_rng(3)
+    q = rng.integers(0, 4, (7, 50)) * (rng.random((7, 50)) < 0.2)
+    t = rng.integers(0, 5, (9, 50)) * (rng.random((9, 50)) < 0.3)
+    brute = np.array([[sum((qi[w] - tj[w]) ** 2 for w in range(50) if qi[w] > 0) for tj in t]
+                      for qi in q], dtype=float)
+    np.testing.assert_array_equal(boss_distance(q, t), brute)  # integer counts: exact
+    np.testing.assert_array_equal(boss_distance(sparse.csr_matrix(q), t), brute)
+    # a stored explicit zero in the sparse query is not a word of the query
+    qs = sparse.csr_matrix(q.astype(float))
+    qs.data[0] = 0.0
+    q0 = qs.toarray()
+    brute0 = np.array([[sum((qi[w] - tj[w]) ** 2 for w in range(50) if qi[w] > 0) for tj in t]
+                       for qi in q0], dtype=float)
+    np.testing.assert_array_equal(boss_distance(qs, t), brute0)
+
+
 def test_boss_distance_by_hand():
     q = np.array([[2.0, 0.0, 1.0]])
     t = np.array([[1.0, 5.0, 1.0], [2.0, 0.0, 0.0]])
