@@ -14,6 +14,7 @@ is given. Nothing here imports rclpy.
 from __future__ import annotations
 
 import array
+import functools
 import sys
 from collections.abc import Sequence
 from typing import Any
@@ -58,11 +59,18 @@ def fields_to_dtype(
         PointCloudError: unknown datatype, a field beyond point_step, duplicate names or
             overlapping fields.
     """
+    return _dtype_of(tuple(_field_attrs(f) for f in fields), int(point_step), bool(is_bigendian))
+
+
+@functools.lru_cache(maxsize=256)
+def _dtype_of(attrs: tuple[tuple[str, int, int, int], ...], point_step: int,
+              is_bigendian: bool) -> np.dtype:
+    """fields_to_dtype on the fields' (name, offset, datatype, count); cached, since a topic
+    carries one layout and building the dtype costs more than decoding a small cloud."""
     order = '>' if is_bigendian else '<'
     names, formats, offsets = [], [], []
     spans: list[tuple[int, int, str]] = []
-    for field in fields:
-        name, offset, datatype, count = _field_attrs(field)
+    for name, offset, datatype, count in attrs:
         if datatype not in _TYPE_TO_NUMPY:
             raise PointCloudError(f'field {name!r}: unknown PointField datatype {datatype}')
         count = max(count, 1)  # count 0 is used by some publishers to mean 1
@@ -95,6 +103,13 @@ def dtype_to_fields(dtype: np.dtype, field_cls: Any = None) -> list[Any]:
     """
     if field_cls is None:
         from sensor_msgs.msg import PointField as field_cls  # noqa: N813
+    return [field_cls(name=name, offset=offset, datatype=datatype, count=count)
+            for name, offset, datatype, count in _field_attrs_of(dtype)]
+
+
+@functools.lru_cache(maxsize=256)
+def _field_attrs_of(dtype: np.dtype) -> tuple[tuple[str, int, int, int], ...]:
+    """(name, offset, datatype, count) of every field of a structured dtype (cached)."""
     if dtype.names is None:
         raise PointCloudError('a point cloud needs a structured dtype with named fields')
     out = []
@@ -109,9 +124,8 @@ def dtype_to_fields(dtype: np.dtype, field_cls: Any = None) -> list[Any]:
         key = fdt.str[1:]
         if key not in _NUMPY_TO_TYPE:
             raise PointCloudError(f'field {name!r}: dtype {fdt} has no PointField datatype')
-        out.append(field_cls(name=name, offset=int(offset), datatype=_NUMPY_TO_TYPE[key],
-                             count=count))
-    return out
+        out.append((name, int(offset), _NUMPY_TO_TYPE[key], count))
+    return tuple(out)
 
 
 def to_array(msg: Any, keep_organized: bool = False) -> np.ndarray:

@@ -131,3 +131,23 @@ def test_cloud_is_decoded_by_rosbags():
     assert [f.name for f in decoded.fields] == list(dtype.names)
     back = pc.to_array(decoded)  # rosbags message objects decode through the same module
     assert back.tobytes() == pts.tobytes()
+
+
+def test_layout_cache_keys_on_every_attribute():
+    """The cached dtypes differ whenever any PointField attribute, the step or the order does."""
+    def f(name, offset, datatype=PointField.FLOAT32, count=1):
+        return PointField(name=name, offset=offset, datatype=datatype, count=count)
+
+    base = pc.fields_to_dtype([f('x', 0), f('y', 4)], 8)
+    assert pc.fields_to_dtype([f('x', 0), f('y', 4)], 8) == base
+    variants = [pc.fields_to_dtype([f('x', 4), f('y', 0)], 8),
+                pc.fields_to_dtype([f('x', 0), f('z', 4)], 8),
+                pc.fields_to_dtype([f('x', 0), f('y', 4, PointField.INT32)], 8),
+                pc.fields_to_dtype([f('x', 0), f('y', 4)], 12),
+                pc.fields_to_dtype([f('x', 0), f('y', 4)], 8, is_bigendian=True),
+                pc.fields_to_dtype([f('x', 0, count=2)], 8)]
+    assert all(v != base for v in variants)
+    # dtype -> fields: fresh PointField objects every call (no shared mutable state)
+    a, b = pc.dtype_to_fields(base), pc.dtype_to_fields(base)
+    assert [(x.name, x.offset) for x in a] == [('x', 0), ('y', 4)]
+    assert a[0] is not b[0]
