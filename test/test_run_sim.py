@@ -34,3 +34,24 @@ def test_run_rejects_two_sources_and_missing_inputs(tmp_path, capsys):
     assert main(['run', '--play', str(tmp_path / 'nothing')]) == 2
     assert main(['run', '--sim', 'water_bottle', '--metrics', str(tmp_path / 'm.json')]) == 2
     assert 'error' in capsys.readouterr().err
+
+
+def test_run_composed_stages_in_one_process_same_results(tmp_path):
+    """--composed: tof/fusion/msm as one `stages` process; the recording holds every stage
+    and still equals the offline pipeline field for field."""
+    bag, met = tmp_path / 'bag', tmp_path / 'm.json'
+    rc = main(['run', '--sim', 'water_bottle', '--composed', '--record', str(bag),
+               '--metrics', str(met), '--rate', '50'])
+    assert rc == 0
+    logs = sorted(p.name for p in (tmp_path / 'logs').glob('*.log'))
+    assert any(n.startswith('stages-') for n in logs), logs
+    assert not any(n.startswith(('tof_node', 'fusion_node', 'msm_node')) for n in logs), logs
+    stages_log = next((tmp_path / 'logs').glob('stages-*.log')).read_text()
+    for node in ('[tof_node]: ready', '[fusion_node]: ready', '[msm_node]: ready'):
+        assert node in stages_log
+    n = load_scene(scene_path('water_bottle')).n_points
+    with BagReader(bag) as r:
+        counts = {t: i.count for t, i in r.topics.items()}
+    assert counts['/dmdsm/fusion/points'] == n and counts['/dmdsm/msm/map'] >= 1
+    metrics = json.loads(met.read_text())
+    assert metrics['live_equals_offline'] is True, metrics['live_vs_offline']

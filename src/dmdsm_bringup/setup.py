@@ -23,6 +23,7 @@ setup(
     entry_points={
         'console_scripts': [
             'dmdsm = dmdsm_bringup.cli:main',
+            'stages = dmdsm_bringup.stages:main',
         ],
     },
 )

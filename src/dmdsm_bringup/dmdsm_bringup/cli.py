@@ -81,7 +81,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     opts = graph.RunOptions(source=sources[0], rate=args.rate, seed=args.seed,
                             model=args.model, timeout_s=args.timeout,
                             params_file=Path(args.params) if args.params else None,
-                            record=Path(args.record) if args.record else None)
+                            record=Path(args.record) if args.record else None,
+                            composed=args.composed)
     if opts.record is not None and opts.record.exists():
         raise UsageError(f'record output {opts.record} exists; remove it or choose another')
     if opts.params_file is not None and not opts.params_file.is_file():
@@ -200,6 +201,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--figure', metavar='PNG', help='MSM figure of the recording')
     p.add_argument('--metrics', metavar='JSON', help='metrics of the recording')
     p.add_argument('--timeout', type=float, default=600.0, help='give up after S seconds')
+    p.add_argument('--composed', action='store_true',
+                   help='tof_node, fusion_node and msm_node in one process (same topics, '
+                   'same results)')
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser('plot', help='the MSM figure of a bag',

@@ -1,4 +1,5 @@
-"""`dmdsm run`: the live graph, each node its own process, fed by a source.
+"""`dmdsm run`: the live graph, each node its own process (or, with ``composed``, the three
+stages in one process: ``dmdsm_bringup stages``), fed by a source.
 
 Sources:
 
@@ -54,6 +55,7 @@ class RunOptions:
     log_dir: Path | None = None
     timeout_s: float = 600.0
     extra_params: dict[str, dict[str, Any]] = field(default_factory=dict)
+    composed: bool = False           # tof/fusion/msm in one process (dmdsm_bringup stages)
 
 
 @dataclass
@@ -128,7 +130,8 @@ def run(opts: RunOptions, say=print) -> RunReport:
 
                 found = model_for_classes(classes)  # as dmdsm process chooses it
                 model = str(found) if found else None
-            for pkg, exe in STAGES:
+            per_node: dict[str, dict[str, Any]] = {}
+            for _, exe in STAGES:
                 params = dict(opts.extra_params.get(exe, {}))
                 if exe == 'msm_node':
                     if model is None and not opts.params_file:
@@ -138,7 +141,14 @@ def run(opts: RunOptions, say=print) -> RunReport:
                         continue
                     if model is not None:
                         params['model'] = model
-                procs.append(g.start(pkg, exe, params=params, ros_args=_ros_args(opts)))
+                per_node[exe] = params
+            if opts.composed:
+                procs.append(_start_composed(g, opts, per_node))
+            else:
+                for pkg, exe in STAGES:
+                    if exe in per_node:
+                        procs.append(g.start(pkg, exe, params=per_node[exe],
+                                             ros_args=_ros_args(opts)))
             n_stage_subs = 2 if msm_on else 1  # tof_node (+ msm_node)
             g.wait_until(lambda: g.node.count_subscribers(RAW) >= n_stage_subs, 60.0,
                          f'{n_stage_subs} stage subscriber(s) on {RAW}', procs)
@@ -320,6 +330,21 @@ def _start_source(g: Graph, opts: RunOptions, scene: Any, link: Path, n_raw: int
     if opts.rate is not None:
         params['rate'] = float(opts.rate)
     return g.start('dmdsm_driver', 'player_node', params=params, ros_args=_ros_args(opts))
+
+
+def _start_composed(g: Graph, opts: RunOptions, per_node: dict[str, dict[str, Any]]) -> Any:
+    """The three stages in one process; per-node overrides in a parameter file (a ``-p``
+    on the command line would reach every node of the process)."""
+    import yaml
+
+    ros_args = _ros_args(opts)
+    overrides = {exe: {'ros__parameters': params} for exe, params in per_node.items() if params}
+    if overrides:
+        path = g.log_dir / 'stages_overrides.yaml'
+        path.write_text(yaml.safe_dump(overrides))
+        ros_args = [*ros_args, '--params-file', str(path)]
+    args = [] if 'msm_node' in per_node else ['--no-msm']
+    return g.start('dmdsm_bringup', 'stages', args=args, ros_args=ros_args)
 
 
 def _exe(pkg: str, name: str) -> Path:

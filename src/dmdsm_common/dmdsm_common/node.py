@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import signal
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 
@@ -24,6 +24,18 @@ def _interrupt(signum: int, frame: Any) -> None:
 def run_node(factory: Callable[[], Any], name: str, args: list[str] | None = None,
              threads: int = 1) -> int:
     """Create the node with ``factory`` and spin it until shutdown; returns the exit code."""
+    return run_nodes([factory], name, args, threads)
+
+
+def run_nodes(factories: Sequence[Callable[[], Any]], name: str,
+              args: list[str] | None = None, threads: int = 1) -> int:
+    """Several nodes in one process (composition): created in order with one rclpy context,
+    spun by one executor (``threads`` > 1: multi-threaded), destroyed in reverse order.
+
+    Each node reads its parameters from the context's arguments as it would alone
+    (``--params-file`` sections per node name). Exit codes as for :func:`run_node`; a bad
+    parameter of any node refuses the whole process (the nodes created so far are destroyed).
+    """
     import rclpy
     from rclpy.exceptions import ParameterException
     from rclpy.executors import (
@@ -36,19 +48,25 @@ def run_node(factory: Callable[[], Any], name: str, args: list[str] | None = Non
     signal.signal(signal.SIGTERM, _interrupt)
     try:
         with rclpy.init(args=args):
+            nodes: list[Any] = []
             try:
-                node = factory()
+                for factory in factories:
+                    nodes.append(factory())
             except (ValueError, TypeError, ParameterException) as exc:
                 print(f'[{name}] refusing to start: bad parameter: {exc}', file=sys.stderr,
                       flush=True)
+                for node in reversed(nodes):
+                    node.destroy_node()
                 return 2
             executor = (MultiThreadedExecutor(num_threads=threads) if threads > 1
                         else SingleThreadedExecutor())
-            executor.add_node(node)
+            for node in nodes:
+                executor.add_node(node)
             try:
                 executor.spin()
             finally:
-                node.destroy_node()
+                for node in reversed(nodes):
+                    node.destroy_node()
     except _rclpy.RCLError as exc:
         print(f'[{name}] refusing to start: {exc}', file=sys.stderr, flush=True)
         return 2
