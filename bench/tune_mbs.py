@@ -32,14 +32,14 @@ from dmdsm_msm.model_io import load_model  # noqa: E402
 from dmdsm_msm.train import LABEL_SETS, simulate_training_set, training_scenes  # noqa: E402
 
 CANDIDATES: dict[str, dict] = {
-    'trim0 C10': dict(svm_trim=0),
-    'trim1 C10': dict(svm_trim=1),
-    'trim3 C10': dict(svm_trim=3),
+    'trim0 C10': dict(svm_trim=0, svm_c=10.0),
+    'trim1 C10': dict(svm_trim=1, svm_c=10.0),
+    'trim3 C10': dict(svm_trim=3, svm_c=10.0),
     'trim3 C1': dict(svm_trim=3, svm_c=1.0),
+    'trim0 C100': dict(svm_trim=0, svm_c=100.0),
     'trim3 C100': dict(svm_trim=3, svm_c=100.0),
     'trim3 C1000': dict(svm_trim=3, svm_c=1000.0),
     'trim9 C100': dict(svm_trim=9, svm_c=100.0),
-    'trim0 C100': dict(svm_trim=0, svm_c=100.0),
 }
 VARIANTS = {'lnf': (True, False), 'mbs': (False, True), 'lnf_mbs': (True, True)}
 
