@@ -188,7 +188,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser('run', help='the live graph (simulated sensor, serial port or bag)',
                        description='Start driver/player, tof_node, fusion_node and msm_node as '
-                       'separate processes (loopback-only DDS). A finite source (--sim, --play) '
+                       'separate processes (loopback-only DDS; --composed: the three stages in '
+                       'one process). A finite source (--sim, --play) '
                        'runs to its end; Ctrl-C stops everything and closes the bag.')
     p.add_argument('--sim', metavar='SCENE', help='simulated sensor on a pty (scene file/name)')
     p.add_argument('--port', metavar='DEV', help='sensor DAQ serial port (runs until Ctrl-C)')
