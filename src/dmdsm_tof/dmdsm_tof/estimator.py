@@ -33,6 +33,7 @@ first sample at absolute sample ``k``, the arrival (the ToF sample) is ``k + lab
 
 from __future__ import annotations
 
+import functools
 import json
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -460,19 +461,27 @@ def snr_eq3(window: np.ndarray, background: np.ndarray) -> np.ndarray:
 
 ENV_HALF_WIDTH = 6  # samples each side of the envelope maximum used by the log-parabola fit
 ENV_BAND_TOL = 1e-6  # template energy fraction a band-limited envelope may leave out
+ENV_GRID_TOL = 1e-4  # template energy fraction allowed above half the kept band
 ENV_MAX_DECIMATION = 4  # coarsest envelope grid [samples] of the band-limited search
 # Assumed bound on how far a lobe of the envelope can rise above its highest sample on the
 # coarse grid (measured: <= 1.11 at decimation 4 on simulated echoes and white noise).
 ENV_LOBE_EXCESS = 1.25
 
 
+@functools.lru_cache(maxsize=8)
+def _parabola_pinv(h: int) -> np.ndarray:
+    """(3, 2h+1) least-squares solution operator of ``y_j = a j^2 + b j + c``, j = -h..h."""
+    j = np.arange(-h, h + 1, dtype=np.float64)
+    pinv = np.linalg.pinv(np.stack([j * j, j, np.ones_like(j)], axis=1))
+    pinv.setflags(write=False)
+    return pinv
+
+
 def _lsq_vertex(win: np.ndarray, h: int, log: bool = False) -> np.ndarray:
     """Sub-sample vertex in [-h, h] of a least-squares parabola through the rows of ``win``
     (N, 2h+1), sample offsets -h..h (through their logarithm if ``log``); 0 where the fit
     has no maximum."""
-    j = np.arange(-h, h + 1, dtype=np.float64)
-    design = np.stack([j * j, j, np.ones_like(j)], axis=1)
-    pinv = np.linalg.pinv(design)                     # (3, 2h+1)
+    pinv = _parabola_pinv(h)
     win = win.astype(np.float64)
     if log:
         win = np.log(np.maximum(win, 1e-300))
@@ -541,7 +550,9 @@ class BandEnvelope:
     (positive frequencies, doubled), which the template band-limits. Keeping the lowest
     ``bins = nfft / decimation`` bins, with the largest ``decimation <= max_decimation``
     whose discarded bins hold at most ``band_tol`` of the template's energy (``leakage``: the
-    fraction actually discarded; 2.6e-9 OA and 5.3e-7 US for the shipped templates), defines
+    fraction actually discarded; 2.6e-9 OA and 5.3e-7 US for the shipped templates) and whose
+    upper half of the kept bins at most ``grid_tol`` (so the grid oversamples the echo band
+    at least twice, which keeps the lobes smooth between grid points), defines
     the band-limited analytic correlation, a trigonometric polynomial of those bins that can
     be evaluated exactly at any position. Per batch:
 
@@ -567,7 +578,8 @@ class BandEnvelope:
     """
 
     def __init__(self, template: np.ndarray, width: int, half_width: int = ENV_HALF_WIDTH,
-                 band_tol: float = ENV_BAND_TOL, max_decimation: int = ENV_MAX_DECIMATION,
+                 band_tol: float = ENV_BAND_TOL, grid_tol: float = ENV_GRID_TOL,
+                 max_decimation: int = ENV_MAX_DECIMATION,
                  lobe_excess: float = ENV_LOBE_EXCESS) -> None:
         t = np.asarray(template, dtype=np.float64).ravel()
         width = int(width)
@@ -586,7 +598,8 @@ class BandEnvelope:
         tail = np.concatenate([np.cumsum(power[::-1])[::-1], [0.0]]) / power.sum()
         d = 1
         for cand in range(min(int(max_decimation), nfft // 2), 1, -1):
-            if nfft % cand == 0 and tail[nfft // cand] <= band_tol:
+            if (nfft % cand == 0 and tail[nfft // cand] <= band_tol
+                    and tail[nfft // (2 * cand)] <= grid_tol):
                 d = cand
                 break
         self.decimation = d
@@ -606,6 +619,13 @@ class BandEnvelope:
         # fixed (2r+1, bins) matrix
         self._dft = np.exp(2j * np.pi * np.arange(2 * r + 1)[:, None] * f[None, :] / nfft
                            ).astype(np.complex64)
+        # the central 2d+1 of them (lags k0 - d .. k0 + d), to look for a lobe's maximum only
+        self._dft_c = np.ascontiguousarray(self._dft[r - d:r + d + 1])
+        # the last position closes the grid when it is not a grid point itself (else a maximum
+        # at the end of a rising slope past the last grid point could be missed)
+        last = self.positions - 1
+        self._dft_last = None if last % d == 0 else np.exp(
+            2j * np.pi * last * f[None, :] / nfft).astype(np.complex64)
         q = np.arange(self._grid)
         if self._grid * self.bins <= 1 << 18:
             self._tab_hi = None
@@ -657,6 +677,40 @@ class BandEnvelope:
         win = fine[np.arange(q.size)[:, None], jc[:, None] + np.arange(-h, h + 1)[None, :]]
         return k0 - r + jc, win, np.max(fine, axis=1), win[:, h]
 
+    def _central(self, spec: np.ndarray, rows: np.ndarray, q: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        """The maximum of |z| within one grid step of grid point ``q`` (M,) of spectrum row
+        ``rows`` (M,): its position and value."""
+        d = self.decimation
+        k0 = d * q
+        fine = np.abs(_rowwise_matvec(self._dft_c, spec[rows] * self._ramp(q)))
+        lag = k0[:, None] + np.arange(-d, d + 1)[None, :]
+        fine = np.where((lag >= 0) & (lag < self.positions), fine, np.float32(-1.0))
+        j = np.argmax(fine, axis=1)
+        return k0 - d + j, fine[np.arange(q.size), j]
+
+    def _other_lobes(self, grid: np.ndarray, q0: np.ndarray, best: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray]:
+        """(row, grid point) of every grid local maximum two or more steps from the row's
+        grid maximum ``q0`` whose value times ``lobe_excess`` reaches ``best``. ``grid`` may
+        end with the last position (off the grid); it counts as grid point ``_grid - 1``."""
+        g = grid.shape[1]
+        if g < 3:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        thr = (best / self.lobe_excess).astype(np.float32)[:, None]
+        mid = grid[:, 1:-1]
+        cand = (mid >= thr) & (mid > 0) & (mid >= grid[:, :-2]) & (mid >= grid[:, 2:])
+        ri, qi = np.nonzero(cand)
+        qi = qi + 1
+        first = (grid[:, :1] >= thr) & (grid[:, :1] > 0) & (grid[:, :1] >= grid[:, 1:2])
+        last = (grid[:, -1:] >= thr) & (grid[:, -1:] > 0) & (grid[:, -1:] >= grid[:, -2:-1])
+        r0, r1 = np.flatnonzero(first), np.flatnonzero(last)
+        ri = np.concatenate([ri, r0, r1])
+        qi = np.concatenate([qi, np.zeros(r0.size, np.int64), np.full(r1.size, g - 1)])
+        qi = np.minimum(qi, self._grid - 1)
+        keep = np.abs(qi - q0[ri]) >= 2
+        return ri[keep], qi[keep]
+
     def peak(self, block: np.ndarray) -> EnvelopePeak:
         """Integer maximum over all window positions of the band-limited envelope of every
         row of ``block`` (N, W) [V], and the envelope around it (see the class docstring).
@@ -673,32 +727,28 @@ class BandEnvelope:
             win = self._gather(env, k).astype(np.float64)
             return EnvelopePeak(k, win, win[:, h].copy(), np.ones(n, bool))
         grid = np.abs(np.fft.ifft(spec, axis=-1, norm='forward'))[:, :self._grid]
-        q0 = np.argmax(grid, axis=1)
+        if self._dft_last is not None:
+            grid = np.concatenate([grid, np.abs(_rowwise_matvec(self._dft_last, spec))], axis=1)
+        q0 = np.minimum(np.argmax(grid, axis=1), self._grid - 1)
         k, win, top, best = self._lobes(spec, rows, q0)
         # the envelope still rises at the ends of the examined lags: the lobe is not where
         # the grid says (rare)
         full = top > best
         # every other lobe of the grid (a grid local maximum two or more steps away) that
-        # might top the best value found gets the same examination
-        g = grid.shape[1]
-        lobe = np.zeros(grid.shape, bool)
-        lobe[:, 1:-1] = (grid[:, 1:-1] >= grid[:, :-2]) & (grid[:, 1:-1] >= grid[:, 2:])
-        if g > 1:
-            lobe[:, 0] = grid[:, 0] >= grid[:, 1]
-            lobe[:, -1] = grid[:, -1] >= grid[:, -2]
-        lobe &= (grid > 0) & (grid * np.float32(self.lobe_excess) >= best[:, None])
-        lobe[rows[:, None], np.clip(q0[:, None] + np.arange(-1, 2)[None, :], 0, g - 1)] = False
-        ri, qi = np.nonzero(lobe)
+        # might top the best value found: its maximum within one grid step
+        ri, qi = self._other_lobes(grid, q0, best)
         if ri.size:
-            kc, wc, tc, bc = self._lobes(spec, ri, qi)
-            full[ri[(tc > bc) & (tc * np.float32(self.lobe_excess) >= best[ri])]] = True
-            # per row the best lobe: highest value, then lowest position
+            kc, bc = self._central(spec, ri, qi)
+            # per row the best of them: highest value, then lowest position
             order = np.lexsort((kc, -bc, ri))
             first = order[np.r_[True, np.diff(ri[order]) != 0]]
             rc = ri[first]
             take = (bc[first] > best[rc]) | ((bc[first] == best[rc]) & (kc[first] < k[rc]))
             sel = first[take]
-            k[ri[sel]], win[ri[sel]] = kc[sel], wc[sel]
+            if sel.size:  # another lobe is higher: the window around its maximum
+                kw, ww, tw, bw = self._lobes(spec, ri[sel], qi[sel])
+                k[ri[sel]], win[ri[sel]] = kw, ww
+                full[ri[sel]] = tw > bw
         if np.any(full):
             sel = np.flatnonzero(full)
             env = self._full_rate(spec[sel])

@@ -36,6 +36,11 @@ def around(env: np.ndarray, k: np.ndarray) -> np.ndarray:
     return np.where(ok, env[np.arange(len(k))[:, None], np.clip(j, 0, env.shape[1] - 1)], -1.0)
 
 
+def float32_tol(block: np.ndarray, template: np.ndarray = TPL) -> float:
+    """Round-off scale of a float32 FFT correlation: 2e-6 |block row| |template|."""
+    return 2e-6 * float(np.linalg.norm(block, axis=1).max() * np.linalg.norm(template))
+
+
 def echoes(at: np.ndarray, amp: np.ndarray, width: int = W) -> np.ndarray:
     """(N, width) echoes of the template waveform with their onset at sample ``at``."""
     u = np.arange(width)[None, :] / FS - at[:, None] / FS
@@ -101,7 +106,7 @@ def test_envelope_equals_full_rate_fft_envelope_on_band_limited_signals():
     r = b.peak(v)
     np.testing.assert_array_equal(r.index, np.argmax(ref, axis=1))
     np.testing.assert_allclose(r.window, around(ref, r.index), rtol=0,
-                               atol=2e-5 * scale.max())
+                               atol=float32_tol(v))
     np.testing.assert_allclose(r.peak, ref[np.arange(n), r.index], rtol=2e-5)
 
 
@@ -118,26 +123,67 @@ def test_competing_lobes_and_ambiguous_grid_maxima_are_resolved():
     ref = full_rate(v)
     k = np.argmax(ref, axis=1)
     np.testing.assert_array_equal(r.index, k)
-    np.testing.assert_allclose(r.window, around(ref, k), rtol=0, atol=2e-5 * ref.max())
-    # both resolution paths were exercised: the lobe of another grid maximum won, and
-    # rows whose lobe lies off the grid maximum got the full-rate envelope
+    np.testing.assert_allclose(r.window, around(ref, k), rtol=0, atol=float32_tol(v))
+    # the lobe of another grid maximum than the highest won
     q0 = np.argmax(b.envelope(v)[:, ::b.decimation], axis=1)
     assert np.sum(np.abs(k[:s.size] - b.decimation * q0[:s.size]) > 2 * b.decimation) >= 8
-    assert 5 <= r.full_rate.sum() < 0.05 * len(v)
 
 
+def wideband_template(seed: int, lo_hz: float, hi_hz: float, length: int) -> np.ndarray:
+    """A random template with its energy in [lo_hz, hi_hz] (Hann-windowed)."""
+    rng = np.random.default_rng(seed)
+    nf = 4096
+    spec = np.zeros(nf // 2 + 1, complex)
+    lo, hi = int(lo_hz / FS * nf), int(hi_hz / FS * nf)
+    spec[lo:hi] = rng.standard_normal(hi - lo) + 1j * rng.standard_normal(hi - lo)
+    return np.fft.irfft(spec, n=nf)[:length] * np.hanning(length)
+
+
+@pytest.mark.parametrize('seed', range(6))
+def test_random_band_limited_templates(seed):
+    # random templates with energy up to 2.5-4.9 MHz, windows of any length: the search
+    # finds the maximum of the band-limited envelope over all positions, which is the
+    # full-rate FFT envelope's up to the discarded leakage
+    rng = np.random.default_rng(100 + seed)
+    length, width = int(rng.integers(32, 160)), int(rng.integers(300, 1600))
+    t = wideband_template(seed, rng.uniform(0.1, 1.5) * 1e6, rng.uniform(2.5, 4.9) * 1e6,
+                          length)
+    b = BandEnvelope(t, width)
+    assert b.decimation >= 2 and b.leakage <= ENV_BAND_TOL
+    n = 300
+    white = rng.standard_normal((n, width))
+    echo = np.zeros((n, width))
+    for i in range(n):
+        for at in rng.integers(-length // 2, width - length // 2, 3):
+            lo, hi = max(at, 0), min(at + length, width)
+            echo[i, lo:hi] += rng.uniform(0.5, 1.0) * t[lo - at:hi - at]
+    v = np.concatenate([white, echo + 0.05 * rng.standard_normal((n, width))]
+                       ).astype(np.float32)
+    r = b.peak(v)
+    env = b.envelope(v)
+    k = np.argmax(env, axis=1)
+    rows = np.arange(len(v))
+    same = (r.index == k) | (env[rows, r.index] >= env[rows, k] * (1 - 1e-6))  # float ties
+    assert same.all()
+    ref = full_rate(v, t)
+    assert np.max(np.abs(env - ref)) <= 10 * np.sqrt(b.leakage + 1e-10) * ref.max()
+
+
+@pytest.mark.parametrize('width', [W, W + 1, W + 3])  # last position on / off the grid
 @pytest.mark.parametrize('onset', [-60.0, -25.0, -16.0, -14.3, -12.0, 3.7, 640.0, 755.2,
                                    757.0, 760.0, 790.0, 850.0])
-def test_peak_at_the_window_edges(onset):
+def test_peak_at_the_window_edges(onset, width):
     # the envelope maximum at (or pushed against) the first / last positions
     rng = np.random.default_rng(3)
-    v = (echoes(np.full(8, onset), np.ones(8)) + 1e-3 * band_noise(rng, 8)).astype(np.float32)
-    b = BandEnvelope(TPL, W)
+    v = (echoes(np.full(8, onset + width - W), np.ones(8), width)
+         + 1e-3 * band_noise(rng, 8, width)).astype(np.float32)
+    b = BandEnvelope(TPL, width)
+    assert b.decimation == 4
     r = b.peak(v)
     ref = full_rate(v)
     k = np.argmax(ref, axis=1)
     np.testing.assert_array_equal(r.index, k)
-    np.testing.assert_allclose(r.window, around(ref, k), rtol=0, atol=2e-5 * ref.max())
+    np.testing.assert_allclose(r.window, around(ref, k), rtol=0, atol=float32_tol(v))
     assert np.all((r.window == -1.0) == (around(ref, k) == -1.0))
 
 
@@ -215,18 +261,45 @@ def test_band_path_same_tof_as_full_rate_path_shipped_calibration():
 
 def test_band_path_rows_are_independent_of_the_batch():
     rng = np.random.default_rng(8)
-    b = BandEnvelope(TPL, W)
-    v = np.concatenate([two_echoes(600, seed=1), (0.01 * rng.standard_normal((40, W))),
-                        echoes(np.array([-20.0, 3.0, 757.0, 800.0]), np.ones(4)),
-                        np.zeros((2, W))]).astype(np.float32)
+    b = BandEnvelope(TPL, W + 1)  # last position off the grid
+    s = rng.uniform(0, 4, 100)
+    far = echoes(np.full(100, 300.0), np.ones(100), W + 1) + echoes(
+        380.0 + s, rng.uniform(1.0, 1.03, 100), W + 1)
+    near = np.concatenate([two_echoes(300, seed=1), np.zeros((300, 1))], axis=1)
+    v = np.concatenate([far, near, 0.01 * rng.standard_normal((40, W + 1)),
+                        echoes(np.array([-20.0, 3.0, 757.0, 801.0]), np.ones(4), W + 1),
+                        np.zeros((2, W + 1))]).astype(np.float32)
     v = v[rng.permutation(len(v))]
     whole = b.peak(v)
-    assert whole.full_rate.any() and not whole.full_rate.all()
+    q0 = np.argmax(b.envelope(v)[:, ::b.decimation], axis=1)
+    assert np.sum(np.abs(whole.index - b.decimation * q0) > 2 * b.decimation) >= 5
     parts = [b.peak(v[lo:lo + 37]) for lo in range(0, len(v), 37)]
     for name in ('index', 'window', 'peak', 'full_rate'):
         joined = np.concatenate([getattr(p, name) for p in parts])
         assert joined.tobytes() == getattr(whole, name).tobytes(), name
-    for i in np.r_[np.flatnonzero(whole.full_rate)[:3], 0, 5, len(v) - 1]:
+    for i in range(0, len(v), 7):
         one = b.peak(v[i:i + 1])
         assert one.index[0] == whole.index[i]
         assert one.window.tobytes() == whole.window[i:i + 1].tobytes()
+
+
+def test_lobes_off_the_grid_get_the_full_rate_envelope():
+    # a template filling 0.5-9.5 MHz is too wideband for a 3-sample grid (the default
+    # grid_tol refuses it: every position is evaluated); forced onto the grid, the few rows
+    # whose maximum is not within a grid step of a grid maximum take the full-rate path
+    t = wideband_template(5, 0.5e6, 9.5e6, 64)
+    assert BandEnvelope(t, W).decimation == 1
+    b = BandEnvelope(t, W, grid_tol=1.0)
+    assert b.decimation == 3
+    v = np.random.default_rng(5).standard_normal((2000, W)).astype(np.float32)
+    r = b.peak(v)
+    assert r.full_rate.sum() >= 3
+    env = b.envelope(v)
+    np.testing.assert_array_equal(r.index[r.full_rate], np.argmax(env[r.full_rate], axis=1))
+    sel = np.flatnonzero(r.full_rate)
+    np.testing.assert_array_equal(r.window[sel], around(env[sel], r.index[sel]))
+    # and a row's result is the same in any batch
+    for i in sel:
+        one = b.peak(v[i:i + 1])
+        assert one.full_rate[0] and one.index[0] == r.index[i]
+        assert one.window.tobytes() == r.window[i:i + 1].tobytes()
