@@ -50,6 +50,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy
 from scipy.linalg import cho_factor, cho_solve, solve_triangular
 from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist, pdist
@@ -60,12 +61,37 @@ __all__ = ['Contour', 'ContourConfig', 'ContourModel', 'GPImplicitSurface', 'thi
 def thin_plate(r: np.ndarray, radius: float) -> np.ndarray:
     """Thin-plate covariance ``2 r^3 - 3 R r^2 + R^3`` with r clipped to [0, R]."""
     r = np.clip(r, 0.0, radius)
-    return 2.0 * r ** 3 - 3.0 * radius * r ** 2 + radius ** 3
+    return r * r * (2.0 * r - 3.0 * radius) + radius ** 3
 
 
 def _thin_plate_dr_over_r(r: np.ndarray, radius: float) -> np.ndarray:
     """``k'(r) / r = 6 r - 6 R`` (zero beyond R); smooth at r = 0."""
     return np.where(r < radius, 6.0 * r - 6.0 * radius, 0.0)
+
+
+#: scipy >= 1.15 broadcasts solve_triangular over leading axes (batched triangular solves).
+_BATCHED_TRI = tuple(int(p) for p in scipy.__version__.split('.')[:2]) >= (1, 15)
+
+
+def _tri_solve(lo: np.ndarray, b: np.ndarray, transpose: bool = False) -> np.ndarray:
+    """Solve L x = b (or L^T x = b) for a batch of lower-triangular L (B, k, k), b (B, k, m)."""
+    if _BATCHED_TRI:
+        return solve_triangular(lo, b, lower=True, trans='T' if transpose else 'N',
+                                check_finite=False)
+    return np.linalg.solve(np.swapaxes(lo, 1, 2) if transpose else lo, b)
+
+
+def _pairwise(xs: np.ndarray) -> np.ndarray:
+    """Distances (B, k, k) [m] within each of B point sets (B, k, 3), via the Gram matrix
+    of the set centred on its first point (no (B, k, k, 3) temporary; centring keeps the
+    cancellation error at ~1e-16 of the set's extent)."""
+    c = xs - xs[:, :1, :]
+    sq = np.einsum('bkd,bkd->bk', c, c)
+    d2 = sq[:, :, None] + sq[:, None, :] - 2.0 * np.matmul(c, np.swapaxes(c, 1, 2))
+    d = np.sqrt(np.maximum(d2, 0.0))
+    ar = np.arange(xs.shape[1])
+    d[:, ar, ar] = 0.0
+    return d
 
 
 @dataclass(frozen=True)
@@ -180,7 +206,7 @@ class GPImplicitSurface:
         _, idx = self._tree.query(q, k=k)
         idx = np.asarray(idx).reshape(q.shape[0], k)
         xs = self.x[idx]
-        d = np.linalg.norm(xs[:, :, None, :] - xs[:, None, :, :], axis=-1)
+        d = _pairwise(xs)
         rad = self.cfg.radius_factor * np.maximum(d.max(axis=(1, 2)), 1e-6)
         if self.cfg.radius is not None:
             rad = np.full(len(q), float(self.cfg.radius))
@@ -196,8 +222,8 @@ class GPImplicitSurface:
             kk[:, ar, ar] += np.where(lam <= 0, 2.0 * np.abs(lam) + 1e-9 * r3[:, 0, 0],
                                       0.0)[:, None]
             lo = np.linalg.cholesky(kk)
-        alpha = np.linalg.solve(np.swapaxes(lo, 1, 2),
-                                np.linalg.solve(lo, self.y[idx][..., None]))[..., 0]
+        w = _tri_solve(lo, self.y[idx][..., None])
+        alpha = _tri_solve(lo, w, transpose=True)[..., 0]
         return xs, lo, alpha, rad
 
     @staticmethod
@@ -210,7 +236,7 @@ class GPImplicitSurface:
 
     def _local_var(self, q, xs, lo, rad):
         ks = thin_plate(np.linalg.norm(q[:, None, :] - xs, axis=-1), rad[:, None])
-        v = np.linalg.solve(lo, ks[..., None])[..., 0]
+        v = _tri_solve(lo, ks[..., None])[..., 0]
         return np.maximum(rad ** 3 - np.sum(v * v, axis=1), 0.0)
 
     # -- public --------------------------------------------------------------------------
