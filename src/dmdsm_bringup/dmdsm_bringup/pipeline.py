@@ -30,7 +30,7 @@ from dmdsm_fusion.stage import (
     FUSED_DTYPE,
     add_fused,
     contour_rows,
-    fuse_rows,
+    fuse_batch,
     validate_tof_rows,
 )
 from dmdsm_msm.params import TABLE as MSM_TABLE
@@ -168,15 +168,22 @@ def run(bag_path: Path, params_file: str | None = None,
     pulses: list[PulseResult] = []
     for start in range(0, len(raws), chunk):
         batch = raws[start:start + chunk]
+        done = []
         for msg, (rows, reason) in zip(batch, tof.process_messages(batch)):
-            fused = None
+            ok = False
             if rows is not None:
                 why = validate_tof_rows(rows)  # what fusion_node rejects is not fused here
                 if why is None:
-                    fused = fuse_rows(rows, params['fusion_node']['shared_pose'],
-                                      params['fusion_node']['gate_chi2'])
+                    ok = True
                 else:
                     reason = f'fusion: {why}'
+            done.append((msg, rows, reason, ok))
+        # one vectorised fusion per chunk, equal per message to fusing it alone (fuse_batch)
+        fused_sets = iter(fuse_batch([d[1] for d in done if d[3]],
+                                     params['fusion_node']['shared_pose'],
+                                     params['fusion_node']['gate_chi2']))
+        for msg, rows, reason, ok in done:
+            fused = next(fused_sets) if ok else None
             if fused is not None and fused.size:
                 add_fused(model, fused)
             pulses.append(PulseResult(msg, rows, fused, reason))

@@ -1,6 +1,8 @@
 """fusion_node: /dmdsm/tof/points -> /dmdsm/fusion/points + /dmdsm/fusion/contour.
 
-Per pulse, the OA and US points are fused (eq. 5-6, :func:`dmdsm_fusion.stage.fuse_rows`)
+Per pulse, the OA and US points are fused (eq. 5-6, :func:`dmdsm_fusion.stage.fuse_rows`;
+the messages that queued up while the worker was busy, up to ``BATCH_MAX``, in one vectorised
+call, :func:`dmdsm_fusion.stage.fuse_batch`, equal per message to fusing it alone)
 and published as one PointCloud2 with the fused point (empty if the pulse had no echo, so
 every pulse yields exactly one message). The fused points accumulate in a contour model; a
 separate thread recomputes the GP contour at most ``contour_rate`` times a second when new
@@ -45,7 +47,7 @@ from dmdsm_fusion.stage import (
     TOF_FIELDS,
     add_fused,
     contour_rows,
-    fuse_rows,
+    fuse_batch,
     validate_tof_rows,
 )
 
@@ -57,6 +59,8 @@ NODE_TABLE = {
                               'the contour', 0.0, 100.0),
     'queue_limit': QUEUE_LIMIT,
 }
+#: Most queued messages the worker fuses in one call (bounds the latency a batch adds).
+BATCH_MAX = 64
 #: Kept for importers (bench/bench_nodes.py): the fields checked by validate_tof_rows.
 REQUIRED_FIELDS = TOF_FIELDS
 FINITE_FIELDS = tuple(f for f in REQUIRED_FIELDS if f not in ('modality', 'seq', 'scan_id'))
@@ -148,37 +152,53 @@ class FusionNode(Node):
     def _work(self) -> None:
         while not self._stop.is_set():
             try:
-                msg = self._queue.get(timeout=0.1)
+                msgs = [self._queue.get(timeout=0.1)]
             except queue.Empty:
                 continue
+            while len(msgs) < BATCH_MAX:  # what queued up meanwhile: one vectorised fusion
+                try:
+                    msgs.append(self._queue.get_nowait())
+                except queue.Empty:
+                    break
             try:
-                self._process(msg)
+                self._process(msgs)
             except Exception as exc:  # noqa: BLE001 - a bad message must never kill the node
                 self.diag.reject('internal_error', repr(exc))
 
-    def _process(self, msg: PointCloud2) -> None:
-        try:
-            rows = to_array(msg)
-        except PointCloudError as exc:
-            self.diag.reject('bad_cloud', str(exc))
-            return
-        why = validate_tof_rows(rows)  # the same check as dmdsm process
-        if why is not None:
-            self.diag.reject(reject_key(why), why)
+    def _process(self, msgs: list[PointCloud2]) -> None:
+        """Decode and check each message, fuse the good ones together (``fuse_batch``: per
+        message equal to fusing it alone), publish one cloud per message in arrival order."""
+        good, sets = [], []
+        for msg in msgs:
+            try:
+                rows = to_array(msg)
+            except PointCloudError as exc:
+                self.diag.reject('bad_cloud', str(exc))
+                continue
+            why = validate_tof_rows(rows)  # the same check as dmdsm process
+            if why is not None:
+                self.diag.reject(reject_key(why), why)
+                continue
+            good.append(msg)
+            sets.append(rows)
+        if not good:
             return
         stats: dict = {}
-        fused = fuse_rows(rows, self.values['shared_pose'], self.values['gate_chi2'], stats)
+        fused_sets = fuse_batch(sets, self.values['shared_pose'], self.values['gate_chi2'],
+                                stats)
         if stats.get('gated'):
             self.diag.count('gated', stats['gated'])  # OA and US inconsistent: a mixture
-        out = from_array(fused.astype(FUSED_DTYPE, copy=False), msg.header.frame_id,
-                         msg.header.stamp)
-        self._points_pub.publish(out)
-        self.diag.count('published')
-        if fused.size:
-            with self._lock:
-                add_fused(self.model, fused)
-                self._dirty = True
-                self._frame_id, self._stamp = msg.header.frame_id, msg.header.stamp
+        for msg, fused in zip(good, fused_sets):
+            out = from_array(fused.astype(FUSED_DTYPE, copy=False), msg.header.frame_id,
+                             msg.header.stamp)
+            self._points_pub.publish(out)
+            self.diag.count('published')
+        with self._lock:
+            for msg, fused in zip(good, fused_sets):
+                if fused.size:
+                    add_fused(self.model, fused)
+                    self._dirty = True
+                    self._frame_id, self._stamp = msg.header.frame_id, msg.header.stamp
 
     def _contour_loop(self) -> None:
         while True:

@@ -150,6 +150,42 @@ def fuse_rows(rows: np.ndarray, shared_pose: bool = True,
     return out
 
 
+def fuse_batch(row_sets: list[np.ndarray], shared_pose: bool = True,
+               gate_chi2: float = GATE_CHI2_999, stats: dict | None = None
+               ) -> list[np.ndarray]:
+    """:func:`fuse_rows` of several validated clouds (e.g. one per /dmdsm/tof/points message)
+    in one vectorised call; returns one FUSED_DTYPE array per input, each bit for bit what
+    ``fuse_rows`` gives for that input alone (every step of fuse_rows is per pulse).
+
+    Clouds that share a seq, or whose dtypes differ, are fused one by one instead (a seq
+    must not pull rows of two messages into one pulse). ``stats['gated']``: total mixtures.
+    """
+    gated = 0
+    seq_sets = [np.unique(r['seq']) for r in row_sets]
+    all_seq = np.concatenate(seq_sets) if seq_sets else np.zeros(0, np.uint32)
+    batchable = (len(row_sets) > 1 and np.unique(all_seq).size == all_seq.size
+                 and len({r.dtype for r in row_sets}) == 1)
+    if not batchable:
+        out = []
+        for rows in row_sets:
+            st: dict = {}
+            out.append(fuse_rows(rows, shared_pose, gate_chi2, st))
+            gated += st.get('gated', 0)
+    else:
+        st = {}
+        fused = fuse_rows(np.concatenate(row_sets), shared_pose, gate_chi2, st)
+        gated = st.get('gated', 0)
+        # fused rows follow the first appearance of their seq, i.e. the order of row_sets
+        owner = np.repeat(np.arange(len(row_sets)), [s.size for s in seq_sets])
+        order = np.argsort(all_seq, kind='stable')
+        who = owner[order][np.searchsorted(all_seq[order], fused['seq'])]
+        bounds = np.searchsorted(who, np.arange(1, len(row_sets)))
+        out = np.split(fused, bounds)
+    if stats is not None:
+        stats['gated'] = gated
+    return out
+
+
 def contour_rows(model: ContourModel) -> np.ndarray:
     """The whole contour so far (scan points, then interpolated ones) as CONTOUR_DTYPE rows."""
     c = model.compute()

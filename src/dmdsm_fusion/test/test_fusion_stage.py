@@ -3,7 +3,7 @@
 import numpy as np
 
 from dmdsm_common.pointcloud import pack_covariance
-from dmdsm_fusion.stage import FUSED_DTYPE, fuse_rows, validate_tof_rows
+from dmdsm_fusion.stage import FUSED_DTYPE, fuse_batch, fuse_rows, validate_tof_rows
 from dmdsm_tof.stage import TOF_DTYPE
 
 
@@ -36,6 +36,34 @@ def test_one_pulse_alone_equals_it_in_a_batch():
     batch = fuse_rows(rows)
     single = np.concatenate([fuse_rows(rows[rows['seq'] == s]) for s in (1, 2, 3)])
     assert batch.tobytes() == single.tobytes()
+
+
+def test_fuse_batch_equals_each_message_alone():
+    rng = np.random.default_rng(4)
+    sets = []
+    for m in range(20):  # 20 messages of 1-3 pulses, OA and/or US, one gated (2 mm apart)
+        spec = []
+        for s in range(m * 3, m * 3 + int(rng.integers(1, 4))):
+            z = 0.01 + 1e-3 * s
+            mods = [(1,), (2,), (1, 2)][int(rng.integers(0, 3))]
+            spec += [(s, mod, z + (2e-3 if (mod == 2 and s == 7) else 1e-5 * mod))
+                     for mod in mods]
+        sets.append(_rows(spec))
+    stats: dict = {}
+    got = fuse_batch(sets, stats=stats)
+    alone = [fuse_rows(r) for r in sets]
+    assert len(got) == len(sets)
+    assert all(a.tobytes() == b.tobytes() for a, b in zip(got, alone))
+    assert stats['gated'] == sum(fuse_rows(r, stats=(st := {})) is not None and
+                                 st.get('gated', 0) for r in sets)
+
+
+def test_fuse_batch_does_not_merge_a_seq_across_messages():
+    a = _rows([(5, 1, 0.010)])
+    b = _rows([(5, 2, 0.012)])  # the same seq in another message: two pulses, not one
+    got = fuse_batch([a, b])
+    assert [g['modality'].tolist() for g in got] == [[1], [2]]
+    assert fuse_batch([]) == []
 
 
 def test_shared_pose_keeps_more_uncertainty_than_independent_fusion():
