@@ -253,15 +253,16 @@ def _warm_up(g: Graph, opts: RunOptions, scene: Any, collectors: list, last: Any
         except HarnessError:
             if time.monotonic() > deadline:
                 raise
+    # The publisher and clients stay alive with the probe node: destroying an entity while
+    # the probe's executor thread waits on it can kill that thread (rclpy InvalidHandle in
+    # add_to_wait_set), after which no collector receives anything.
     for service in ('/dmdsm/fusion/reset', '/dmdsm/msm/reset'):
         client = g.node.create_client(Trigger, service)
         if client.wait_for_service(timeout_sec=2.0):
             g.call(client, Trigger.Request())
-        g.node.destroy_client(client)
     whole_state = collectors[1:]  # contour and map: after the reset their last message is empty
     g.wait_until(lambda: all(not c.snapshot() or to_array(c.snapshot()[-1]).size == 0
                              for c in whole_state), 30.0, 'the reset graph', procs)
-    g.node.destroy_publisher(pub)
     for c in collectors:
         with c.lock:
             c.messages.clear()
