@@ -31,7 +31,8 @@ At most one of crc / truncate / length is applied to a frame (priority length, t
 All randomness comes from ``--seed``, so a given command line injects identical faults (frames,
 bits, cut lengths, garbage bytes); only the trigger stamps follow the wall clock. The JSON
 ``--report`` holds the injected counts and the counters a correct reader must end with.
-SIGTERM / SIGINT stop the device cleanly (exit 0, report written).
+SIGTERM / SIGINT stop the device cleanly: no new frame, then up to 5 s for the reader to read
+what was sent (as it would arrive from a real port), exit 0, report written.
 """
 
 from __future__ import annotations
@@ -543,8 +544,10 @@ class VirtualDevice:
                        'fault': plan.fault, **self.source.truth[i]}
                 self.truth_out.write(json.dumps(rec) + '\n')
             k += 1
-        if not self.stop.is_set():
-            self.drained = self.port.drain(self.stop, timeout=5.0)
+        # Also when stopped: what was sent is on the wire and a real port would deliver it;
+        # closing the master at once would discard the bytes the reader has not read yet
+        # (seen as 1-3 lost pulses at the end of every lagging live run).
+        self.drained = self.port.drain(threading.Event(), timeout=5.0)
         return self.report()
 
     def _reopen(self, gap_ms: float) -> bool:
