@@ -27,7 +27,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 from bench_util import CACHE, SINGLE_CORE_ENV, machine  # noqa: E402
 
-ORDER = ('tof', 'nodes', 'msm', 'process', 'startup', 'live')
+ORDER = ('tof', 'nodes', 'msm', 'process', 'startup', 'fuzz', 'live')
 RESULTS = HERE / 'results.json'
 
 #: headline key -> (bench, target text, predicate on the value)
@@ -39,6 +39,7 @@ TARGETS: dict[str, tuple[str, str, Any]] = {
     'msm_5k_s': ('msm', '<= 0.5 s', lambda v: v <= 0.5),
     'process_10k_s': ('process', '<= 10 s', lambda v: v <= 10.0),
     'startup_s': ('startup', '<= 2 s', lambda v: v <= 2.0),
+    'fuzz_failures': ('fuzz', '0 of >= 100000', lambda v: v == 0),
 }
 
 
@@ -146,6 +147,10 @@ def peers(key: str, d: dict[str, Any]) -> str:
                 f"{_fmt(s.get('startup_together_s'), ' s', 2)}; bare rclpy node "
                 f"{_fmt(s['floor_median'].get('bare_rclpy_node_ready_s'), ' s', 2)}, python "
                 f"{_fmt(s['floor_median'].get('python_pass_s'), ' s', 2)}")
+    if key == 'fuzz_failures' and 'fuzz' in d:
+        f = d['fuzz']
+        return (f"{f['fuzz_cases']:,} generated streams (garbage, bit flips, truncation, bad "
+                f"lengths, random chunking) in {f['fuzz_seconds']:.0f} s")
     return ''
 
 
@@ -163,13 +168,16 @@ def headline(d: dict[str, Any]) -> dict[str, Any]:
         out['startup_together_s'] = d['startup'].get('startup_together_s')
     if 'process' in d:
         out['process_pulses_per_s'] = d['process'].get('process_pulses_per_s')
+    if 'fuzz' in d:
+        out['fuzz_cases'] = d['fuzz'].get('fuzz_cases')
     return out
 
 
 def table(d: dict[str, Any], head: dict[str, Any]) -> str:
     units = {'tof_pulses_per_s': (' /s', 0), 'tof_vs_fft_bound': ('', 2),
              'live_max_rate_zero_loss': (' /s', 0), 'live_p99_ms': (' ms', 1),
-             'msm_5k_s': (' s', 3), 'process_10k_s': (' s', 1), 'startup_s': (' s', 2)}
+             'msm_5k_s': (' s', 3), 'process_10k_s': (' s', 1), 'startup_s': (' s', 2),
+             'fuzz_failures': ('', 0)}
     lines = [f"{'key':26s} {'measured':>14s}  {'target':18s} {'':7s} peers / context",
              '-' * 120]
     for key, (_, target, ok) in TARGETS.items():
