@@ -452,8 +452,17 @@ def snr_eq3(window: np.ndarray, background: np.ndarray) -> np.ndarray:
     The printed eq. (3) divides by ``sqrt(mean(o_BG))``, which lacks the square on o_BG; we use
     the RMS ``sqrt(mean(o_BG^2))``. ``window`` (N, W), ``background`` (N, B); returns (N,).
     """
+    return _snr(window, _rms(background))
+
+
+def _rms(background: np.ndarray) -> np.ndarray:
+    """RMS [V] of each row of ``background`` (N, B), float64."""
+    return np.sqrt(np.mean(np.square(background, dtype=np.float64), axis=-1))
+
+
+def _snr(window: np.ndarray, rms: np.ndarray) -> np.ndarray:
+    """Eq. (3) from the window (N, W) and the background RMS (N,)."""
     ptp = np.max(window, axis=-1).astype(np.float64) - np.min(window, axis=-1)
-    rms = np.sqrt(np.mean(np.square(background, dtype=np.float64), axis=-1))
     with np.errstate(divide='ignore', invalid='ignore'):
         return np.where(rms > 0, ptp / np.where(rms > 0, rms, 1.0),
                         np.where(ptp > 0, np.inf, 0.0))
@@ -511,8 +520,20 @@ def _refine_lsq(y: np.ndarray, k: np.ndarray, h: int, log: bool = False) -> np.n
 
 def _window_energy(block: np.ndarray, k: np.ndarray, length: int) -> np.ndarray:
     """Energy [V^2] of ``block[i, k_i : k_i + length]`` (N,), float64, per-row sums."""
-    seg = np.take_along_axis(block, k[:, None] + np.arange(length)[None, :], axis=1)
+    seg = np.lib.stride_tricks.sliding_window_view(block, length, axis=1)[
+        np.arange(block.shape[0]), k]
     return np.sum(np.square(seg, dtype=np.float64), axis=1)
+
+
+def _cmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a * b`` (complex64, broadcast) into a fresh array.
+
+    The explicit output matters: numpy reuses a large temporary operand (>= 256 KiB) as the
+    output of ``a * b`` ("temporary elision") and then evaluates its fused complex product
+    with the operands swapped, which rounds the last bit differently; a row's result would
+    then depend on the size of its batch.
+    """
+    return np.multiply(a, b, out=np.empty(np.broadcast_shapes(a.shape, b.shape), np.complex64))
 
 
 if hasattr(np, 'matvec'):  # numpy >= 2.2: one BLAS matrix-vector product per row
@@ -547,26 +568,30 @@ class BandEnvelope:
     The analytic correlation ``z[i, k]`` of ``block[i]`` with the template (real part: eq. 1,
     ``C[i, k] = sum_n t[n] block[i, k + n]``; modulus: the envelope that
     ``correlate_batch(..., analytic=True)`` gives) has the spectrum ``X_i(f) conj(T(f))``
-    (positive frequencies, doubled), which the template band-limits. Keeping the lowest
-    ``bins = nfft / decimation`` bins, with the largest ``decimation <= max_decimation``
-    whose discarded bins hold at most ``band_tol`` of the template's energy (``leakage``: the
-    fraction actually discarded; 2.6e-9 OA and 5.3e-7 US for the shipped templates) and whose
-    upper half of the kept bins at most ``grid_tol`` (so the grid oversamples the echo band
-    at least twice, which keeps the lobes smooth between grid points), defines
-    the band-limited analytic correlation, a trigonometric polynomial of those bins that can
-    be evaluated exactly at any position. Per batch:
+    (positive frequencies, doubled), which the template band-limits. ``decimation`` is the
+    largest integer <= ``max_decimation`` dividing ``nfft`` for which the bins at and above
+    ``nfft / decimation`` hold at most ``band_tol`` of the template's energy and those above
+    ``nfft / (2 decimation)`` at most ``grid_tol`` (the grid then oversamples the echo band
+    at least twice, which keeps the lobes smooth between grid points). Keeping the lowest
+    ``bins <= nfft / decimation`` bins (fewer where the top ones hold < ``band_tol / 100``;
+    ``leakage`` is the energy fraction left out: 1.0e-8 OA (97 bins) and 5.3e-7 US (400
+    bins) for the shipped templates) defines the band-limited analytic correlation, a
+    trigonometric polynomial of those bins that can be evaluated exactly at any position.
+    Per batch:
 
     1. one real FFT of the windows (length ``nfft``, a fast length >= W, as
        ``correlate_batch``), times ``conj(T)``, the analytic weights and ``1 / nfft``;
     2. |z| on the grid of every ``decimation``-th position: one complex inverse FFT of
-       ``bins`` points;
+       ``nfft / decimation`` points (and |z| at the last position, if it is off the grid);
     3. |z| at each of the ``2 (decimation + half_width) + 1`` positions around the grid
        maximum, exactly, by a small per-row DFT of the bins (a tabulated phase ramp times a
        fixed matrix); the lobe maximum is the largest value within one grid step;
-    4. the same for every other lobe of the grid (a grid local maximum two or more steps
-       away) whose grid value times ``lobe_excess`` reaches the best value found: on
-       simulated echoes and white noise a lobe never rose more than 11 % above its highest
-       grid sample (decimation 4), so this finds the maximum over all positions;
+    4. the maximum within one grid step of every other lobe of the grid (a grid local
+       maximum two or more steps away) whose grid value times ``lobe_excess`` reaches the
+       best value found, and the window around it if it is higher: on simulated echoes,
+       white noise and random templates within the tolerances a lobe never rose more than
+       11 % above its highest grid sample (3 % with the shipped templates), so this finds
+       the maximum over all positions;
     5. a row whose envelope still rises at the end of an examined span (the lobe maximum is
        not within one grid step of a grid maximum; rare) gets |z| at every position from an
        inverse FFT of ``nfft`` points of the same bins.
@@ -574,7 +599,8 @@ class BandEnvelope:
     ``template`` (L,) [template units], ``width`` W >= L: the window length [samples];
     positions ``P = W - L + 1``. With ``decimation == 1`` (a template that is not band-limited
     to ``band_tol``) every position is evaluated. Rows are independent: a row's result does
-    not depend on the other rows of its batch (no BLAS product spans rows).
+    not depend on the other rows of its batch (no BLAS product spans rows, see also
+    :func:`_cmul`).
     """
 
     def __init__(self, template: np.ndarray, width: int, half_width: int = ENV_HALF_WIDTH,
@@ -603,14 +629,18 @@ class BandEnvelope:
                 d = cand
                 break
         self.decimation = d
-        self.bins = nfft // d if d > 1 else nbins
+        # the bins below nfft / d, but for a top end holding < band_tol / 100 of the energy
+        keep = int(np.argmax(tail <= max(tail[nfft // d], 1e-2 * band_tol))) if d > 1 else 0
+        self.bins = keep if d > 1 else nbins
         self.leakage = float(tail[self.bins]) if self.bins < nbins else 0.0
+        self._grid_len = nfft // d   # inverse FFT length of the grid
         hw = np.full(nbins, 2.0)
         hw[0] = 1.0
         if nfft % 2 == 0:
             hw[-1] = 1.0
-        # conj(T) x analytic weights / nfft: then an unscaled inverse transform gives z
-        self._kern = (np.conj(tspec) * hw / nfft)[:self.bins].astype(np.complex64)
+        # conj(T) x analytic weights; with the 1 / nfft of the forward transform, an unscaled
+        # inverse transform gives z
+        self._kern = (np.conj(tspec) * hw)[:self.bins].astype(np.complex64)
         self._grid = (self.positions + d - 1) // d     # grid points D q < P
         r = d + self.half_width
         self._r = r
@@ -642,14 +672,38 @@ class BandEnvelope:
 
     def spectrum(self, block: np.ndarray) -> np.ndarray:
         """(N, bins) complex64: the kept bins of the analytic correlation spectrum (/ nfft)."""
+        return np.ascontiguousarray(self._weighted_spectrum(block)[:, :self.bins])
+
+    def _weighted_spectrum(self, block: np.ndarray) -> np.ndarray:
+        """(N, max(nfft / decimation, bins)) complex64: rfft(block) / nfft x the kernel on the
+        kept bins, zero beyond them (the input of the grid's inverse FFT).
+
+        The zero padding of the window is explicit: numpy's own (``n=``) costs more than the
+        copy into a zeroed buffer. Complex products go through :func:`_cmul`, so that no
+        row depends on its batch.
+        """
         block = np.asarray(block, dtype=np.float32)
         if block.ndim != 2 or block.shape[1] != self.width:
             raise ValueError(f'block must be (N, {self.width}), got shape {block.shape}')
-        return np.fft.rfft(block, n=self.nfft, axis=-1)[:, :self.bins] * self._kern
+        n = block.shape[0]
+        x = np.empty((n, self.nfft), np.float32)
+        x[:, :self.width] = block
+        x[:, self.width:] = 0.0
+        # norm='forward' (the 1 / nfft here): with the default norm numpy 2 passes the
+        # transform a Python-int factor, which runs the float32 transform through its
+        # float64 loop with casts, 2.5-3.5x slower
+        spec = np.empty((n, max(self._grid_len, self.bins)), np.complex64)
+        spec[:, self.bins:] = 0.0
+        # an explicit output (see _cmul), row by row (the kernel broadcasts)
+        np.multiply(np.fft.rfft(x, axis=-1, norm='forward')[:, :self.bins], self._kern,
+                    out=spec[:, :self.bins])
+        return spec
 
     def _full_rate(self, spec: np.ndarray) -> np.ndarray:
-        return np.abs(np.fft.ifft(spec, n=self.nfft, axis=-1, norm='forward')
-                      )[:, :self.positions]
+        z = np.zeros((spec.shape[0], self.nfft), np.complex64)
+        z[:, :self.bins] = spec[:, :self.bins]
+        # default norm (1 / nfft, a float32 factor: the fast loop), undone on the modulus
+        return np.abs(np.fft.ifft(z, axis=-1)[:, :self.positions]) * np.float32(self.nfft)
 
     def envelope(self, block: np.ndarray) -> np.ndarray:
         """(N, P) float32: the band-limited envelope |z| at every window position (the
@@ -660,19 +714,23 @@ class BandEnvelope:
     def _ramp(self, q: np.ndarray) -> np.ndarray:
         if self._tab_hi is None:
             return self._tab[q]
-        return self._tab_hi[q // self._split] * self._tab[q % self._split]
+        return _cmul(self._tab_hi[q // self._split], self._tab[q % self._split])
 
-    def _lobes(self, spec: np.ndarray, rows: np.ndarray, q: np.ndarray
+    def _lobes(self, spec: np.ndarray, rows: np.ndarray | None, q: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Examine the lobe at grid point ``q`` (M,) of spectrum row ``rows`` (M,): |z| at the
-        2r+1 positions ``decimation * q - r ..``. Returns the position of the maximum within
-        one grid step, the 2h+1 values around it (float32, -1 outside [0, P)), the largest
-        value of the whole span and the value at the maximum."""
+        """Examine the lobe at grid point ``q`` (M,) of spectrum row ``rows`` (M,; None: every
+        row in order): |z| at the 2r+1 positions ``decimation * q - r ..``. Returns the
+        position of the maximum within one grid step, the 2h+1 values around it (float32, -1
+        outside [0, P)), the largest value of the whole span and the value at the maximum."""
         h, d, r = self.half_width, self.decimation, self._r
         k0 = d * q
-        fine = np.abs(_rowwise_matvec(self._dft, spec[rows] * self._ramp(q)))
-        lag = k0[:, None] + np.arange(-r, r + 1)[None, :]
-        fine = np.where((lag >= 0) & (lag < self.positions), fine, np.float32(-1.0))
+        fine = np.abs(_rowwise_matvec(self._dft, _cmul(spec if rows is None else spec[rows],
+                                                      self._ramp(q))))
+        edge = np.flatnonzero((k0 < r) | (k0 + r >= self.positions))
+        if edge.size:  # spans reaching past either end of the positions
+            lag = k0[edge, None] + np.arange(-r, r + 1)[None, :]
+            fine[edge] = np.where((lag >= 0) & (lag < self.positions), fine[edge],
+                                  np.float32(-1.0))
         jc = np.argmax(fine[:, r - d:r + d + 1], axis=1) + (r - d)
         win = fine[np.arange(q.size)[:, None], jc[:, None] + np.arange(-h, h + 1)[None, :]]
         return k0 - r + jc, win, np.max(fine, axis=1), win[:, h]
@@ -683,7 +741,7 @@ class BandEnvelope:
         ``rows`` (M,): its position and value."""
         d = self.decimation
         k0 = d * q
-        fine = np.abs(_rowwise_matvec(self._dft_c, spec[rows] * self._ramp(q)))
+        fine = np.abs(_rowwise_matvec(self._dft_c, _cmul(spec[rows], self._ramp(q))))
         lag = k0[:, None] + np.arange(-d, d + 1)[None, :]
         fine = np.where((lag >= 0) & (lag < self.positions), fine, np.float32(-1.0))
         j = np.argmax(fine, axis=1)
@@ -695,20 +753,14 @@ class BandEnvelope:
         grid maximum ``q0`` whose value times ``lobe_excess`` reaches ``best``. ``grid`` may
         end with the last position (off the grid); it counts as grid point ``_grid - 1``."""
         g = grid.shape[1]
-        if g < 3:
-            return np.zeros(0, np.int64), np.zeros(0, np.int64)
-        thr = (best / self.lobe_excess).astype(np.float32)[:, None]
-        mid = grid[:, 1:-1]
-        cand = (mid >= thr) & (mid > 0) & (mid >= grid[:, :-2]) & (mid >= grid[:, 2:])
-        ri, qi = np.nonzero(cand)
-        qi = qi + 1
-        first = (grid[:, :1] >= thr) & (grid[:, :1] > 0) & (grid[:, :1] >= grid[:, 1:2])
-        last = (grid[:, -1:] >= thr) & (grid[:, -1:] > 0) & (grid[:, -1:] >= grid[:, -2:-1])
-        r0, r1 = np.flatnonzero(first), np.flatnonzero(last)
-        ri = np.concatenate([ri, r0, r1])
-        qi = np.concatenate([qi, np.zeros(r0.size, np.int64), np.full(r1.size, g - 1)])
+        thr = (best / self.lobe_excess).astype(np.float32)
+        # (row, grid point) at or above the threshold: few per row but on pure noise
+        ri, qi = np.divmod(np.flatnonzero(grid >= thr[:, None]), g)
+        val = grid[ri, qi]
+        left = np.where(qi > 0, grid[ri, np.maximum(qi - 1, 0)], np.float32(-1.0))
+        right = np.where(qi < g - 1, grid[ri, np.minimum(qi + 1, g - 1)], np.float32(-1.0))
         qi = np.minimum(qi, self._grid - 1)
-        keep = np.abs(qi - q0[ri]) >= 2
+        keep = (val > 0) & (val >= left) & (val >= right) & (np.abs(qi - q0[ri]) >= 2)
         return ri[keep], qi[keep]
 
     def peak(self, block: np.ndarray) -> EnvelopePeak:
@@ -717,23 +769,22 @@ class BandEnvelope:
 
         Ties go to the lowest position, as ``np.argmax`` of the full-rate envelope would.
         """
-        spec = self.spectrum(block)
+        full_spec = self._weighted_spectrum(block)
+        spec = np.ascontiguousarray(full_spec[:, :self.bins])
         n = spec.shape[0]
         h, d = self.half_width, self.decimation
-        rows = np.arange(n)
         if d == 1:
             env = self._full_rate(spec)
             k = np.argmax(env, axis=1)
             win = self._gather(env, k).astype(np.float64)
             return EnvelopePeak(k, win, win[:, h].copy(), np.ones(n, bool))
-        grid = np.abs(np.fft.ifft(spec, axis=-1, norm='forward'))[:, :self._grid]
+        grid = np.abs(np.fft.ifft(full_spec[:, :self._grid_len], axis=-1)[:, :self._grid])
+        grid *= np.float32(self._grid_len)   # the default norm's 1 / length
         if self._dft_last is not None:
             grid = np.concatenate([grid, np.abs(_rowwise_matvec(self._dft_last, spec))], axis=1)
         q0 = np.minimum(np.argmax(grid, axis=1), self._grid - 1)
-        k, win, top, best = self._lobes(spec, rows, q0)
-        # the envelope still rises at the ends of the examined lags: the lobe is not where
-        # the grid says (rare)
-        full = top > best
+        k, win, top, best = self._lobes(spec, None, q0)
+        rise = np.zeros(n, bool)
         # every other lobe of the grid (a grid local maximum two or more steps away) that
         # might top the best value found: its maximum within one grid step
         ri, qi = self._other_lobes(grid, q0, best)
@@ -748,7 +799,10 @@ class BandEnvelope:
             if sel.size:  # another lobe is higher: the window around its maximum
                 kw, ww, tw, bw = self._lobes(spec, ri[sel], qi[sel])
                 k[ri[sel]], win[ri[sel]] = kw, ww
-                full[ri[sel]] = tw > bw
+                rise[ri[sel]] = tw > bw
+        # |z| still rises toward the ends of an examined span above the best value found:
+        # that lobe's maximum is not within a grid step of a grid maximum (rare)
+        full = rise | (top > win[:, h])
         if np.any(full):
             sel = np.flatnonzero(full)
             env = self._full_rate(spec[sel])
@@ -868,20 +922,24 @@ class ToFEstimator:
 
         Raises ValueError on wrong shape/length, NaN/Inf, or a bad sample rate.
         """
-        v = self._check(voltage, sample_rate)
-        bg = v[:, self._bg[0]:self._bg[1]]
-        res = {name: self._modality(v, bg, name) for name in MODALITIES}
+        return self._estimate(self._check(voltage, sample_rate))
+
+    def _estimate(self, v: np.ndarray) -> ToFResult:
+        """:meth:`estimate` of a checked (N, M) float32 block (``ToFStage`` has validated
+        every pulse already)."""
+        rms = _rms(v[:, self._bg[0]:self._bg[1]])
+        res = {name: self._modality(v, rms, name) for name in MODALITIES}
         return ToFResult(oa=res['oa'], us=res['us'])
 
-    def _modality(self, v: np.ndarray, bg: np.ndarray, name: str) -> ModalityResult:
+    def _modality(self, v: np.ndarray, rms: np.ndarray, name: str) -> ModalityResult:
         cfg = self.config
         w = self.windows[name]
         t = self.templates[name]
         block = v[:, w.start:w.stop]
-        snr = snr_eq3(block, bg)
+        snr = _snr(block, rms)
         scale = 2.0 if name == 'us' else 1.0
         if cfg.method == 'threshold':
-            return self._threshold(block, bg, w, t, snr, scale)
+            return self._threshold(block, rms, w, snr, scale)
         if name in self._band:
             res = self._band[name].peak(block)
             k = res.index
@@ -939,9 +997,8 @@ class ToFEstimator:
         f = np.fft.rfftfreq(max(1024, t.length), 1.0 / t.sample_rate)
         return float(max(f[np.argmax(spec)], 1.0 / (t.length / t.sample_rate)))
 
-    def _threshold(self, block, bg, w, t, snr, scale) -> ModalityResult:
+    def _threshold(self, block, rms, w, snr, scale) -> ModalityResult:
         cfg = self.config
-        rms = np.sqrt(np.mean(np.square(bg, dtype=np.float64), axis=1))
         above = np.abs(block) > cfg.threshold_k * rms[:, None]
         # only crossings inside the arrival search range count
         above[:, :w.arrival_lo - w.start] = False

@@ -41,6 +41,26 @@ def float32_tol(block: np.ndarray, template: np.ndarray = TPL) -> float:
     return 2e-6 * float(np.linalg.norm(block, axis=1).max() * np.linalg.norm(template))
 
 
+def check_peak(b: BandEnvelope, v: np.ndarray, r, template: np.ndarray = TPL) -> None:
+    """``r = b.peak(v)`` is the maximum over all positions of the band-limited envelope (up to
+    float32 ties) with the envelope around it, and that envelope is the full-rate FFT one up
+    to the band the template leaves out."""
+    env = b.envelope(v)
+    rows = np.arange(len(v))
+    k = np.argmax(env, axis=1)
+    tol = float32_tol(v, template)
+    assert np.all((r.index == k) | (env[rows, r.index] >= env[rows, k] - tol))
+    near = around(env, r.index)
+    np.testing.assert_allclose(r.window, near, rtol=0, atol=float32_tol(v, template))
+    np.testing.assert_array_equal(r.window == -1.0, near == -1.0)
+    ref = full_rate(v, template)
+    # Cauchy-Schwarz on the discarded bins: |dz| <= 2 sqrt(leakage) |block row| |template|
+    err = (2 * np.sqrt(b.leakage) * np.linalg.norm(v, axis=1) * np.linalg.norm(template)
+           + float32_tol(v, template))
+    assert np.all(np.abs(env - ref) <= err[:, None])
+    assert np.all(ref[rows, r.index] >= ref.max(axis=1) - 2 * err)
+
+
 def echoes(at: np.ndarray, amp: np.ndarray, width: int = W) -> np.ndarray:
     """(N, width) echoes of the template waveform with their onset at sample ``at``."""
     u = np.arange(width)[None, :] / FS - at[:, None] / FS
@@ -73,7 +93,7 @@ def make_estimator(**kw) -> ToFEstimator:
 
 def test_decimation_follows_the_template_band():
     b = BandEnvelope(TPL, W)
-    assert b.decimation == 4 and b.bins == b.nfft // 4 and b.positions == W - TPL.size + 1
+    assert b.decimation == 4 and b.bins <= b.nfft // 4 and b.positions == W - TPL.size + 1
     assert b.leakage <= ENV_BAND_TOL
     # a white template is not band-limited: every sample is a grid point
     white = BandEnvelope(np.random.default_rng(0).standard_normal(128), W)
@@ -99,15 +119,12 @@ def test_envelope_equals_full_rate_fft_envelope_on_band_limited_signals():
     v += echoes(rng.uniform(-50, 850, n), rng.uniform(0.0, 2.0, n))
     v = v.astype(np.float32)
     b = BandEnvelope(TPL, W)
-    ref = full_rate(v)
-    env = b.envelope(v)
-    scale = ref.max(axis=1, keepdims=True)
-    assert np.max(np.abs(env - ref) / scale) < 2e-5
     r = b.peak(v)
-    np.testing.assert_array_equal(r.index, np.argmax(ref, axis=1))
-    np.testing.assert_allclose(r.window, around(ref, r.index), rtol=0,
-                               atol=float32_tol(v))
-    np.testing.assert_allclose(r.peak, ref[np.arange(n), r.index], rtol=2e-5)
+    check_peak(b, v, r)
+    # the 1e-6 of the template energy left out moves |z| by < 2e-4 of its maximum
+    ref = full_rate(v)
+    assert np.max(np.abs(b.envelope(v) - ref) / ref.max(axis=1, keepdims=True)) < 2e-4
+    np.testing.assert_allclose(r.peak, ref[np.arange(n), r.index], rtol=2e-4)
 
 
 def test_competing_lobes_and_ambiguous_grid_maxima_are_resolved():
@@ -120,10 +137,8 @@ def test_competing_lobes_and_ambiguous_grid_maxima_are_resolved():
     # two overlapping echoes 3-14 samples apart: close or merged lobes
     v = np.concatenate([far.astype(np.float32), two_echoes(4000, seed=1)])
     r = b.peak(v)
-    ref = full_rate(v)
-    k = np.argmax(ref, axis=1)
-    np.testing.assert_array_equal(r.index, k)
-    np.testing.assert_allclose(r.window, around(ref, k), rtol=0, atol=float32_tol(v))
+    check_peak(b, v, r)
+    k = r.index
     # the lobe of another grid maximum than the highest won
     q0 = np.argmax(b.envelope(v)[:, ::b.decimation], axis=1)
     assert np.sum(np.abs(k[:s.size] - b.decimation * q0[:s.size]) > 2 * b.decimation) >= 8
@@ -159,14 +174,7 @@ def test_random_band_limited_templates(seed):
             echo[i, lo:hi] += rng.uniform(0.5, 1.0) * t[lo - at:hi - at]
     v = np.concatenate([white, echo + 0.05 * rng.standard_normal((n, width))]
                        ).astype(np.float32)
-    r = b.peak(v)
-    env = b.envelope(v)
-    k = np.argmax(env, axis=1)
-    rows = np.arange(len(v))
-    same = (r.index == k) | (env[rows, r.index] >= env[rows, k] * (1 - 1e-6))  # float ties
-    assert same.all()
-    ref = full_rate(v, t)
-    assert np.max(np.abs(env - ref)) <= 10 * np.sqrt(b.leakage + 1e-10) * ref.max()
+    check_peak(b, v, b.peak(v), t)
 
 
 @pytest.mark.parametrize('width', [W, W + 1, W + 3])  # last position on / off the grid
@@ -179,12 +187,7 @@ def test_peak_at_the_window_edges(onset, width):
          + 1e-3 * band_noise(rng, 8, width)).astype(np.float32)
     b = BandEnvelope(TPL, width)
     assert b.decimation == 4
-    r = b.peak(v)
-    ref = full_rate(v)
-    k = np.argmax(ref, axis=1)
-    np.testing.assert_array_equal(r.index, k)
-    np.testing.assert_allclose(r.window, around(ref, k), rtol=0, atol=float32_tol(v))
-    assert np.all((r.window == -1.0) == (around(ref, k) == -1.0))
+    check_peak(b, v, b.peak(v))
 
 
 def test_estimator_at_the_search_edges_same_as_full_path():
@@ -209,9 +212,7 @@ def test_no_echo():
     rng = np.random.default_rng(5)
     b = BandEnvelope(TPL, W)
     v = (0.01 * rng.standard_normal((500, W))).astype(np.float32)  # white: many equal lobes
-    r = b.peak(v)
-    ref = full_rate(v)
-    np.testing.assert_array_equal(r.index, np.argmax(ref, axis=1))
+    check_peak(b, v, b.peak(v))
     z = b.peak(np.zeros((3, W), np.float32))
     np.testing.assert_array_equal(z.index, 0)
     np.testing.assert_array_equal(z.peak, 0.0)
@@ -236,8 +237,9 @@ def test_band_path_same_tof_as_full_rate_path(noise):
     b = make_estimator(envelope='full').estimate(v, FS)
     for m in ('oa', 'us'):
         np.testing.assert_array_equal(a[m].found, b[m].found)
-        np.testing.assert_allclose(a[m].index, b[m].index, rtol=0, atol=1e-4)  # samples
-        np.testing.assert_allclose(a[m].peak_corr, b[m].peak_corr, rtol=0, atol=1e-5)
+        # samples; the 1e-8 of the template energy left out moves noisy peaks a little
+        np.testing.assert_allclose(a[m].index, b[m].index, rtol=0, atol=2e-3)
+        np.testing.assert_allclose(a[m].peak_corr, b[m].peak_corr, rtol=0, atol=1e-4)
         np.testing.assert_array_equal(a[m].snr, b[m].snr)
         np.testing.assert_array_equal(a[m].sigma_tof, b[m].sigma_tof)
 
@@ -260,6 +262,8 @@ def test_band_path_same_tof_as_full_rate_path_shipped_calibration():
 
 
 def test_band_path_rows_are_independent_of_the_batch():
+    # 450 rows x 105 bins of complex64 exceed numpy's 256 KiB temporary-elision threshold,
+    # where a careless ``a * b`` would round differently than in a small batch
     rng = np.random.default_rng(8)
     b = BandEnvelope(TPL, W + 1)  # last position off the grid
     s = rng.uniform(0, 4, 100)
@@ -268,19 +272,34 @@ def test_band_path_rows_are_independent_of_the_batch():
     near = np.concatenate([two_echoes(300, seed=1), np.zeros((300, 1))], axis=1)
     v = np.concatenate([far, near, 0.01 * rng.standard_normal((40, W + 1)),
                         echoes(np.array([-20.0, 3.0, 757.0, 801.0]), np.ones(4), W + 1),
-                        np.zeros((2, W + 1))]).astype(np.float32)
+                        np.zeros((6, W + 1))]).astype(np.float32)
     v = v[rng.permutation(len(v))]
     whole = b.peak(v)
     q0 = np.argmax(b.envelope(v)[:, ::b.decimation], axis=1)
     assert np.sum(np.abs(whole.index - b.decimation * q0) > 2 * b.decimation) >= 5
-    parts = [b.peak(v[lo:lo + 37]) for lo in range(0, len(v), 37)]
-    for name in ('index', 'window', 'peak', 'full_rate'):
-        joined = np.concatenate([getattr(p, name) for p in parts])
-        assert joined.tobytes() == getattr(whole, name).tobytes(), name
-    for i in range(0, len(v), 7):
-        one = b.peak(v[i:i + 1])
-        assert one.index[0] == whole.index[i]
-        assert one.window.tobytes() == whole.window[i:i + 1].tobytes()
+    for size in (1, 7, 37, 256):
+        parts = [b.peak(v[lo:lo + size]) for lo in range(0, len(v), size)]
+        for name in ('index', 'window', 'peak', 'full_rate'):
+            joined = np.concatenate([getattr(p, name) for p in parts])
+            assert joined.tobytes() == getattr(whole, name).tobytes(), (size, name)
+
+
+def test_estimator_rows_are_independent_of_the_batch():
+    from dmdsm_driver.scene import load_scene, scene_path
+    from dmdsm_driver.simulator import Simulator
+
+    scene = load_scene(scene_path('multi_material_blocks'))
+    v = np.concatenate([Simulator(scene, seed=s).run().voltage for s in (3, 4)])
+    v = np.concatenate([v, (0.003 * np.random.default_rng(9).standard_normal((100, M))
+                            ).astype(np.float32)])
+    est = ToFEstimator()
+    whole = est.estimate(v, FS)
+    for size in (1, 13, 256):
+        parts = [est.estimate(v[lo:lo + size], FS) for lo in range(0, len(v), size)]
+        for m in ('oa', 'us'):
+            for name in ('tof', 'index', 'snr', 'sigma_tof', 'found', 'peak_corr'):
+                joined = np.concatenate([getattr(p[m], name) for p in parts])
+                assert joined.tobytes() == getattr(whole[m], name).tobytes(), (size, m, name)
 
 
 def test_lobes_off_the_grid_get_the_full_rate_envelope():
