@@ -75,33 +75,38 @@ class ToFStage:
         idx = np.flatnonzero(ok)
         if idx.size == 0:
             return StageOutput(np.zeros(0, TOF_DTYPE), np.zeros(0, np.int64), ok, reasons)
-        res = self.estimator.estimate(raw.voltage[idx], cfg.sample_rate)
-        blocks, owners = [], []
-        for code, mod in ((OA, res.oa), (US, res.us)):
-            found = mod.found
-            sel = idx[found]
-            x, cov = positions(raw.position[sel], raw.position_cov[sel], raw.direction[sel],
-                               raw.direction_cov[sel], mod.tof[found], mod.sigma_tof[found],
-                               cfg.sound_speed)
-            rows = np.zeros(sel.size, TOF_DTYPE)
-            rows['x'], rows['y'], rows['z'] = x[:, 0], x[:, 1], x[:, 2]
-            pack_covariance(rows, cov)
-            v = raw.direction[sel]
-            rows['vx'], rows['vy'], rows['vz'] = v[:, 0], v[:, 1], v[:, 2]
-            rows['modality'] = code
-            rows['tof'] = mod.tof[found]
-            rows['snr'] = mod.snr[found]
-            rows['sigma_tof'] = mod.sigma_tof[found]
-            rows['sigma_range'] = cfg.sound_speed * mod.sigma_tof[found]
-            rows['peak_corr'] = mod.peak_corr[found]
-            rows['seq'] = raw.seq[sel].astype(np.uint32)
-            rows['scan_id'] = raw.scan_id[sel]
-            blocks.append(rows)
-            owners.append(sel)
-        points = np.concatenate(blocks)
-        pulse = np.concatenate(owners)
-        order = np.lexsort((points['modality'], pulse))  # by pulse, then OA before US
-        return StageOutput(points[order], pulse[order], ok, reasons)
+        # every pulse left is validated (length, finite, sample rate): no second check, and
+        # no copy of the voltage block when all are valid
+        volt = raw.voltage if idx.size == ok.size else raw.voltage[idx]
+        res = self.estimator._estimate(np.asarray(volt, dtype=np.float32))
+        # the rows of both modalities in their final order (by pulse, OA before US), then
+        # eq. (2)/(4) and the fields once for all of them
+        sel = np.concatenate([idx[res.oa.found], idx[res.us.found]])
+        code = np.repeat(np.array([OA, US], np.uint8), [res.oa.found.sum(), res.us.found.sum()])
+        order = np.lexsort((code, sel))
+        sel, code = sel[order], code[order]
+
+        def field(name: str) -> np.ndarray:
+            return np.concatenate([getattr(res.oa, name)[res.oa.found],
+                                   getattr(res.us, name)[res.us.found]])[order]
+
+        tof, sigma = field('tof'), field('sigma_tof')
+        x, cov = positions(raw.position[sel], raw.position_cov[sel], raw.direction[sel],
+                           raw.direction_cov[sel], tof, sigma, cfg.sound_speed)
+        rows = np.zeros(sel.size, TOF_DTYPE)
+        rows['x'], rows['y'], rows['z'] = x[:, 0], x[:, 1], x[:, 2]
+        pack_covariance(rows, cov)
+        v = raw.direction[sel]
+        rows['vx'], rows['vy'], rows['vz'] = v[:, 0], v[:, 1], v[:, 2]
+        rows['modality'] = code
+        rows['tof'] = tof
+        rows['snr'] = field('snr')
+        rows['sigma_tof'] = sigma
+        rows['sigma_range'] = cfg.sound_speed * sigma
+        rows['peak_corr'] = field('peak_corr')
+        rows['seq'] = raw.seq[sel].astype(np.uint32)
+        rows['scan_id'] = raw.scan_id[sel]
+        return StageOutput(rows, sel, ok, reasons)
 
     def process_messages(self, msgs: list) -> list[tuple[np.ndarray | None, str | None]]:
         """Per RawScan message (rclpy or rosbags): (rows, None) or (None, reason), in order.
