@@ -7,18 +7,28 @@ rings, all four windows of the default 7-13 mm working range):
 
 * ``ours``: ``dmdsm_tof.stage.ToFStage.process`` (validation + eq. 1 envelope ToF with
   sub-sample refinement + SNR + eq. 2/4 positions) on ``RawArrays``, in batches of 256 (the
-  node's ``batch_max``) and as one batch;
+  node's ``batch_max``) and as one batch: the product path, whose envelope maximum comes
+  from the band-limited search (``dmdsm_tof.estimator.BandEnvelope``);
+* ``ours_full_envelope``: the same stage with ``EstimatorConfig(envelope='full')``, the
+  envelope at every window position from the full spectrum (the estimator before the
+  band-limited search; its reference), with the agreement of the two on these pulses and on
+  the aluminium slot;
 * ``paper_batched``: the same stage with ``method='paper'`` (integer argmax of eq. 1);
 * ``paper_loop``: the paper's literal eq. (1), a Python/numpy loop over window positions
   computing ``s_hat^T s_jc`` per position, per series (a small subset);
 * ``scipy_correlate``: ``scipy.signal.correlate(window, template, 'valid')`` per series
   (both modalities) plus argmax;
 * ``fft_bound``: a bare batched ``rfft . conj(template) . irfft`` correlation of the same
-  windows at the same FFT length, nothing else: the bound. ``tof_vs_fft_bound`` = ours /
-  bound at the same batch size;
-* ``proposed_prototype``: a prototype of the proposed fix of the 'ours' estimator
-  (:class:`ProposedEnvelope`; not the shipped code), with its agreement with the shipped
-  estimator on these pulses and on the aluminium slot (which has OA echoes).
+  windows at the same FFT length, float32, nothing else: the bound. ``tof_vs_fft_bound`` =
+  ours / bound at the same batch size. The forward transform uses ``norm='forward'``, as
+  the product does: numpy 2's default norm runs the float32 rfft 2.5-3.5x slower (its
+  normalisation factor is a Python int, which selects the float64 loop with casts);
+  ``fft_bound_default_norm`` is the bound written the straightforward way, as measured
+  before (``tof_vs_fft_bound_default_norm``);
+* ``proposed_prototype``: the prototype the band-limited search grew from
+  (:class:`ProposedEnvelope`, estimator only; not shipped: it looks at the grid maximum's
+  lobe only and uses BLAS products across the batch, so it is neither exact nor
+  row-independent), with its agreement with the shipped estimator.
 
 One BLAS/OpenMP thread (numpy's pocketfft is single-threaded anyway).
 """
@@ -52,12 +62,15 @@ TARGET_BOUND = 0.7
 BATCH = 256
 
 
-def _stage(method: str):
+def _stage(method: str, envelope: str = 'band'):
+    from dataclasses import replace
+
     from dmdsm_common.params import resolve_table
     from dmdsm_tof.params import TABLE, estimator_config
     from dmdsm_tof.stage import ToFStage
 
-    return ToFStage(estimator_config(resolve_table(TABLE, {'method': method})))
+    cfg = estimator_config(resolve_table(TABLE, {'method': method}))
+    return ToFStage(replace(cfg, envelope=envelope))
 
 
 def _batched(fn, n: int, batch: int):
@@ -115,62 +128,87 @@ def scipy_per_series(v: np.ndarray, windows: dict, templates: dict) -> np.ndarra
 
 
 class FFTBound:
-    """Bare batched FFT correlation of the same windows: rfft . conj(T) . irfft."""
+    """Bare batched FFT correlation of the same windows: rfft . conj(T) . irfft, float32.
 
-    def __init__(self, windows: dict, templates: dict) -> None:
+    ``default_norm=False`` (the bound): the forward transform with ``norm='forward'`` (and
+    the template spectrum times nfft, so the result is the same correlation). numpy 2's
+    default norm hands its transform a Python-int factor, which runs the float32 rfft
+    through its float64 loop with casts: 2.5-3.5x slower. ``default_norm=True`` is the bound
+    as measured before (the straightforward call), kept as a peer.
+    """
+
+    def __init__(self, windows: dict, templates: dict, default_norm: bool = False) -> None:
         from dmdsm_tof.estimator import _fast_len
 
+        self.norm = None if default_norm else 'forward'
         self.parts = []
         for name in ('oa', 'us'):
             w, t = windows[name], templates[name]
             width = w.stop - w.start
             nfft = _fast_len(width)
             conj_t = np.conj(np.fft.rfft(t.samples.astype(np.float32), n=nfft))
+            if not default_norm:
+                conj_t = conj_t * nfft
             self.parts.append((w.start, w.stop, nfft, conj_t.astype(np.complex64),
                                width - t.length + 1))
 
     def __call__(self, v: np.ndarray) -> list[np.ndarray]:
         out = []
         for start, stop, nfft, conj_t, p in self.parts:
-            spec = np.fft.rfft(v[:, start:stop], n=nfft, axis=-1) * conj_t
+            spec = np.fft.rfft(v[:, start:stop], n=nfft, axis=-1, norm=self.norm) * conj_t
             out.append(np.fft.irfft(spec, n=nfft, axis=-1)[:, :p])
         return out
 
 
 def breakdown(stage, raw, repeat: int) -> dict[str, float]:
     """Microseconds per pulse of each step of the 'ours' path on one batch (both windows)."""
-    from dmdsm_tof.estimator import _refine_lsq, correlate_batch, snr_eq3, validate_raw_batch
+    from dmdsm_tof.estimator import (
+        _cmul,
+        _lsq_vertex,
+        _rms,
+        _rowwise_matvec,
+        _snr,
+        _window_energy,
+        correlate_batch,
+        validate_raw_batch,
+    )
 
     est = stage.estimator
     v = raw.voltage
     n = v.shape[0]
-    bg = v[:, est._bg[0]:est._bg[1]]
+    rms = _rms(v[:, est._bg[0]:est._bg[1]])
 
     fns = {'stage_process': lambda: stage.process(raw),
-           'estimate': lambda: est.estimate(v, est.config.sample_rate),
+           'estimate': lambda: est._estimate(v),
            'validate_raw_batch': lambda: validate_raw_batch(
                raw.voltage, raw.sample_rate, raw.direction, raw.position_cov,
-               raw.direction_cov, expected_length=est.config.n_samples)}
+               raw.direction_cov, expected_length=est.config.n_samples, position=raw.position)}
     for name in ('oa', 'us'):
-        w, t = est.windows[name], est.templates[name]
+        w, t, band = est.windows[name], est.templates[name], est._band[name]
         block = v[:, w.start:w.stop]
-        c = correlate_batch(block, t.samples, analytic=True)
-        env = np.abs(c)
-        k = np.argmax(env, axis=1)
-        s_hat = t.samples
+        spec = band.spectrum(block)
+        full_spec = band._weighted_spectrum(block)[:, :band._grid_len]
+        q0 = np.argmax(np.abs(np.fft.ifft(full_spec, axis=-1)[:, :band._grid]), axis=1)
+        r = band.peak(block)
         fns.update({
-            f'correlate_analytic.{name}': lambda b=block, s=s_hat: correlate_batch(b, s, True),
-            f'correlate_real_only.{name}': lambda b=block, s=s_hat: correlate_batch(b, s, False),
-            f'abs_envelope.{name}': lambda c=c: np.abs(c),
-            f'refine_lsq.{name}': lambda e=env, k=k: _refine_lsq(e, k, 6, log=True),
-            f'snr_eq3.{name}': lambda b=block: snr_eq3(b, bg),
-            f'energy_cumsum.{name}': lambda b=block: np.cumsum(np.square(b, dtype=np.float64),
-                                                               axis=1),
+            f'band_peak.{name}': lambda b=band, x=block: b.peak(x),
+            f'.. spectrum (rfft x kernel).{name}': lambda b=band, x=block:
+                b._weighted_spectrum(x),
+            f'.. grid envelope (short ifft).{name}': lambda b=band, s=full_spec: np.abs(
+                np.fft.ifft(s, axis=-1)[:, :b._grid]),
+            f'.. fine lags (per-row DFT).{name}': lambda b=band, s=spec, q=q0: np.abs(
+                _rowwise_matvec(b._dft, _cmul(s, b._ramp(q)))),
+            f'snr_eq3.{name}': lambda x=block: _snr(x, rms),
+            f'ncc_energy.{name}': lambda x=block, k=r.index, m=t.length: _window_energy(
+                x, k, m),
+            f'refine_lsq.{name}': lambda win=r.window, h=band.half_width: _lsq_vertex(win, h, True),
+            f'(full path: correlate_analytic).{name}': lambda x=block, s=t.samples:
+                correlate_batch(x, s, True),
         })
     best = interleaved_best(fns, max(5, repeat))
     out: dict[str, float] = {}
     for key, t in best.items():
-        base = key.split('.')[0]
+        base = key.rsplit('.', 1)[0]
         out[base] = out.get(base, 0.0) + t / n * 1e6
     out['positions_and_rows'] = max(0.0, out['stage_process'] - out['estimate']
                                     - out['validate_raw_batch'])
@@ -178,7 +216,14 @@ def breakdown(stage, raw, repeat: int) -> dict[str, float]:
 
 
 class ProposedEnvelope:
-    """Prototype of the proposed design fix for the 'ours' path (a peer, not shipped code).
+    """The prototype the band-limited search grew from (a peer, not shipped code).
+
+    The shipped ``BandEnvelope`` differs: it also examines every other grid lobe that might be
+    higher (this one only the grid maximum's lobe, so on noise it can stop at a lower lobe),
+    closes the grid at the last window position, evaluates the per-row DFT one row at a time
+    (``np.matvec``; the BLAS products here block the batch, so a pulse's last bits depend on
+    its batch), keeps 97 instead of 216 OA bins and runs its rfft with ``norm='forward'``
+    (this one, as prototyped, with numpy's slow default norm).
 
     The correlation's spectrum is band-limited by the template (< 5e-5 / 7e-4 of the OA / US
     template amplitude lies above f_s / 8), so per modality: one rfft of the window times
@@ -260,22 +305,37 @@ class ProposedEnvelope:
         return out
 
 
-def proposed_agreement(est, proposed: ProposedEnvelope, v: np.ndarray) -> dict[str, dict]:
-    """How far the prototype's decisions are from the shipped estimator's on ``v``."""
-    ref = est.estimate(v, est.config.sample_rate)
-    got = proposed.estimate(v)
+def agreement(ref, got: dict) -> dict[str, dict]:
+    """How far ``got`` ({modality: (index, found, ncc)}) is from the ToFResult ``ref``."""
     out = {}
     for name in ('oa', 'us'):
-        r, (idx, found, ncc, _) = ref[name], got[name]
+        r, (idx, found, ncc) = ref[name], got[name][:3]
         both = r.found & found
         d = np.abs(r.index[both] - idx[both])
-        out[name] = {'n': int(v.shape[0]), 'found_ref': int(r.found.sum()),
+        out[name] = {'n': int(r.found.size), 'found_ref': int(r.found.sum()),
                      'found_agree': float(np.mean(r.found == found)),
                      'max_abs_dindex_samples': float(d.max()) if d.size else None,
                      'median_abs_dindex_samples': float(np.median(d)) if d.size else None,
                      'max_abs_dncc': float(np.abs(r.peak_corr[both] - ncc[both]).max())
+                     if d.size else None,
+                     'max_abs_dtof_over_sigma': float(np.max(np.abs(
+                         r.index[both] - idx[both]) / (r.sigma_tof[both] * r.index[both]
+                                                       / np.abs(r.tof[both]))))
                      if d.size else None}
     return out
+
+
+def proposed_agreement(est, proposed: ProposedEnvelope, v: np.ndarray) -> dict[str, dict]:
+    """How far the prototype's decisions are from the shipped estimator's on ``v``."""
+    return agreement(est.estimate(v, est.config.sample_rate), proposed.estimate(v))
+
+
+def full_agreement(est, full, v: np.ndarray) -> dict[str, dict]:
+    """How far the shipped (band-limited) estimator is from the full-rate one on ``v``."""
+    fs = est.config.sample_rate
+    got = est.estimate(v, fs)
+    return agreement(full.estimate(v, fs), {m: (got[m].index, got[m].found, got[m].peak_corr)
+                                            for m in ('oa', 'us')})
 
 
 def profile_top(fn, n: int = 10) -> list[str]:
@@ -310,6 +370,7 @@ def main() -> int:
     say(f'tof: {n} pulses x {v.shape[1]} samples, batch {BATCH}')
 
     ours = _stage('ours')
+    full = _stage('ours', envelope='full')
     paper = _stage('paper')
     est = ours.estimator
     windows, templates = est.windows, est.templates
@@ -324,18 +385,23 @@ def main() -> int:
 
     batches = [(lo, min(n, lo + BATCH), sub(lo, min(n, lo + BATCH))) for lo in range(0, n, BATCH)]
     bound = FFTBound(windows, templates)
+    bound_default = FFTBound(windows, templates, default_norm=True)
+    for a, b in zip(bound(v[:8]), bound_default(v[:8])):  # the same correlation
+        assert np.max(np.abs(a - b)) <= 1e-5 * np.max(np.abs(b))
     proposed = ProposedEnvelope(est)
     # the contenders are timed in interleaved rounds (best of each), so that a change of the
     # machine's load during the run affects them alike
     best = interleaved_best({
         'ours': lambda: [ours.process(b) for _, _, b in batches],
         'est': lambda: [est.estimate(b.voltage, fs) for _, _, b in batches],
+        'full': lambda: [full.process(b) for _, _, b in batches],
         'paper': lambda: [paper.process(b) for _, _, b in batches],
         'bound': _batched(lambda lo, hi: bound(v[lo:hi]), n, BATCH),
+        'bound_default': _batched(lambda lo, hi: bound_default(v[lo:hi]), n, BATCH),
         'prop': _batched(lambda lo, hi: proposed.estimate(v[lo:hi]), n, BATCH),
     }, repeat)
-    t_ours, t_est, t_paper, t_bound, t_prop = (best[k] for k in ('ours', 'est', 'paper',
-                                                                 'bound', 'prop'))
+    t_ours, t_est, t_full, t_paper, t_bound, t_bound_default, t_prop = (
+        best[k] for k in ('ours', 'est', 'full', 'paper', 'bound', 'bound_default', 'prop'))
     best_one = interleaved_best({'ours': lambda: ours.process(raw), 'bound': lambda: bound(v)},
                                 max(2, repeat // 2))
     t_ours_one, t_bound_one = best_one['ours'], best_one['bound']
@@ -356,10 +422,12 @@ def main() -> int:
         'ours_stage_batch256': n / t_ours,
         'ours_stage_one_batch': n / t_ours_one,
         'ours_estimator_only_batch256': n / t_est,
+        'ours_full_envelope_stage_batch256': n / t_full,
         'paper_batched_stage_batch256': n / t_paper,
         'paper_loop_eq1': n_loop / t_loop,
         'scipy_correlate_per_series': n_scipy / t_scipy,
         'fft_bound_batch256': n / t_bound,
+        'fft_bound_default_norm_batch256': n / t_bound_default,
         'proposed_prototype_estimator_batch256': n / t_prop,
         'fft_bound_one_batch': n / t_bound_one,
     }
@@ -371,11 +439,17 @@ def main() -> int:
     from dmdsm_driver.simulator import Simulator
 
     slot = Simulator(load_scene(scene_path('aluminum_slot'))).run().voltage
+    slot = np.ascontiguousarray(slot)
+    res['band_vs_full_envelope_agreement'] = {
+        'bench_pulses': full_agreement(est, full.estimator, v[:1024]),
+        'aluminum_slot': full_agreement(est, full.estimator, slot)}
     res['proposed_prototype_agreement'] = {
         'bench_pulses': proposed_agreement(est, proposed, v[:1024]),
-        'aluminum_slot': proposed_agreement(est, proposed, np.ascontiguousarray(slot))}
+        'aluminum_slot': proposed_agreement(est, proposed, slot)}
     res['tof_pulses_per_s'] = pps['ours_stage_batch256']
     res['tof_vs_fft_bound'] = pps['ours_stage_batch256'] / pps['fft_bound_batch256']
+    res['tof_vs_fft_bound_default_norm'] = (pps['ours_stage_batch256']
+                                            / pps['fft_bound_default_norm_batch256'])
     res['targets'] = {'tof_pulses_per_s': f'>= {TARGET_PPS}',
                       'tof_vs_fft_bound': f'>= {TARGET_BOUND}'}
     b0 = batches[0][2]
@@ -385,7 +459,8 @@ def main() -> int:
         say(f'  {k:34s} {x:10.1f} us/pulse')
     for k, x in pps.items():
         say(f'  {k:34s} {x:10.0f} pulses/s')
-    say(f"  ours / fft bound = {res['tof_vs_fft_bound']:.2f} (target >= {TARGET_BOUND})")
+    say(f"  ours / fft bound = {res['tof_vs_fft_bound']:.2f} (target >= {TARGET_BOUND}); "
+        f"/ default-norm fft bound = {res['tof_vs_fft_bound_default_norm']:.2f}")
     write_fragment(args.json, res)
     return 0
 
