@@ -27,7 +27,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 from bench_util import CACHE, SINGLE_CORE_ENV, machine  # noqa: E402
 
-ORDER = ('tof', 'nodes', 'msm', 'process', 'startup', 'fuzz', 'live')
+ORDER = ('tof', 'nodes', 'msm', 'process', 'startup', 'fuzz', 'faults', 'live')
 RESULTS = HERE / 'results.json'
 
 #: headline key -> (bench, target text, predicate on the value)
@@ -40,6 +40,7 @@ TARGETS: dict[str, tuple[str, str, Any]] = {
     'process_10k_s': ('process', '<= 10 s', lambda v: v <= 10.0),
     'startup_s': ('startup', '<= 2 s', lambda v: v <= 2.0),
     'fuzz_failures': ('fuzz', '0 of >= 100000', lambda v: v == 0),
+    'faults_all_recovered': ('faults', 'each node killed', lambda v: v is True),
 }
 
 
@@ -151,6 +152,10 @@ def peers(key: str, d: dict[str, Any]) -> str:
         f = d['fuzz']
         return (f"{f['fuzz_cases']:,} generated streams (garbage, bit flips, truncation, bad "
                 f"lengths, random chunking) in {f['fuzz_seconds']:.0f} s")
+    if key == 'faults_all_recovered' and 'faults' in d:
+        f = d['faults']['faults']
+        return '; '.join(f"{n}: back in {_fmt(r['recovery_s'], ' s', 1)}, "
+                         f"{r['missing_seqs']} pulses missed" for n, r in f.items())
     return ''
 
 
@@ -177,7 +182,7 @@ def table(d: dict[str, Any], head: dict[str, Any]) -> str:
     units = {'tof_pulses_per_s': (' /s', 0), 'tof_vs_fft_bound': ('', 2),
              'live_max_rate_zero_loss': (' /s', 0), 'live_p99_ms': (' ms', 1),
              'msm_5k_s': (' s', 3), 'process_10k_s': (' s', 1), 'startup_s': (' s', 2),
-             'fuzz_failures': ('', 0)}
+             'fuzz_failures': ('', 0), 'faults_all_recovered': ('', 0)}
     lines = [f"{'key':26s} {'measured':>14s}  {'target':18s} {'':7s} peers / context",
              '-' * 120]
     for key, (_, target, ok) in TARGETS.items():
