@@ -215,8 +215,9 @@ class EstimatorConfig:
     ``envelope`` (``refine='envelope'`` only): ``'band'`` (default; the maximum is searched
     on a coarse grid of the template-band-limited envelope and |z| is evaluated exactly at
     every sample around it, see :class:`BandEnvelope`) or ``'full'`` (|z| at every window
-    position from the full spectrum: the reference, about 2.5x slower; on the simulated
-    scenes both give the same detections and ToFs within 3e-3 samples, < 1e-4 sigma_tof).
+    position from the full spectrum: the previous estimator, kept as the reference; the
+    ToF stage runs about 2x slower with it. On 8 600 simulated pulses (noise 0.2-20 mV) both
+    give the same detections and ToFs within 6e-3 samples, < 2e-4 sigma_tof).
     ``peak`` (carrier refinements only): ``'envelope'`` (the carrier peak nearest the
     envelope maximum) or ``'carrier'`` (global argmax).
     ``background``: [start, end) of the noise-only window used by eq. (3) [s].
