@@ -238,7 +238,8 @@ def run_rate(rate: float, duration: float, scene_path: Path, reset_every: int | 
                 cpu_dev_last = c
             if now >= next_sample:
                 series.append((now - t0, {f'{nd}:{k}': diag.get(nd, k) for nd, k in SERIES}
-                               | {'probe:fused': n}))
+                               | {'probe:fused': n}
+                               | {f'rss_mb:{k}': rss_mb(pid) for k, pid in pids.items()}))
                 next_sample = now + 1.0
             if t_dev_end is None and not dev.alive():
                 t_dev_end = now

@@ -27,7 +27,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 from bench_util import CACHE, SINGLE_CORE_ENV, machine  # noqa: E402
 
-ORDER = ('tof', 'nodes', 'msm', 'process', 'startup', 'fuzz', 'faults', 'live')
+ORDER = ('tof', 'nodes', 'msm', 'process', 'startup', 'fuzz', 'faults', 'live', 'soak')
 RESULTS = HERE / 'results.json'
 
 #: headline key -> (bench, target text, predicate on the value)
@@ -41,6 +41,7 @@ TARGETS: dict[str, tuple[str, str, Any]] = {
     'startup_s': ('startup', '<= 2 s', lambda v: v <= 2.0),
     'fuzz_failures': ('fuzz', '0 of >= 100000', lambda v: v == 0),
     'faults_all_recovered': ('faults', 'each node killed', lambda v: v is True),
+    'soak_worst_growth_pct': ('soak', '< 5 % (10 min soak)', lambda v: v < 5.0),
 }
 
 
@@ -156,6 +157,14 @@ def peers(key: str, d: dict[str, Any]) -> str:
         f = d['faults']['faults']
         return '; '.join(f"{n}: back in {_fmt(r['recovery_s'], ' s', 1)}, "
                          f"{r['missing_seqs']} pulses missed" for n, r in f.items())
+    if key == 'soak_worst_growth_pct' and 'soak' in d:
+        k = d['soak']
+        t = k.get('soak_target_rate_run') or {}
+        txt = (f"at {_fmt(k['soak_rate'], '/s')} for {_fmt(k['soak_duration_s'], ' s')}: sent "
+               f"{_fmt(k['soak_sent'])}, lost {k['soak_lost']}")
+        if t.get('aborted'):
+            txt += f"; {_fmt(t['rate'], '/s')} aborted: {t['aborted']}"
+        return txt
     return ''
 
 
@@ -182,7 +191,8 @@ def table(d: dict[str, Any], head: dict[str, Any]) -> str:
     units = {'tof_pulses_per_s': (' /s', 0), 'tof_vs_fft_bound': ('', 2),
              'live_max_rate_zero_loss': (' /s', 0), 'live_p99_ms': (' ms', 1),
              'msm_5k_s': (' s', 3), 'process_10k_s': (' s', 1), 'startup_s': (' s', 2),
-             'fuzz_failures': ('', 0), 'faults_all_recovered': ('', 0)}
+             'fuzz_failures': ('', 0), 'faults_all_recovered': ('', 0),
+             'soak_worst_growth_pct': (' %', 1)}
     lines = [f"{'key':26s} {'measured':>14s}  {'target':18s} {'':7s} peers / context",
              '-' * 120]
     for key, (_, target, ok) in TARGETS.items():

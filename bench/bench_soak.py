@@ -1,0 +1,72 @@
+"""Soak: the live graph for 10 minutes at one rate; loss and memory growth after warm-up.
+
+    python bench/bench_soak.py [--quick] [--rate 1000] [--duration 600] [--warmup 60]
+                               [--json OUT]
+
+The same graph and counting as ``bench_live.py`` (virtual device -> driver -> tof -> fusion ->
+msm, recorder on, the object reset after every scene repetition so the map and contour do
+not grow without bound), one rate for ``--duration`` seconds (``--quick``: 60 s, warm-up 20
+s). Reported: sent / fused / lost (``zero_loss``), the RSS of every node at the end of the
+warm-up and at the end of the run, and the growth in between (target < 5 %); like
+bench_live, a rate the graph cannot keep up with is aborted after 15 s of growing backlog
+(``aborted`` says so) and the soak runs at ``--fallback-rate`` instead (default 100/s).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_live import SCENE_POINTS, run_rate  # noqa: E402
+from bench_util import CACHE, arg_parser, ring_scene, say, scene_file, write_fragment  # noqa: E402
+
+
+def main() -> int:
+    ap = arg_parser(__doc__)
+    ap.add_argument('--rate', type=float, default=1000.0, help='pulses/s')
+    ap.add_argument('--duration', type=float, default=None, help='seconds (default 600)')
+    ap.add_argument('--warmup', type=float, default=None, help='seconds (default 60)')
+    ap.add_argument('--fallback-rate', type=float, default=100.0,
+                    help='soak at this rate when --rate is aborted (0: none)')
+    args = ap.parse_args()
+    duration = args.duration or (60.0 if args.quick else 600.0)
+    warmup = args.warmup or (20.0 if args.quick else 60.0)
+    work = CACHE / 'soak'
+    work.mkdir(parents=True, exist_ok=True)
+    scene_path = scene_file(ring_scene(SCENE_POINTS, rings=10))
+    say(f'soak: {args.rate:.0f} pulses/s for {duration:.0f} s ...')
+    r = run_rate(args.rate, duration, scene_path, SCENE_POINTS, work)
+    target = {'rate': args.rate, 'aborted': r.get('aborted'), 'lost': r.get('lost')}
+    rate = args.rate
+    if r.get('aborted') and args.fallback_rate > 0:
+        rate = args.fallback_rate
+        say(f'soak: {args.rate:.0f}/s aborted ({r["aborted"]}); soaking at {rate:.0f}/s')
+        r = run_rate(rate, duration, scene_path, SCENE_POINTS, work)
+    series = r.get('counter_series', [])
+    after = [rec for t, rec in series if t >= warmup]
+    growth = {}
+    if after:
+        first, last = after[0], after[-1]
+        for key, v0 in first.items():
+            if key.startswith('rss_mb:') and v0 and last.get(key):
+                node = key.split(':', 1)[1]
+                growth[node] = {'after_warmup_mb': v0, 'end_mb': last[key],
+                                'growth_pct': 100.0 * (last[key] - v0) / v0}
+    worst = max((g['growth_pct'] for g in growth.values()), default=None)
+    out = {'soak_rate': rate, 'soak_target_rate_run': target,
+           'soak_duration_s': duration, 'soak_warmup_s': warmup,
+           'soak_sent': r.get('device_sent'), 'soak_fused': r.get('fused_received'),
+           'soak_lost': r.get('lost'), 'soak_zero_loss': r.get('zero_loss'),
+           'soak_aborted': r.get('aborted'), 'soak_rss': growth,
+           'soak_worst_growth_pct': worst,
+           'soak_latency_ms': r.get('latency_ms'),
+           'command': f'python bench/bench_soak.py --rate {args.rate:g} --duration {duration:g}'}
+    say(f'soak: sent {out["soak_sent"]} fused {out["soak_fused"]} lost {out["soak_lost"]}; '
+        f'worst RSS growth after warm-up {worst}')
+    write_fragment(args.json, out)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
