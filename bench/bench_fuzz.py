@@ -20,6 +20,7 @@ few hundred examples in ``make test``) state the same properties; this is the lo
 
 from __future__ import annotations
 
+import struct
 import sys
 import time
 from pathlib import Path
@@ -79,11 +80,12 @@ def make_case(rng: np.random.Generator) -> tuple[bytes, list[Frame], list[bool]]
             data[i] ^= 1 << int(rng.integers(8))
         elif fault == 'truncate':
             data = data[:int(rng.integers(1, len(data)))]
-        elif fault == 'length':
-            data[len(SYNC) + 4:len(SYNC) + 6] = rng.integers(0, 256, 2, dtype=np.uint8).tobytes()
+        elif fault == 'length':  # the sample count (uint32 at byte 36, as virtual_device)
+            bad = [0, int(rng.integers(MAX_SAMPLES + 1, 2**32))][int(rng.integers(2))]
+            struct.pack_into('<I', data, 36, bad)
         parts.append(bytes(data))
         frames.append(f)
-        intact.append(fault in ('none', 'garbage'))
+        intact.append(fault in ('none', 'garbage', 'sync_garbage'))
     # sync-rich garbage may start a candidate that swallows the next frame's first bytes only
     # if its header passes the header CRC, which random bytes do not: the frame after it stays
     # intact (the parser resumes after a rejected candidate's sync word)

@@ -6,8 +6,9 @@
 The same graph and counting as ``bench_live.py`` (virtual device -> driver -> tof -> fusion ->
 msm, recorder on, the object reset after every scene repetition so the map and contour do
 not grow without bound), one rate for ``--duration`` seconds (``--quick``: 60 s, warm-up 20
-s). Reported: sent / fused / lost (``zero_loss``), the RSS of every node at the end of the
-warm-up and at the end of the run, and the growth in between (target < 5 %); like
+s). Reported: sent / fused / lost (``zero_loss``), and per node the peak RSS over the two
+reset cycles after the warm-up and over the last two cycles while the device streamed, and
+the growth between them (target < 5 %); like
 bench_live, a rate the graph cannot keep up with is aborted after 15 s of growing backlog
 (``aborted`` says so) and the soak runs at ``--fallback-rate`` instead (default 100/s).
 """
@@ -44,15 +45,25 @@ def main() -> int:
         say(f'soak: {args.rate:.0f}/s aborted ({r["aborted"]}); soaking at {rate:.0f}/s')
         r = run_rate(rate, duration, scene_path, SCENE_POINTS, work)
     series = r.get('counter_series', [])
-    after = [rec for t, rec in series if t >= warmup]
+    # Compare like with like: the object is reset every SCENE_POINTS pulses, so RSS rises and
+    # falls with that cycle; take the peak over two cycles right after the warm-up and over
+    # the last two cycles while the device was still streaming.
+    period = 2.0 * SCENE_POINTS / rate
+    total = r.get('fused_received') or 0
+    streaming = [(t, rec) for t, rec in series if (rec.get('probe:fused') or 0) < total]
+    t_end = streaming[-1][0] if streaming else 0.0
+    first = [rec for t, rec in streaming if warmup <= t < warmup + period]
+    last = [rec for t, rec in streaming if t_end - period < t <= t_end]
     growth = {}
-    if after:
-        first, last = after[0], after[-1]
-        for key, v0 in first.items():
-            if key.startswith('rss_mb:') and v0 and last.get(key):
-                node = key.split(':', 1)[1]
-                growth[node] = {'after_warmup_mb': v0, 'end_mb': last[key],
-                                'growth_pct': 100.0 * (last[key] - v0) / v0}
+    if first and last and t_end - period >= warmup + period:
+        for key in first[0]:
+            if not key.startswith('rss_mb:'):
+                continue
+            a = max((rec.get(key) or 0) for rec in first)
+            b = max((rec.get(key) or 0) for rec in last)
+            if a > 0 and b > 0:
+                growth[key.split(':', 1)[1]] = {'peak_after_warmup_mb': a, 'peak_at_end_mb': b,
+                                                'growth_pct': 100.0 * (b - a) / a}
     worst = max((g['growth_pct'] for g in growth.values()), default=None)
     out = {'soak_rate': rate, 'soak_target_rate_run': target,
            'soak_duration_s': duration, 'soak_warmup_s': warmup,

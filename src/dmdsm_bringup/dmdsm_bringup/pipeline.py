@@ -179,11 +179,17 @@ def run(bag_path: Path, params_file: str | None = None,
                     reason = f'fusion: {why}'
             done.append((msg, rows, reason, ok))
         # one vectorised fusion per chunk, equal per message to fusing it alone (fuse_batch)
-        fused_sets = iter(fuse_batch([d[1] for d in done if d[3]],
-                                     params['fusion_node']['shared_pose'],
-                                     params['fusion_node']['gate_chi2']))
+        st: dict = {}
+        fused_list = fuse_batch([d[1] for d in done if d[3]],
+                                params['fusion_node']['shared_pose'],
+                                params['fusion_node']['gate_chi2'], st)
+        fused_sets = iter(enumerate(fused_list))
         for msg, rows, reason, ok in done:
-            fused = next(fused_sets) if ok else None
+            fused = None
+            if ok:
+                k, fused = next(fused_sets)
+                if fused is None:
+                    reason = f"fusion: {st['errors'][k]}"  # what fusion_node rejects too
             if fused is not None and fused.size:
                 add_fused(model, fused)
             pulses.append(PulseResult(msg, rows, fused, reason))

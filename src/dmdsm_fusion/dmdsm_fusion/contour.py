@@ -83,8 +83,10 @@ def _tri_solve(lo: np.ndarray, b: np.ndarray, transpose: bool = False) -> np.nda
 
 def _pairwise(xs: np.ndarray) -> np.ndarray:
     """Distances (B, k, k) [m] within each of B point sets (B, k, 3), via the Gram matrix
-    of the set centred on its first point (no (B, k, k, 3) temporary; centring keeps the
-    cancellation error at ~1e-16 of the set's extent)."""
+    of the set centred on its first point (no (B, k, k, 3) temporary). Centring keeps the
+    error of the *squared* distances at ~1e-16 of the squared extent; a distance between
+    near-coincident points is then off by up to ~1e-8 of the extent (4e-10 m at 40 mm),
+    harmless here because the thin-plate kernel is flat at r = 0."""
     c = xs - xs[:, :1, :]
     sq = np.einsum('bkd,bkd->bk', c, c)
     d2 = sq[:, :, None] + sq[:, None, :] - 2.0 * np.matmul(c, np.swapaxes(c, 1, 2))

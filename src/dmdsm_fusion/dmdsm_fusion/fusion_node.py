@@ -13,9 +13,11 @@ contour published is empty, and no contour computed before the reset is publishe
 An input cloud is rejected (no output, counted under ``rejected.<reason>`` on /diagnostics)
 when its layout is inconsistent (``bad_cloud``), it lacks a required field
 (``missing_fields``), a position, covariance, beam direction or sigma_range is not finite
-(``non_finite``), a modality is not 1 (OA) or 2 (US) (``bad_modality``) or a seq has two
-rows of one modality (``duplicate_rows``): :func:`dmdsm_fusion.stage.validate_tof_rows`, the
-check ``dmdsm process`` makes too.
+(``non_finite``), a covariance is not positive semi-definite or holds less than
+sigma_range^2 along the beam (``bad_covariance``), a modality is not 1 (OA) or 2 (US)
+(``bad_modality``) or a seq has two rows of one modality (``duplicate_rows``):
+:func:`dmdsm_fusion.stage.validate_tof_rows`, the check ``dmdsm process`` makes too. A pulse
+whose fusion fails numerically anyway is rejected alone (``fusion_failed``).
 
 Parameters that are not read-only may be changed at run time: ``contour_rate`` applies from
 the next period, the ``contour.*`` values from the next contour (recomputed at once).
@@ -66,10 +68,15 @@ REQUIRED_FIELDS = TOF_FIELDS
 FINITE_FIELDS = tuple(f for f in REQUIRED_FIELDS if f not in ('modality', 'seq', 'scan_id'))
 
 
+def _seqs(rows: np.ndarray) -> str:
+    return ','.join(str(int(q)) for q in np.unique(rows['seq'])[:5])
+
+
 def reject_key(reason: str) -> str:
     """Counter key of a :func:`validate_tof_rows` reason."""
     for prefix, key in (('cloud lacks', 'missing_fields'), ('non-finite', 'non_finite'),
-                        ('modality', 'bad_modality'), ('more than one', 'duplicate_rows')):
+                        ('modality', 'bad_modality'), ('more than one', 'duplicate_rows'),
+                        ('covariance not', 'bad_covariance'), ('sigma_range', 'bad_covariance')):
         if reason.startswith(prefix):
             return key
     return 'invalid'
@@ -188,6 +195,10 @@ class FusionNode(Node):
                                 stats)
         if stats.get('gated'):
             self.diag.count('gated', stats['gated'])  # OA and US inconsistent: a mixture
+        for i, why in stats['errors'].items():
+            self.diag.reject('fusion_failed', f'seq {_seqs(sets[i])}: {why}')
+        good, fused_sets = zip(*[(m, f) for m, f in zip(good, fused_sets) if f is not None]) \
+            if any(f is not None for f in fused_sets) else ((), ())
         for msg, fused in zip(good, fused_sets):
             out = from_array(fused.astype(FUSED_DTYPE, copy=False), msg.header.frame_id,
                              msg.header.stamp)

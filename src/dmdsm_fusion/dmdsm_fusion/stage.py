@@ -38,7 +38,9 @@ def validate_tof_rows(rows: np.ndarray) -> str | None:
     """Why a decoded /dmdsm/tof/points cloud cannot be fused, or None if it can.
 
     Checked: every field of TOF_FIELDS present; positions, covariances, directions and
-    sigma_range finite; modality 1 (OA) or 2 (US); at most one row per modality and seq.
+    sigma_range finite; covariances positive semi-definite, with at least sigma_range^2 along
+    the beam (eq. 4 adds sigma_range^2 v v^T to the pose part; fusion relies on it); modality 1
+    (OA) or 2 (US); at most one row per modality and seq.
     Used by fusion_node and by ``dmdsm process`` alike.
     """
     names = rows.dtype.names or ()
@@ -51,6 +53,15 @@ def validate_tof_rows(rows: np.ndarray) -> str | None:
     bad = [f for f in floats if not np.all(np.isfinite(rows[f]))]
     if bad:
         return f"non-finite values in {', '.join(bad)}"
+    cov = unpack_covariance(rows).astype(np.float64)
+    lam = np.linalg.eigvalsh(cov)
+    scale = np.maximum(np.trace(cov, axis1=1, axis2=2), 1e-30)
+    if np.any(lam[:, 0] < -1e-6 * scale):
+        return 'covariance not positive semi-definite'
+    v = np.stack([rows['vx'], rows['vy'], rows['vz']], axis=-1).astype(np.float64)
+    along = np.einsum('ni,nij,nj->n', v, cov, v)
+    if np.any(rows['sigma_range'].astype(np.float64) ** 2 > along * (1 + 1e-3) + 1e-18):
+        return 'sigma_range exceeds the covariance along the beam'
     if not np.all(np.isin(rows['modality'], (OA, US))):
         return f'modality must be 1 (OA) or 2 (US), got {sorted(set(rows["modality"]))}'
     key = rows['seq'].astype(np.uint64) * 4 + rows['modality']
@@ -73,7 +84,19 @@ def consistency(x_o: np.ndarray, c_o: np.ndarray, x_u: np.ndarray, c_u: np.ndarr
     if cross is not None:
         s = s - cross - np.swapaxes(cross, 1, 2)
     s = s + 1e-24 * np.eye(3)  # the shared pose part cancels; keep the solve regular
-    return np.einsum('ni,ni->n', d, np.linalg.solve(s, d[..., None])[..., 0])
+    try:
+        sol = np.linalg.solve(s, d[..., None])[..., 0]
+    except np.linalg.LinAlgError:
+        # some S is singular (e.g. rank 1 along the beam): solve row by row (the same LAPACK
+        # call per matrix, so the other rows keep their bits) and use the pseudo-inverse
+        # where the matrix is singular
+        sol = np.empty_like(d)
+        for i in range(d.shape[0]):
+            try:
+                sol[i] = np.linalg.solve(s[i:i + 1], d[i:i + 1, :, None])[0, :, 0]
+            except np.linalg.LinAlgError:
+                sol[i] = np.linalg.pinv(s[i]) @ d[i]
+    return np.einsum('ni,ni->n', d, sol)
 
 
 def fuse_rows(rows: np.ndarray, shared_pose: bool = True,
@@ -152,29 +175,42 @@ def fuse_rows(rows: np.ndarray, shared_pose: bool = True,
 
 def fuse_batch(row_sets: list[np.ndarray], shared_pose: bool = True,
                gate_chi2: float = GATE_CHI2_999, stats: dict | None = None
-               ) -> list[np.ndarray]:
+               ) -> list[np.ndarray | None]:
     """:func:`fuse_rows` of several validated clouds (e.g. one per /dmdsm/tof/points message)
     in one vectorised call; returns one FUSED_DTYPE array per input, each bit for bit what
     ``fuse_rows`` gives for that input alone (every step of fuse_rows is per pulse).
 
     Clouds that share a seq, or whose dtypes differ, are fused one by one instead (a seq
-    must not pull rows of two messages into one pulse). ``stats['gated']``: total mixtures.
+    must not pull rows of two messages into one pulse); so is the whole batch when the
+    vectorised call raises, and a cloud that raises alone gets ``None`` (its reason in
+    ``stats['errors'][index]``) without costing the others. ``stats['gated']``: total
+    mixtures.
     """
     gated = 0
+    errors: dict[int, str] = {}
     seq_sets = [np.unique(r['seq']) for r in row_sets]
     all_seq = np.concatenate(seq_sets) if seq_sets else np.zeros(0, np.uint32)
     batchable = (len(row_sets) > 1 and np.unique(all_seq).size == all_seq.size
                  and len({r.dtype for r in row_sets}) == 1)
-    if not batchable:
-        out = []
-        for rows in row_sets:
-            st: dict = {}
-            out.append(fuse_rows(rows, shared_pose, gate_chi2, st))
+    fused = None
+    if batchable:
+        st: dict = {}
+        try:
+            fused = fuse_rows(np.concatenate(row_sets), shared_pose, gate_chi2, st)
+            gated = st.get('gated', 0)
+        except (ValueError, np.linalg.LinAlgError):
+            fused = None
+    if fused is None:
+        out: list[np.ndarray | None] = []
+        for i, rows in enumerate(row_sets):
+            st = {}
+            try:
+                out.append(fuse_rows(rows, shared_pose, gate_chi2, st))
+            except (ValueError, np.linalg.LinAlgError) as exc:
+                out.append(None)
+                errors[i] = f'fusion failed: {exc}'
             gated += st.get('gated', 0)
     else:
-        st = {}
-        fused = fuse_rows(np.concatenate(row_sets), shared_pose, gate_chi2, st)
-        gated = st.get('gated', 0)
         # fused rows follow the first appearance of their seq, i.e. the order of row_sets
         owner = np.repeat(np.arange(len(row_sets)), [s.size for s in seq_sets])
         order = np.argsort(all_seq, kind='stable')
@@ -183,6 +219,7 @@ def fuse_batch(row_sets: list[np.ndarray], shared_pose: bool = True,
         out = np.split(fused, bounds)
     if stats is not None:
         stats['gated'] = gated
+        stats['errors'] = errors
     return out
 
 

@@ -41,21 +41,56 @@ def test_one_pulse_alone_equals_it_in_a_batch():
 def test_fuse_batch_equals_each_message_alone():
     rng = np.random.default_rng(4)
     sets = []
-    for m in range(20):  # 20 messages of 1-3 pulses, OA and/or US, one gated (2 mm apart)
+    for m in range(20):  # 20 messages of 1-3 pulses, OA and/or US, rows in any order
         spec = []
         for s in range(m * 3, m * 3 + int(rng.integers(1, 4))):
             z = 0.01 + 1e-3 * s
             mods = [(1,), (2,), (1, 2)][int(rng.integers(0, 3))]
-            spec += [(s, mod, z + (2e-3 if (mod == 2 and s == 7) else 1e-5 * mod))
-                     for mod in mods]
-        sets.append(_rows(spec))
+            spec += [(s, mod, z + 1e-5 * mod) for mod in mods]
+        rows = _rows(spec)
+        sets.append(rows[rng.permutation(rows.size)])
+    sets[5] = _rows([(500, 1, 0.010), (500, 2, 0.012)])  # 2 mm apart: gated into a mixture
+    sets[9] = _rows([])                                  # an empty cloud (no echo)
     stats: dict = {}
     got = fuse_batch(sets, stats=stats)
     alone = [fuse_rows(r) for r in sets]
     assert len(got) == len(sets)
     assert all(a.tobytes() == b.tobytes() for a, b in zip(got, alone))
-    assert stats['gated'] == sum(fuse_rows(r, stats=(st := {})) is not None and
-                                 st.get('gated', 0) for r in sets)
+    assert stats['gated'] == 1 and stats['errors'] == {}
+    assert got[5]['modality'].tolist() == [3] and got[9].size == 0
+
+
+def test_fuse_batch_rejects_only_the_message_that_cannot_be_fused():
+    bad = _rows([(7, 1, 0.010), (7, 2, 0.0101)])
+    pack_covariance(bad, np.zeros((2, 3, 3)))  # zero covariance: the plain MLE is singular
+    sets = [_rows([(1, 1, 0.01)]), bad, _rows([(2, 2, 0.02), (2, 1, 0.0201)])]
+    stats: dict = {}
+    got = fuse_batch(sets, shared_pose=False, stats=stats)
+    assert got[1] is None and 'fusion failed' in stats['errors'][1]
+    assert got[0].tobytes() == fuse_rows(sets[0], shared_pose=False).tobytes()
+    assert got[2].tobytes() == fuse_rows(sets[2], shared_pose=False).tobytes()
+
+
+def test_consistency_survives_a_rank_one_difference_covariance():
+    # shared pose, beam at 45 deg in x-y, the covariance holding exactly sigma_range^2 along
+    # the beam: Cov(x_o - x_u) is rank 1 along v; the gate must not raise
+    v = np.array([np.sqrt(0.5), np.sqrt(0.5), 0.0])
+    rows = _rows([(1, 1, 0.010), (1, 2, 0.0101)])
+    rows['vx'], rows['vy'], rows['vz'] = v
+    rows['sigma_range'] = 3e-4
+    pack_covariance(rows, np.tile(1e-9 * np.eye(3) + 9e-8 * np.outer(v, v), (2, 1, 1)))
+    assert validate_tof_rows(rows) is None
+    out = fuse_rows(rows)
+    assert out.size == 1 and np.all(np.isfinite(out['x']))
+
+
+def test_covariance_checks():
+    rows = _rows([(1, 1, 0.01)])
+    rows['sigma_range'] = 1e-3  # 1e-6 m^2 along the beam, the covariance holds 1e-8
+    assert 'sigma_range exceeds' in validate_tof_rows(rows)
+    rows = _rows([(1, 1, 0.01)])
+    pack_covariance(rows, np.diag([1e-8, 1e-8, -1e-8])[None])
+    assert 'positive semi-definite' in validate_tof_rows(rows)
 
 
 def test_fuse_batch_does_not_merge_a_seq_across_messages():

@@ -119,7 +119,7 @@ def boss_distance(query: np.ndarray | sparse.spmatrix, train: np.ndarray,
     the result does not depend on the summation order.  ``terms``: ``_train_terms(train)``,
     precomputed once per model.
     """
-    q = sparse.csr_matrix(query, dtype=np.float64)
+    q = sparse.csr_matrix(query, dtype=np.float64, copy=True)  # never touch the caller's
     q.eliminate_zeros()
     tT, tsqT = _train_terms(train) if terms is None else terms
     mask = q.copy()

@@ -241,7 +241,7 @@ def _fit_pair(z: np.ndarray, y: np.ndarray, C: float, loss: str, trim: int
     class would be left out entirely.
     """
     keep = np.ones(y.size, dtype=bool)
-    for _ in range(trim + 1):
+    for _ in range(max(int(trim), 0) + 1):
         svm = LinearSVC(C=C, loss=loss, dual=(loss == 'hinge'), intercept_scaling=10.0,
                         max_iter=20000).fit(z[keep], y[keep])
         w, w0 = svm.coef_[0], float(svm.intercept_[0])
