@@ -38,6 +38,7 @@ CANDIDATES: dict[str, dict] = {
     'trim3 C1': dict(svm_trim=3, svm_c=1.0),
     'trim0 C100': dict(svm_trim=0, svm_c=100.0),
     'trim3 C100': dict(svm_trim=3, svm_c=100.0),
+    'trim0 C1000': dict(svm_trim=0, svm_c=1000.0),
     'trim3 C1000': dict(svm_trim=3, svm_c=1000.0),
     'trim9 C100': dict(svm_trim=9, svm_c=100.0),
 }
