@@ -359,6 +359,27 @@ class Graph:
         self._wait(predicate, timeout, what, processes)
 
 
+def assert_refuses_parameter(package: str, exe: str, override: str, name: str,
+                             timeout: float = 30.0) -> None:
+    """Start ``exe`` with the bad parameter ``override`` (``key:=value``): it must exit with
+    code 2 and print exactly one line naming ``name``, no traceback (dmdsm_common.node)."""
+    argv = [str(executable(package, exe)), '--ros-args', '-p', override]
+    res = subprocess.run(argv, env=loopback_env(pick_domain_id()), capture_output=True,
+                         text=True, timeout=timeout, check=False)
+    assert res.returncode == 2, res.stdout + res.stderr
+    lines = [ln for ln in (res.stdout + res.stderr).splitlines() if ln.strip()]
+    assert len(lines) == 1 and 'refusing to start' in lines[0] and name in lines[0], lines
+    assert 'Traceback' not in res.stderr
+
+
+def assert_sigterm_exits_0(proc: NodeProcess, timeout: float = 30.0) -> None:
+    """SIGTERM (what a process manager sends) must end the node with exit code 0 (its
+    destroy_node ran), not 143."""
+    proc.check_alive()
+    proc.popen.send_signal(signal.SIGTERM)
+    assert proc.popen.wait(timeout=timeout) == 0, proc.output()
+
+
 def _yaml_value(value: Any) -> str:
     if isinstance(value, bool):
         return 'true' if value else 'false'

@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import array
 import math
-import signal
-import subprocess
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -36,9 +34,8 @@ from dmdsm_common.testing import (
     Graph,
     HarnessError,
     ProcessDied,
-    executable,
-    loopback_env,
-    pick_domain_id,
+    assert_refuses_parameter,
+    assert_sigterm_exits_0,
 )
 from dmdsm_driver.bag import RAW_TOPIC, BagReader
 from dmdsm_fusion.contour import ContourModel
@@ -360,20 +357,11 @@ def test_bad_parameter_rejected_node_keeps_running(graph: MSMGraph, name: str,
 @pytest.mark.parametrize('override, name', [('map_rate:=0.0', 'map_rate'), ('lnf.n:=0', 'lnf.n')])
 def test_bad_start_parameter_exits_2_with_one_line(override: str, name: str) -> None:
     """A bad parameter at start-up: exit code 2 and one line naming it, no traceback."""
-    argv = [str(executable('dmdsm_msm', 'msm_node')), '--ros-args', '-p', override]
-    res = subprocess.run(argv, env=loopback_env(pick_domain_id()), capture_output=True,
-                         text=True, timeout=TIMEOUT, check=False)
-    assert res.returncode == 2, res.stdout + res.stderr
-    lines = [ln for ln in (res.stdout + res.stderr).splitlines() if ln.strip()]
-    assert len(lines) == 1 and 'refusing to start' in lines[0] and name in lines[0], lines
-    assert 'Traceback' not in res.stderr
+    assert_refuses_parameter('dmdsm_msm', 'msm_node', override, name, TIMEOUT)
 
 
 def test_sigterm_ends_node_cleanly(graph: MSMGraph) -> None:
     """SIGTERM (what a process manager sends) ends the node with exit code 0 (its
     destroy_node ran), not 143. Runs last: it ends the module's node."""
-    proc = graph.msm
-    proc.check_alive()
-    proc.popen.send_signal(signal.SIGTERM)
-    assert proc.popen.wait(timeout=TIMEOUT) == 0, proc.output()
+    assert_sigterm_exits_0(graph.msm, TIMEOUT)
 
