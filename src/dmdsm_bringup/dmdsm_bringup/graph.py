@@ -35,6 +35,8 @@ from dmdsm_common.testing import Graph, HarnessError
 
 RAW, FUSED, CONTOUR, MAP = ('/dmdsm/raw', '/dmdsm/fusion/points', '/dmdsm/fusion/contour',
                             '/dmdsm/msm/map')
+TOF = '/dmdsm/tof/points'
+RECORDER_SETTLE_S = 1.0  # [s] after the recorder's readers are seen, before any pulse flows
 STAGES = (('dmdsm_tof', 'tof_node'), ('dmdsm_fusion', 'fusion_node'),
           ('dmdsm_msm', 'msm_node'))
 
@@ -171,8 +173,14 @@ def run(opts: RunOptions, say=print) -> RunReport:
                 for pub, _ in truth_plan:
                     g.wait_for_subscribers(pub, 1, timeout=60.0, processes=procs)
                 n_fused_subs = 2 + (1 if msm_on else 0)  # probe, recorder, msm_node
-                g.wait_until(lambda: g.node.count_subscribers(FUSED) >= n_fused_subs, 60.0,
+                g.wait_until(lambda: g.node.count_subscribers(FUSED) >= n_fused_subs
+                             and g.node.count_subscribers(TOF) >= 2, 60.0,  # fusion, recorder
                              'the recorder on the stage topics', procs)
+                # Seeing the recorder's readers in the graph does not mean the stages' writers
+                # have matched them yet (discovery is asymmetric; a VOLATILE sample sent before
+                # the match never reaches it): give the matching a moment (seen once in a CI
+                # rehearsal: 8 of 20 /dmdsm/tof/points recorded).
+                time.sleep(RECORDER_SETTLE_S)
             for pub, msgs in truth_plan:
                 for m in msgs:
                     pub.publish(m)
@@ -376,7 +384,8 @@ def _wait_done(g: Graph, opts: RunOptions, expected: int | None, source: Any, fu
             (source_done and now - (quiet_since or now) > 3.0)
         if done_pulses:
             n_scan = sum(_count_scan(to_array(m)) for m in fused.snapshot())
-            if _final(contour, n_scan) and (maps is None or _final(maps, n_scan)):
+            if _final(contour, n_scan) and (maps is None or (_final(maps, n_scan)
+                                                          and _map_has_contour(maps, contour))):
                 say(f'  done: {n} pulses, {n_scan} scan points in the final contour and map')
                 return
         if now > deadline:
@@ -401,6 +410,14 @@ def _last_scan(collector) -> str:
 def _final(collector, n_scan: int) -> bool:
     msgs = collector.snapshot()
     return bool(msgs) and _count_scan(to_array(msgs[-1])) >= n_scan
+
+
+def _map_has_contour(maps, contour) -> bool:
+    """The last map was built on the last contour: it labels every contour point (scan +
+    interpolated), so both have the same number of rows. A map with all scan points can still
+    predate the final contour (its interpolated points are then the previous contour's)."""
+    m, c = maps.snapshot(), contour.snapshot()
+    return bool(m and c) and to_array(m[-1]).size == to_array(c[-1]).size
 
 
 def _stop_in_order(g: Graph) -> None:
