@@ -183,13 +183,14 @@ def run(bag_path: Path, params_file: str | None = None,
         fused_list = fuse_batch([d[1] for d in done if d[3]],
                                 params['fusion_node']['shared_pose'],
                                 params['fusion_node']['gate_chi2'], st)
-        fused_sets = iter(enumerate(fused_list))
+        k = 0  # index into fused_list: one entry per validated message, in order
         for msg, rows, reason, ok in done:
             fused = None
             if ok:
-                k, fused = next(fused_sets)
+                fused = fused_list[k]
                 if fused is None:
                     reason = f"fusion: {st['errors'][k]}"  # what fusion_node rejects too
+                k += 1
             if fused is not None and fused.size:
                 add_fused(model, fused)
             pulses.append(PulseResult(msg, rows, fused, reason))

@@ -197,15 +197,14 @@ class FusionNode(Node):
             self.diag.count('gated', stats['gated'])  # OA and US inconsistent: a mixture
         for i, why in stats['errors'].items():
             self.diag.reject('fusion_failed', f'seq {_seqs(sets[i])}: {why}')
-        good, fused_sets = zip(*[(m, f) for m, f in zip(good, fused_sets) if f is not None]) \
-            if any(f is not None for f in fused_sets) else ((), ())
-        for msg, fused in zip(good, fused_sets):
+        done = [(m, f) for m, f in zip(good, fused_sets) if f is not None]
+        for msg, fused in done:
             out = from_array(fused.astype(FUSED_DTYPE, copy=False), msg.header.frame_id,
                              msg.header.stamp)
             self._points_pub.publish(out)
             self.diag.count('published')
         with self._lock:
-            for msg, fused in zip(good, fused_sets):
+            for msg, fused in done:
                 if fused.size:
                     add_fused(self.model, fused)
                     self._dirty = True
