@@ -268,7 +268,9 @@ def test_pose_topic_interpolated_at_trigger_and_gap_dropped(tmp_path):
         assert len(raw) == n_out
     assert len(truth) == n_pulses
     assert n_dropped >= 30 and kinds.count('held') >= 10  # the gap was inside the stream
-    assert kinds.count('interpolated') >= 200
+    # most pulses were interpolated (about 220 of 300 on a quiet machine; a loaded machine
+    # delays the test's own 10 ms pose publisher, turning some into 'held': 171 seen in CI)
+    assert kinds.count('interpolated') >= 100
     assert [m.seq for m in got] == [s for s, e in expected.items() if e[1] != 'dropped']
     assert vals.get('pending') == '0'
     for m in got:
