@@ -41,8 +41,14 @@ For every output point the GP posterior variance of f [m^2] is exposed too, and 
 band half-width along the normal, ``1.96 sqrt(var f) / |grad f|`` [m].
 
 Scale: with up to ``max_exact`` training points (3 per scan point) the GP is exact (one
-Cholesky). Beyond that every query is answered by a local GP over its ``local_k`` nearest
-training points, factorised in chunks so memory stays bounded (O(chunk * local_k^2)).
+Cholesky). Beyond that a query is answered by a local GP over the ``local_k`` nearest
+training points of a centre, factorised in chunks so memory stays bounded (O(chunk *
+local_k^2)). In the contour the centres are the scan points: a scan point and the chord points
+on its side of each gap (within half a gap) share its fit, one fit per scan point instead of
+one per output point. On the 10 000-pulse ring scene of ``bench/bench_process.py`` that took
+the contour from 12.0 s to 4.5 s; the interpolated points' mean distance to the true surface
+went from 0.064 to 0.068 mm (p99 0.217 -> 0.222 mm); the scan points' values are unchanged
+(one fit per scan point either way).
 """
 
 from __future__ import annotations
@@ -50,7 +56,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy
 from scipy.linalg import cho_factor, cho_solve, solve_triangular
 from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist, pdist
@@ -69,16 +74,16 @@ def _thin_plate_dr_over_r(r: np.ndarray, radius: float) -> np.ndarray:
     return np.where(r < radius, 6.0 * r - 6.0 * radius, 0.0)
 
 
-#: scipy >= 1.15 broadcasts solve_triangular over leading axes (batched triangular solves).
-_BATCHED_TRI = tuple(int(p) for p in scipy.__version__.split('.')[:2]) >= (1, 15)
+def _lower_inverse(lo: np.ndarray) -> np.ndarray:
+    """Inverses (B, k, k) of a batch of lower-triangular Cholesky factors.
 
-
-def _tri_solve(lo: np.ndarray, b: np.ndarray, transpose: bool = False) -> np.ndarray:
-    """Solve L x = b (or L^T x = b) for a batch of lower-triangular L (B, k, k), b (B, k, m)."""
-    if _BATCHED_TRI:
-        return solve_triangular(lo, b, lower=True, trans='T' if transpose else 'N',
-                                check_finite=False)
-    return np.linalg.solve(np.swapaxes(lo, 1, 2) if transpose else lo, b)
+    One batched LAPACK call. scipy's ``solve_triangular`` broadcasts over a batch by looping
+    in Python (about 27 us per matrix: 5.6 s of a 12 s contour at 10 000 scan points); with
+    ``L^-1`` every later solve is a batched matmul. ``cond(L) = sqrt(cond(K))`` (about 3e5
+    at the default nugget), so forming the inverse costs no meaningful accuracy here.
+    """
+    eye = np.broadcast_to(np.eye(lo.shape[-1]), lo.shape)
+    return np.linalg.solve(lo, eye)
 
 
 def _pairwise(xs: np.ndarray) -> np.ndarray:
@@ -112,6 +117,10 @@ class ContourConfig:
     local_k: int = 48
     chunk: int = 512
     newton_iters: int = 10
+    #: Newton stops early once no point of a chunk moves more than this [m]; the iteration
+    #: converges quadratically (largest step on the 10 000-pulse ring scene: 4e-4, 3e-6,
+    #: 6e-11, 1e-16 m in steps 1-4), so 1e-12 m ends it after 4 steps instead of 10.
+    newton_tol: float = 1e-12
 
 
 @dataclass
@@ -224,9 +233,10 @@ class GPImplicitSurface:
             kk[:, ar, ar] += np.where(lam <= 0, 2.0 * np.abs(lam) + 1e-9 * r3[:, 0, 0],
                                       0.0)[:, None]
             lo = np.linalg.cholesky(kk)
-        w = _tri_solve(lo, self.y[idx][..., None])
-        alpha = _tri_solve(lo, w, transpose=True)[..., 0]
-        return xs, lo, alpha, rad
+        li = _lower_inverse(lo)
+        w = np.einsum('bij,bj->bi', li, self.y[idx])
+        alpha = np.einsum('bji,bj->bi', li, w)
+        return xs, li, alpha, rad
 
     @staticmethod
     def _local_mean_grad(q, xs, alpha, rad):
@@ -236,62 +246,107 @@ class GPImplicitSurface:
         g = np.einsum('bk,bkd->bd', _thin_plate_dr_over_r(r, rad[:, None]) * alpha, diff)
         return m, g
 
-    def _local_var(self, q, xs, lo, rad):
+    def _local_var(self, q, xs, li, rad):
         ks = thin_plate(np.linalg.norm(q[:, None, :] - xs, axis=-1), rad[:, None])
-        v = _tri_solve(lo, ks[..., None])[..., 0]
+        v = np.einsum('bij,bj->bi', li, ks)
         return np.maximum(rad ** 3 - np.sum(v * v, axis=1), 0.0)
 
+    def _chunks(self, q: np.ndarray, centres: np.ndarray | None, owner: np.ndarray | None):
+        """Yield (query indices, mean-and-gradient function, variance function) per chunk.
+
+        Exact GP: chunks of queries. Local GPs: chunks of fits, at ``centres[owner[i]]`` for
+        query i (several queries share one fit), or at each query itself without centres.
+        """
+        chunk = self.cfg.chunk
+        if self.exact:
+            for s in range(0, len(q), chunk):
+                yield np.arange(s, min(s + chunk, len(q))), self._exact_mean_grad, \
+                    self._exact_var
+            return
+        if centres is None:
+            centres, owner = q, np.arange(len(q))
+        order = np.argsort(owner, kind='stable')
+        sorted_owner = owner[order]
+        for s in range(0, len(centres), chunk):
+            lo, hi = np.searchsorted(sorted_owner, [s, s + chunk])
+            if lo == hi:
+                continue
+            idx = order[lo:hi]
+            used, o = np.unique(sorted_owner[lo:hi] - s, return_inverse=True)
+            xs, li, al, rad = self._local_fit(centres[s + used])
+            xs, li, al, rad = xs[o], li[o], al[o], rad[o]
+
+            def mg(z, xs=xs, al=al, rad=rad):
+                return self._local_mean_grad(z, xs, al, rad)
+
+            def var(z, xs=xs, li=li, rad=rad):
+                return self._local_var(z, xs, li, rad)
+            yield idx, mg, var
+
+    def _check_owner(self, q: np.ndarray, centres: np.ndarray | None,
+                     owner: np.ndarray | None) -> tuple[np.ndarray | None, np.ndarray | None]:
+        if centres is None:
+            return None, None
+        centres = np.asarray(centres, dtype=np.float64).reshape(-1, 3)
+        owner = np.asarray(owner, dtype=np.int64).reshape(-1)
+        if owner.shape != (len(q),) or (owner.size and (owner.min() < 0
+                                                        or owner.max() >= len(centres))):
+            raise ValueError('owner must give, per query, an index into centres')
+        return centres, owner
+
     # -- public --------------------------------------------------------------------------
-    def predict(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Mean f, gradient of the mean (B, 3) and posterior variance of f at ``q`` (B, 3)."""
+    def predict(self, q: np.ndarray, centres: np.ndarray | None = None,
+                owner: np.ndarray | None = None
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Mean f, gradient of the mean (B, 3) and posterior variance of f at ``q`` (B, 3).
+
+        Local GPs only: ``centres`` (M, 3) and ``owner`` (B,) make query i use the fit at
+        ``centres[owner[i]]`` instead of its own (queries close together share one fit).
+        """
         q = np.asarray(q, dtype=np.float64).reshape(-1, 3)
+        centres, owner = self._check_owner(q, centres, owner)
         m, g, v = np.empty(len(q)), np.empty((len(q), 3)), np.empty(len(q))
-        for s in range(0, len(q), self.cfg.chunk):
-            sl = slice(s, s + self.cfg.chunk)
-            if self.exact:
-                m[sl], g[sl] = self._exact_mean_grad(q[sl])
-                v[sl] = self._exact_var(q[sl])
-            else:
-                xs, lo, al, rad = self._local_fit(q[sl])
-                m[sl], g[sl] = self._local_mean_grad(q[sl], xs, al, rad)
-                v[sl] = self._local_var(q[sl], xs, lo, rad)
+        for idx, mg, var in self._chunks(q, centres, owner):
+            m[idx], g[idx] = mg(q[idx])
+            v[idx] = var(q[idx])
         return m, g, v
 
-    def project(self, q: np.ndarray, max_step: float | None = None
+    def project(self, q: np.ndarray, max_step: float | None = None,
+                centres: np.ndarray | None = None, owner: np.ndarray | None = None,
+                fixed: np.ndarray | None = None
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Project ``q`` (B, 3) onto the zero level set along the gradient (Newton).
 
         Returns projected points, unit normals (B, 3), posterior variance of f and |grad f|.
         Steps are clipped to ``max_step`` (default 2 * offset) so a flat gradient cannot
-        throw a point away. The local fits (neighbour sets) are made once at ``q``.
+        throw a point away. The local fits (neighbour sets) are made once, at ``q`` or at
+        ``centres[owner]`` as in :meth:`predict`. Queries where ``fixed`` (B,) is true are
+        not moved, only evaluated (scan points sharing their fits with the moved points).
         """
         q = np.asarray(q, dtype=np.float64).reshape(-1, 3).copy()
+        centres, owner = self._check_owner(q, centres, owner)
         max_step = 2.0 * self.cfg.offset if max_step is None else max_step
         out_n, out_v, out_g = np.empty_like(q), np.empty(len(q)), np.empty(len(q))
-        for s in range(0, len(q), self.cfg.chunk):
-            sl = slice(s, s + self.cfg.chunk)
-            x = q[sl]
-            if self.exact:
-                def mg(z):
-                    return self._exact_mean_grad(z)
-            else:
-                xs, lo, al, rad = self._local_fit(x)
-
-                def mg(z, xs=xs, al=al, rad=rad):
-                    return self._local_mean_grad(z, xs, al, rad)
-            for _ in range(self.cfg.newton_iters):
+        movable = (np.ones(len(q), bool) if fixed is None
+                   else ~np.asarray(fixed, dtype=bool).reshape(len(q)))
+        for idx, mg, var in self._chunks(q, centres, owner):
+            x = q[idx]
+            moves = movable[idx][:, None]
+            for _ in range(self.cfg.newton_iters if moves.any() else 0):
                 m, g = mg(x)
                 g2 = np.sum(g * g, axis=1)
                 step = np.where(g2 > 0, m / np.where(g2 > 0, g2, 1.0), 0.0)[:, None] * g
                 norm = np.linalg.norm(step, axis=1, keepdims=True)
-                step *= np.minimum(1.0, max_step / np.maximum(norm, 1e-300))
+                step *= np.minimum(1.0, max_step / np.maximum(norm, 1e-300)) * moves
                 x = x - step
+                if np.max(np.abs(step)) <= self.cfg.newton_tol:
+                    break
             m, g = mg(x)
             gn = np.linalg.norm(g, axis=1)
-            out_n[sl] = g / np.maximum(gn, 1e-300)[:, None]
-            out_g[sl] = gn
-            out_v[sl] = self._exact_var(x) if self.exact else self._local_var(x, xs, lo, rad)
-            q[sl] = x
+            out_n[idx] = g / np.maximum(gn, 1e-300)[:, None]
+            out_g[idx] = gn
+            out_v[idx] = var(x)
+            q[idx] = x
         return q, out_n, out_v, out_g
 
 
@@ -415,23 +470,26 @@ class ContourModel:
         tx = np.concatenate([x, x - dl * nrm, x + dl * nrm])
         ty = np.concatenate([np.zeros(len(x)), np.full(len(x), dl), np.full(len(x), -dl)])
         gp = GPImplicitSurface(tx, ty, np.tile(sig, 3), cfg)
-        _, g_s, var_s = gp.predict(x)
-        gn_s = np.linalg.norm(g_s, axis=1)
 
         pa, pb, kk = self._pairs(x, sid, seq)
         rep = np.repeat(np.arange(pa.size), kk)
         frac = (np.arange(rep.size) - np.repeat(np.cumsum(kk) - kk, kk) + 1) / (kk[rep] + 1)
         ia, ib = pa[rep], pb[rep]
         q0 = (1 - frac)[:, None] * x[ia] + frac[:, None] * x[ib]
-        if len(q0):
-            q, n_q, var_q, gn_q = gp.project(q0)
-        else:
-            q, n_q, var_q, gn_q = q0, q0.copy(), np.zeros(0), np.zeros(0)
+        # One pass over the scan points (evaluated in place) and the chord points (projected).
+        # Local GPs: every point uses the fit of its nearer scan point, within half a gap:
+        # one fit per scan point instead of one per output point (7x fewer at per_gap = 3).
+        n = len(x)
+        pts, nrm_all, var_all, gn_all = gp.project(
+            np.concatenate([x, q0]), centres=x,
+            owner=np.concatenate([np.arange(n), np.where(frac <= 0.5, ia, ib)]),
+            fixed=np.arange(n + len(q0)) < n)
+        q, n_q, var_q, gn_q = pts[n:], nrm_all[n:], var_all[n:], gn_all[n:]
+        var_s, gn_s, normal_s = var_all[:n], gn_all[:n], nrm_all[:n]
         sig_q = np.maximum(sig[ia], sig[ib])
         cov_q = (sig_q / 3.0)[:, None, None] * np.eye(3)[None]
         with np.errstate(divide='ignore', invalid='ignore'):
             band = 1.96 * np.sqrt(np.concatenate([var_s, var_q])) / np.concatenate([gn_s, gn_q])
-        normal_s = g_s / np.maximum(gn_s, 1e-300)[:, None]
         return Contour(
             positions=np.concatenate([x, q]),
             cov=np.concatenate([cov, cov_q]),

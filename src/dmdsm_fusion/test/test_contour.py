@@ -57,6 +57,62 @@ def test_posterior_variance_small_at_data_large_away():
     assert v[0] < 1e-9 < v[1] < v[2] <= gp.radius ** 3
 
 
+def _local_gp(n=400, seed=2):
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(-0.02, 0.02, (n, 3))
+    return GPImplicitSurface(x, rng.normal(size=n) * 1e-3, 1e-10,
+                             ContourConfig(max_exact=10, local_k=24, chunk=64)), rng
+
+
+def test_shared_fits_equal_own_fits_at_the_same_centre():
+    gp, rng = _local_gp()
+    q = rng.uniform(-0.01, 0.01, (150, 3))
+    own = gp.predict(q)
+    # every query fitted at itself, through centres/owner in shuffled order
+    perm = rng.permutation(len(q))
+    shared = gp.predict(q, centres=q[perm], owner=np.argsort(perm))
+    for a, b in zip(own, shared):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-18)
+
+
+def test_shared_fit_is_the_fit_of_its_centre():
+    gp, rng = _local_gp()
+    c = rng.uniform(-0.01, 0.01, (5, 3))
+    q = c[[0, 0, 3, 4]] + rng.normal(scale=2e-4, size=(4, 3))
+    m, g, v = gp.predict(q, centres=c, owner=np.array([0, 0, 3, 4]))
+    for i, j in enumerate([0, 0, 3, 4]):  # the same as a GP over the centre's neighbours
+        _, idx = gp._tree.query(c[j], k=gp.cfg.local_k)
+        ref = GPImplicitSurface(gp.x[idx], gp.y[idx], gp._noise0[idx],
+                                ContourConfig(radius=float(gp.cfg.radius_factor * np.max(
+                                    np.linalg.norm(gp.x[idx][:, None] - gp.x[idx][None],
+                                                   axis=-1)))))
+        rm, rg, rv = ref.predict(q[i:i + 1])
+        np.testing.assert_allclose([m[i], v[i]], [rm[0], rv[0]], rtol=1e-6, atol=1e-15)
+        np.testing.assert_allclose(g[i], rg[0], rtol=1e-6, atol=1e-12)
+    with pytest.raises(ValueError, match='owner'):
+        gp.predict(q, centres=c, owner=np.array([0, 0, 3, 5]))
+    with pytest.raises(ValueError, match='owner'):
+        gp.predict(q, centres=c, owner=np.array([0, 1]))
+
+
+@pytest.mark.parametrize('max_exact', [2000, 10])
+def test_project_fixed_points_are_evaluated_in_place(max_exact):
+    x, v = circle(30)
+    tx = np.concatenate([x, x - 1e-3 * v, x + 1e-3 * v])
+    ty = np.r_[np.zeros(30), np.full(30, 1e-3), np.full(30, -1e-3)]
+    gp = GPImplicitSurface(tx, ty, 1e-12, ContourConfig(max_exact=max_exact))
+    q = np.concatenate([x[:10], 1.02 * x[10:20]])  # 10 on the surface, 10 off it
+    fixed = np.arange(20) < 10
+    p, nrm, var, gn = gp.project(q, centres=x,
+                                 owner=np.r_[np.arange(10), np.arange(10, 20)], fixed=fixed)
+    np.testing.assert_array_equal(p[:10], x[:10])
+    _, g_ref, v_ref = gp.predict(x[:10])  # same fits: the fixed points' own neighbourhoods
+    np.testing.assert_allclose(nrm[:10] * gn[:10, None], g_ref, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(var[:10], v_ref, rtol=1e-9, atol=1e-18)
+    # the others moved onto the circle (0.6 mm off before)
+    assert np.max(np.abs(np.linalg.norm(p[10:, :2], axis=1) - 0.03)) < 2e-5
+
+
 def circle(n, radius=0.03, step_deg=10.0, z=0.0):
     a = np.deg2rad(np.arange(n) * step_deg)
     x = np.c_[radius * np.cos(a), radius * np.sin(a), np.full(n, z)]
