@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import array
 import functools
+import struct
 import sys
 from collections.abc import Sequence
 from typing import Any
@@ -161,6 +162,42 @@ def to_array(msg: Any, keep_organized: bool = False) -> np.ndarray:
     return out.reshape(height, width) if keep_organized else out
 
 
+def _layout(points: np.ndarray, is_dense: bool | None) -> tuple[int, int, bool, bool]:
+    """(height, width, is_bigendian, is_dense) of the cloud of a structured array."""
+    if points.ndim == 1:
+        height, width = 1, points.shape[0]
+    elif points.ndim == 2:
+        height, width = points.shape
+    else:
+        raise PointCloudError('points must be 1-D or 2-D')
+    dtype = points.dtype
+    native = '>' if sys.byteorder == 'big' else '<'
+    endian = {native if b == '=' else b
+              for b in (dtype.fields[n][0].base.byteorder for n in dtype.names or ())
+              if b != '|'}
+    if len(endian) > 1:
+        raise PointCloudError('all fields must share one byte order')
+    if is_dense is None:
+        raw = np.ascontiguousarray(points).reshape(-1).view(np.uint8).reshape(-1, dtype.itemsize)
+        is_dense = all(np.isfinite(raw[:, cols].copy().view(base)).all()
+                       for base, cols in _float_columns(dtype))
+    return int(height), int(width), endian == {'>'}, bool(is_dense)
+
+
+@functools.lru_cache(maxsize=256)
+def _float_columns(dtype: np.dtype) -> tuple[tuple[np.dtype, np.ndarray], ...]:
+    """Per float type of ``dtype``: the byte columns of a point holding its values, so a
+    finiteness check is one gather instead of one pass per field (cached per layout)."""
+    cols: dict[np.dtype, list[int]] = {}
+    for name in dtype.names or ():
+        fdt, offset = dtype.fields[name][:2]
+        base = fdt.base
+        if base.kind == 'f':
+            n = int(np.prod(fdt.shape)) if fdt.shape else 1
+            cols.setdefault(base, []).extend(range(offset, offset + n * base.itemsize))
+    return tuple((base, np.array(c, dtype=np.intp)) for base, c in cols.items())
+
+
 def from_array(
     points: np.ndarray,
     frame_id: str = '',
@@ -183,38 +220,57 @@ def from_array(
         from sensor_msgs.msg import PointCloud2 as msg_cls  # noqa: N813
     from sensor_msgs.msg import PointField
 
-    if points.ndim == 1:
-        height, width = 1, points.shape[0]
-    elif points.ndim == 2:
-        height, width = points.shape
-    else:
-        raise PointCloudError('points must be 1-D or 2-D')
-    dtype = points.dtype
-    native = '>' if sys.byteorder == 'big' else '<'
-    endian = {native if b == '=' else b
-              for b in (dtype.fields[n][0].base.byteorder for n in dtype.names or ())
-              if b != '|'}
-    if len(endian) > 1:
-        raise PointCloudError('all fields must share one byte order')
-    is_bigendian = endian == {'>'}
-    if is_dense is None:
-        is_dense = True
-        for name in dtype.names or ():
-            if dtype.fields[name][0].base.kind == 'f' and not np.isfinite(points[name]).all():
-                is_dense = False
-                break
+    height, width, is_bigendian, is_dense = _layout(points, is_dense)
     msg = msg_cls()
     if stamp is not None:
         msg.header.stamp = stamp
     msg.header.frame_id = frame_id
-    msg.height, msg.width = int(height), int(width)
-    msg.fields = dtype_to_fields(dtype, PointField)
-    msg.is_bigendian = bool(is_bigendian)
-    msg.point_step = int(dtype.itemsize)
-    msg.row_step = int(dtype.itemsize * width)
-    msg.is_dense = bool(is_dense)
+    msg.height, msg.width = height, width
+    msg.fields = dtype_to_fields(points.dtype, PointField)
+    msg.is_bigendian = is_bigendian
+    msg.point_step = int(points.dtype.itemsize)
+    msg.row_step = int(points.dtype.itemsize * width)
+    msg.is_dense = is_dense
     msg.data = array.array('B', np.ascontiguousarray(points).tobytes())
     return msg
+
+
+def _cdr_string(text: str, at: int) -> bytes:
+    """A CDR string (uint32 length with the NUL, bytes, NUL) starting at body offset ``at``
+    (a multiple of 4), padded so that the next field starts 4-aligned."""
+    raw = text.encode('utf-8') + b'\0'
+    pad = -(at + 4 + len(raw)) % 4
+    return struct.pack('<I', len(raw)) + raw + b'\0' * pad
+
+
+@functools.lru_cache(maxsize=256)
+def _cdr_fields(dtype: np.dtype) -> bytes:
+    """The CDR of a PointField sequence for ``dtype``, assuming it starts 4-aligned."""
+    out = [struct.pack('<I', len(_field_attrs_of(dtype)))]
+    at = 4
+    for name, offset, datatype, count in _field_attrs_of(dtype):
+        part = _cdr_string(name, at) + struct.pack('<IB', offset, datatype)
+        part += b'\0' * (-(at + len(part)) % 4) + struct.pack('<I', count)
+        out.append(part)
+        at += len(part)
+    return b''.join(out)
+
+
+def to_cdr(points: np.ndarray, frame_id: str = '', stamp: Any = None, *,
+           is_dense: bool | None = None) -> bytes:
+    """The serialised ``sensor_msgs/msg/PointCloud2`` that ``from_array`` would build, as
+    ``rclpy.serialization.serialize_message`` writes it (CDR little endian, XCDR1 alignment),
+    without building the message: for writing bags and publishing serialised messages.
+    ``stamp``: anything with ``sec`` and ``nanosec`` (default zero)."""
+    height, width, is_bigendian, is_dense = _layout(points, is_dense)
+    sec, nanosec = (0, 0) if stamp is None else (int(stamp.sec), int(stamp.nanosec))
+    head = struct.pack('<4siI', b'\0\1\0\0', sec, nanosec) + _cdr_string(frame_id, 8)
+    step = int(points.dtype.itemsize)
+    data = np.ascontiguousarray(points).tobytes()
+    # after the header everything up to ``data`` is 4-byte units, so alignment is static
+    return b''.join((head, struct.pack('<II', height, width), _cdr_fields(points.dtype),
+                     struct.pack('<B3xIII', is_bigendian, step, step * width, len(data)),
+                     data, struct.pack('<B', is_dense)))
 
 
 def make_dtype(fields: Sequence[tuple[str, Any] | tuple[str, Any, int]],
@@ -238,6 +294,20 @@ def make_dtype(fields: Sequence[tuple[str, Any] | tuple[str, Any, int]],
     itemsize = -(-offset // align) * align
     return np.dtype({'names': names, 'formats': formats, 'offsets': offsets,
                      'itemsize': itemsize})
+
+
+def concat_rows(parts: Sequence[np.ndarray], dtype: np.dtype) -> np.ndarray:
+    """``np.concatenate`` of 1-D structured arrays, without numpy's structured-dtype
+    promotion when every part has ``dtype`` (numpy 2 promotes pairwise in Python, about 46 us
+    per part: 1.8 s of a 10 000-pulse ``dmdsm process``). Parts of another dtype fall back to
+    ``np.concatenate``; no parts give an empty array of ``dtype``."""
+    if not parts:
+        return np.zeros(0, dtype)
+    if any(p.dtype != dtype for p in parts):
+        return np.concatenate(parts)
+    void = np.dtype((np.void, dtype.itemsize))
+    return np.concatenate([np.ascontiguousarray(p).reshape(-1).view(void)
+                           for p in parts]).view(dtype)
 
 
 COV_FIELDS = ('cov_xx', 'cov_xy', 'cov_xz', 'cov_yy', 'cov_yz', 'cov_zz')

@@ -151,3 +151,86 @@ def test_layout_cache_keys_on_every_attribute():
     a, b = pc.dtype_to_fields(base), pc.dtype_to_fields(base)
     assert [(x.name, x.offset) for x in a] == [('x', 0), ('y', 4)]
     assert a[0] is not b[0]
+
+
+def _msg_fields(m) -> tuple:
+    return (m.header.stamp.sec, m.header.stamp.nanosec, m.header.frame_id, m.height, m.width,
+            [(f.name, f.offset, f.datatype, f.count) for f in m.fields], m.is_bigendian,
+            m.point_step, m.row_step, bytes(m.data), m.is_dense)
+
+
+@pytest.mark.parametrize('frame_id', ['', 'b', 'ab', 'abc', 'base', 'base_link', 'abcde'])
+@pytest.mark.parametrize('n', [0, 1, 7])
+def test_to_cdr_is_what_rclpy_serialises(frame_id, n):
+    """to_cdr has serialize_message's layout (every frame_id length mod 4, odd field names,
+    sub-arrays, 1-byte fields): both decoders read it back as the same message, and the bytes
+    agree outside the padding (rclpy leaves padding bytes uninitialised)."""
+    from builtin_interfaces.msg import Time
+    from rclpy.serialization import deserialize_message, serialize_message
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_KILTED)
+    for dtype in (_twenty_field_dtype('<'), _twenty_field_dtype('>'),
+                  pc.make_dtype([('x', np.float32), ('lbl', np.uint8)])):
+        pts = _random_points(dtype, n, seed=n)
+        stamp = Time(sec=1_700_000_000, nanosec=123_456_789)
+        ours = pc.to_cdr(pts, frame_id, stamp)
+        theirs = serialize_message(pc.from_array(pts, frame_id, stamp))
+        assert len(ours) == len(theirs)
+        ref = pc.from_array(pts, frame_id, stamp)
+        assert _msg_fields(deserialize_message(ours, PointCloud2)) == _msg_fields(ref)
+        back = store.deserialize_cdr(ours, 'sensor_msgs/msg/PointCloud2')
+        assert back.header.frame_id == frame_id
+        got = pc.to_array(back)  # a copy: numpy copies field by field, not the padding
+        assert all(got[f].tobytes() == pts[f].tobytes() for f in dtype.names)
+        # padding positions: where two serialisations of the same message disagree is where
+        # rclpy wrote nothing; everything else must be byte-equal
+        diff = np.frombuffer(ours, np.uint8) != np.frombuffer(theirs, np.uint8)
+        assert np.all(np.frombuffer(ours, np.uint8)[diff] == 0)
+
+
+def test_to_cdr_defaults_and_is_dense():
+    from rclpy.serialization import deserialize_message
+
+    pts = np.zeros(3, pc.make_dtype([('x', np.float32)]))
+    m = deserialize_message(pc.to_cdr(pts), PointCloud2)
+    assert (m.header.stamp.sec, m.header.stamp.nanosec, m.header.frame_id) == (0, 0, '')
+    assert m.is_dense
+    pts['x'][1] = np.nan
+    assert not deserialize_message(pc.to_cdr(pts), PointCloud2).is_dense
+    assert deserialize_message(pc.to_cdr(pts, is_dense=True), PointCloud2).is_dense
+    with pytest.raises(pc.PointCloudError):
+        pc.to_cdr(np.zeros((2, 2, 2), pts.dtype))
+
+
+@pytest.mark.parametrize('order', ['<', '>'])
+def test_is_dense_checks_every_float_element(order):
+    dtype = np.dtype({'names': ['a', 'v', 'k', 'd'],
+                      'formats': [np.dtype('u1'), np.dtype((np.dtype(order + 'f4'), (3,))),
+                                  np.dtype(order + 'i4'), np.dtype(order + 'f8')],
+                      'offsets': [0, 1, 13, 17], 'itemsize': 28})
+    pts = np.zeros(4, dtype)
+    pts['k'] = -1  # all-ones bytes in an int field are not a float NaN
+    assert pc.from_array(pts).is_dense
+    for field, index in (('v', (2, 2)), ('d', 3)):
+        bad = pts.copy()
+        bad[field][index] = np.nan
+        assert not pc.from_array(bad).is_dense
+
+
+def test_concat_rows_equals_numpy_concatenate():
+    dtype = _twenty_field_dtype('<')
+    parts = [_random_points(dtype, n, seed=n) for n in (3, 0, 1, 5)]
+    got = pc.concat_rows(parts, dtype)
+    ref = np.concatenate(parts)
+    assert got.dtype == dtype and got.flags.writeable
+    assert all(got[f].tobytes() == ref[f].tobytes() for f in dtype.names)
+    # a strided part, and no parts at all
+    got = pc.concat_rows([parts[3][::2], parts[0]], dtype)
+    assert all(got[f].tobytes() == np.concatenate([parts[3][::2], parts[0]])[f].tobytes()
+               for f in dtype.names)
+    assert pc.concat_rows([], dtype).dtype == dtype and pc.concat_rows([], dtype).size == 0
+    # another dtype among the parts: numpy's own promotion (or its error)
+    other = pc.make_dtype([('f0', np.int8)])
+    with pytest.raises(TypeError):
+        pc.concat_rows([parts[0], np.zeros(1, other)], dtype)
