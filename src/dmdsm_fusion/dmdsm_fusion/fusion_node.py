@@ -16,8 +16,9 @@ when its layout is inconsistent (``bad_cloud``), it lacks a required field
 (``non_finite``), a covariance is not positive semi-definite or holds less than
 sigma_range^2 along the beam (``bad_covariance``), a modality is not 1 (OA) or 2 (US)
 (``bad_modality``) or a seq has two rows of one modality (``duplicate_rows``):
-:func:`dmdsm_fusion.stage.validate_tof_rows`, the check ``dmdsm process`` makes too. A pulse
-whose fusion fails numerically anyway is rejected alone (``fusion_failed``).
+:func:`dmdsm_fusion.stage.validate_tof_rows` (through ``validate_tof_batch``), the check
+``dmdsm process`` makes too. A pulse whose fusion fails numerically anyway is rejected alone
+(``fusion_failed``).
 
 Parameters that are not read-only may be changed at run time: ``contour_rate`` applies from
 the next period, the ``contour.*`` values from the next contour (recomputed at once).
@@ -39,7 +40,7 @@ from std_srvs.srv import Trigger
 from dmdsm_common.diagnostics import Diagnostics
 from dmdsm_common.node import run_node
 from dmdsm_common.params import QUEUE_LIMIT, ParamSpec, declare_table
-from dmdsm_common.pointcloud import PointCloudError, from_array, to_array
+from dmdsm_common.pointcloud import PointCloudError, concat_rows, from_array, to_array
 from dmdsm_common.qos import QOS_CHOICES, stream_profile, throttled
 from dmdsm_fusion.contour import ContourModel
 from dmdsm_fusion.params import TABLE, contour_config
@@ -50,7 +51,7 @@ from dmdsm_fusion.stage import (
     add_fused,
     contour_rows,
     fuse_batch,
-    validate_tof_rows,
+    validate_tof_batch,
 )
 
 NODE_TABLE = {
@@ -175,14 +176,15 @@ class FusionNode(Node):
     def _process(self, msgs: list[PointCloud2]) -> None:
         """Decode and check each message, fuse the good ones together (``fuse_batch``: per
         message equal to fusing it alone), publish one cloud per message in arrival order."""
-        good, sets = [], []
+        decoded = []
         for msg in msgs:
             try:
-                rows = to_array(msg)
+                decoded.append((msg, to_array(msg)))
             except PointCloudError as exc:
                 self.diag.reject('bad_cloud', str(exc))
-                continue
-            why = validate_tof_rows(rows)  # the same check as dmdsm process
+        good, sets = [], []
+        # the same check as dmdsm process
+        for (msg, rows), why in zip(decoded, validate_tof_batch([r for _, r in decoded])):
             if why is not None:
                 self.diag.reject(reject_key(why), why)
                 continue
@@ -203,12 +205,14 @@ class FusionNode(Node):
                              msg.header.stamp)
             self._points_pub.publish(out)
             self.diag.count('published')
+        added = [(m, f) for m, f in done if f.size]
+        if not added:
+            return
+        rows = concat_rows([f for _, f in added], FUSED_DTYPE)
         with self._lock:
-            for msg, fused in done:
-                if fused.size:
-                    add_fused(self.model, fused)
-                    self._dirty = True
-                    self._frame_id, self._stamp = msg.header.frame_id, msg.header.stamp
+            add_fused(self.model, rows)
+            self._dirty = True
+            self._frame_id, self._stamp = added[-1][0].header.frame_id, added[-1][0].header.stamp
 
     def _contour_loop(self) -> None:
         while True:

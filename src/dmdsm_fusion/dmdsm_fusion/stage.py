@@ -9,7 +9,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from dmdsm_common.pointcloud import COV_FIELDS, make_dtype, pack_covariance, unpack_covariance, xyz
+from dmdsm_common.pointcloud import (
+    COV_FIELDS,
+    concat_rows,
+    make_dtype,
+    pack_covariance,
+    unpack_covariance,
+    xyz,
+)
 from dmdsm_fusion.contour import ContourModel
 from dmdsm_fusion.mle import fuse, shared_pose_cross_cov
 
@@ -34,6 +41,33 @@ TOF_FIELDS = ('x', 'y', 'z', *COV_FIELDS, 'vx', 'vy', 'vz', 'sigma_range', 'moda
               'scan_id')
 
 
+_FLOATS = ('x', 'y', 'z', *COV_FIELDS, 'vx', 'vy', 'vz', 'sigma_range')
+
+
+def _row_checks(rows: np.ndarray) -> list[tuple[str, np.ndarray]]:
+    """The per-row checks of a TOF_FIELDS cloud, in order: (reason, failing rows). Rows
+    failing an earlier check are exempt from the later ones (no NaN reaches eigvalsh).
+    Eigenvalues are per matrix (one LAPACK call each), so a row's verdict does not depend on
+    the rows it is batched with."""
+    nonfinite = np.zeros(rows.size, bool)
+    for f in _FLOATS:
+        nonfinite |= ~np.isfinite(rows[f])
+    cov = unpack_covariance(rows).astype(np.float64)
+    cov[nonfinite] = np.eye(3)
+    lam = np.linalg.eigvalsh(cov)
+    scale = np.maximum(np.trace(cov, axis1=1, axis2=2), 1e-30)
+    not_psd = ~nonfinite & (lam[:, 0] < -1e-6 * scale)
+    v = np.stack([rows['vx'], rows['vy'], rows['vz']], axis=-1).astype(np.float64)
+    v[nonfinite] = 0.0
+    along = np.einsum('ni,nij,nj->n', v, cov, v)
+    short = ~nonfinite & ~not_psd & (
+        rows['sigma_range'].astype(np.float64) ** 2 > along * (1 + 1e-3) + 1e-18)
+    return [('non-finite', nonfinite),
+            ('covariance not positive semi-definite', not_psd),
+            ('sigma_range exceeds the covariance along the beam', short),
+            ('modality', ~np.isin(rows['modality'], (OA, US)))]
+
+
 def validate_tof_rows(rows: np.ndarray) -> str | None:
     """Why a decoded /dmdsm/tof/points cloud cannot be fused, or None if it can.
 
@@ -41,7 +75,7 @@ def validate_tof_rows(rows: np.ndarray) -> str | None:
     sigma_range finite; covariances positive semi-definite, with at least sigma_range^2 along
     the beam (eq. 4 adds sigma_range^2 v v^T to the pose part; fusion relies on it); modality 1
     (OA) or 2 (US); at most one row per modality and seq.
-    Used by fusion_node and by ``dmdsm process`` alike.
+    Used by fusion_node and by ``dmdsm process`` alike (through validate_tof_batch).
     """
     names = rows.dtype.names or ()
     missing = [f for f in TOF_FIELDS if f not in names]
@@ -49,25 +83,48 @@ def validate_tof_rows(rows: np.ndarray) -> str | None:
         return f"cloud lacks fields {', '.join(missing)}"
     if rows.size == 0:
         return None
-    floats = ('x', 'y', 'z', *COV_FIELDS, 'vx', 'vy', 'vz', 'sigma_range')
-    bad = [f for f in floats if not np.all(np.isfinite(rows[f]))]
-    if bad:
-        return f"non-finite values in {', '.join(bad)}"
-    cov = unpack_covariance(rows).astype(np.float64)
-    lam = np.linalg.eigvalsh(cov)
-    scale = np.maximum(np.trace(cov, axis1=1, axis2=2), 1e-30)
-    if np.any(lam[:, 0] < -1e-6 * scale):
-        return 'covariance not positive semi-definite'
-    v = np.stack([rows['vx'], rows['vy'], rows['vz']], axis=-1).astype(np.float64)
-    along = np.einsum('ni,nij,nj->n', v, cov, v)
-    if np.any(rows['sigma_range'].astype(np.float64) ** 2 > along * (1 + 1e-3) + 1e-18):
-        return 'sigma_range exceeds the covariance along the beam'
-    if not np.all(np.isin(rows['modality'], (OA, US))):
-        return f'modality must be 1 (OA) or 2 (US), got {sorted(set(rows["modality"]))}'
+    for reason, bad in _row_checks(rows):
+        if not bad.any():
+            continue
+        if reason == 'non-finite':
+            fields = [f for f in _FLOATS if not np.all(np.isfinite(rows[f]))]
+            return f"non-finite values in {', '.join(fields)}"
+        if reason == 'modality':
+            return f'modality must be 1 (OA) or 2 (US), got {sorted(set(rows["modality"]))}'
+        return reason
     key = rows['seq'].astype(np.uint64) * 4 + rows['modality']
     if np.unique(key).size != key.size:
         return 'more than one row of one modality for a seq'
     return None
+
+
+def validate_tof_batch(batch: list[np.ndarray]) -> list[str | None]:
+    """``[validate_tof_rows(r) for r in batch]``, with one vectorised pass over the clouds
+    that share the first one's layout; the reason is then worked out only for the clouds that
+    fail it (and for clouds of another layout)."""
+    out: list[str | None] = [None] * len(batch)
+    if not batch:
+        return out
+    dtype = batch[0].dtype
+    same = [i for i, r in enumerate(batch) if r.dtype == dtype and r.size] \
+        if all(f in (dtype.names or ()) for f in TOF_FIELDS) else []
+    check = sorted(set(range(len(batch))) - set(same))
+    if same:
+        rows = concat_rows([batch[i] for i in same], dtype)
+        sizes = np.array([batch[i].size for i in same])
+        bad = np.zeros(rows.size, bool)
+        for _, failing in _row_checks(rows):
+            bad |= failing
+        owner = np.repeat(np.arange(len(same)), sizes)
+        failed = np.bincount(owner, weights=bad, minlength=len(same)) > 0
+        key = rows['seq'].astype(np.uint64) * 4 + rows['modality']
+        order = np.lexsort((key, owner))
+        o, k = owner[order], key[order]
+        failed[o[1:][(o[1:] == o[:-1]) & (k[1:] == k[:-1])]] = True  # a duplicate in a cloud
+        check += [same[j] for j in np.flatnonzero(failed)]
+    for i in check:
+        out[i] = validate_tof_rows(batch[i])
+    return out
 
 
 #: chi^2 with 3 degrees of freedom at 99.9 %: the default consistency gate of fuse_rows.
@@ -196,7 +253,8 @@ def fuse_batch(row_sets: list[np.ndarray], shared_pose: bool = True,
     if batchable:
         st: dict = {}
         try:
-            fused = fuse_rows(np.concatenate(row_sets), shared_pose, gate_chi2, st)
+            fused = fuse_rows(concat_rows(row_sets, row_sets[0].dtype), shared_pose, gate_chi2,
+                              st)
             gated = st.get('gated', 0)
         except (ValueError, np.linalg.LinAlgError):
             fused = None

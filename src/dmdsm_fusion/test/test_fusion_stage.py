@@ -3,7 +3,13 @@
 import numpy as np
 
 from dmdsm_common.pointcloud import pack_covariance
-from dmdsm_fusion.stage import FUSED_DTYPE, fuse_batch, fuse_rows, validate_tof_rows
+from dmdsm_fusion.stage import (
+    FUSED_DTYPE,
+    fuse_batch,
+    fuse_rows,
+    validate_tof_batch,
+    validate_tof_rows,
+)
 from dmdsm_tof.stage import TOF_DTYPE
 
 
@@ -155,3 +161,45 @@ def test_inconsistent_modalities_become_a_mixture_not_an_mle():
     assert np.isclose(ungated['cov_zz'][0], 0.5e-8, rtol=1e-4)
     # the consistent pulse 2 is an ordinary MLE either way
     assert out[1:].tobytes() == ungated[1:].tobytes()
+
+
+def test_batch_validation_equals_one_by_one():
+    """validate_tof_batch gives each cloud exactly validate_tof_rows' answer, whatever its
+    neighbours in the batch: every kind of fault, alone and together, in random batches
+    (including a cloud of another layout and empty clouds)."""
+    rng = np.random.default_rng(4)
+
+    def corrupt(rows, kind):
+        i = rng.integers(rows.size)
+        if kind == 'nan':
+            rows[rng.choice(['x', 'cov_yy', 'vz', 'sigma_range'])][i] = np.nan
+        elif kind == 'psd':
+            pack_covariance(rows[i:i + 1], np.diag([1e-8, 1e-8, -1e-8])[None])
+        elif kind == 'short':
+            rows['sigma_range'][i] = 1e-3
+        elif kind == 'modality':
+            rows['modality'][i] = 7
+        elif kind == 'dup':
+            rows['modality'][:] = 1
+        return rows
+
+    kinds = ['nan', 'psd', 'short', 'modality', 'dup']
+    for _ in range(40):
+        batch = []
+        for _ in range(rng.integers(1, 12)):
+            seq = int(rng.integers(1000))
+            rows = _rows([(seq, 1, 0.01), (seq, 2, 0.0101)])
+            for kind in rng.choice(kinds, size=rng.integers(0, 3), replace=False):
+                rows = corrupt(rows, kind)
+            batch.append(rows)
+        if rng.random() < 0.3:
+            batch.insert(rng.integers(len(batch) + 1), np.zeros(0, TOF_DTYPE))
+        if rng.random() < 0.3:
+            batch.insert(rng.integers(len(batch) + 1),
+                         np.zeros(1, np.dtype([('x', np.float32)])))
+        assert validate_tof_batch(batch) == [validate_tof_rows(r) for r in batch]
+    assert validate_tof_batch([]) == []
+    # a batch that is all fine, and one that is all bad in every way at once
+    assert validate_tof_batch([_rows([(1, 1, 0.01)])] * 3) == [None] * 3
+    worst = [corrupt(corrupt(_rows([(1, 1, 0.01), (1, 2, 0.01)]), 'psd'), 'nan')]
+    assert validate_tof_batch(worst)[0].startswith('non-finite')
