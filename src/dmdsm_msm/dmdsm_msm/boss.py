@@ -44,6 +44,7 @@ Nothing here imports pyts (the reference implementation) or rclpy.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -79,13 +80,30 @@ class SFASegment:
     level_edges: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
+@functools.lru_cache(maxsize=32)
+def _dft_basis(w: int, n_coefs: int, drop_sum: bool) -> np.ndarray:
+    """(w, n_coefs) real matrix: ``windows @ basis`` is the pyts-layout rfft of the windows."""
+    first = 1 if drop_sum else 0
+    n_complex = (n_coefs + first + 2) // 2 + 1
+    ang = 2.0 * np.pi * np.outer(np.arange(w), np.arange(n_complex)) / w
+    lay = np.empty((w, 2 * n_complex))
+    lay[:, 0::2] = np.cos(ang)
+    lay[:, 1::2] = -np.sin(ang)
+    lay = np.delete(lay, 1, axis=-1)  # Im0
+    basis = np.ascontiguousarray(lay[:, first:first + n_coefs])
+    basis.setflags(write=False)
+    return basis
+
+
 def sfa_coefficients(
     windows: np.ndarray, n_coefs: int, drop_sum: bool, norm_mean: bool, norm_std: bool
 ) -> np.ndarray:
     """DFT coefficients of windows (..., w) in pyts layout, shape (..., n_coefs).
 
     Layout ``[Re0, Re1, Im1, Re2, Im2, ...]`` (``drop_sum`` removes Re0).  Units: those of the
-    input (V for raw pulses); unnormalised ``np.fft.rfft`` convention.
+    input (V for raw pulses); unnormalised ``np.fft.rfft`` convention. Computed as a product
+    with the few DFT basis vectors needed (a BOSS word uses 2-4 of a window's coefficients;
+    an FFT of every window computes them all): equal to the rfft to rounding (~1e-15).
     """
     x = np.asarray(windows, dtype=np.float64)
     if norm_mean:
@@ -93,14 +111,7 @@ def sfa_coefficients(
     if norm_std:
         sd = x.std(axis=-1, keepdims=True)
         x = x / np.where(sd > 0, sd, 1.0)
-    first = 1 if drop_sum else 0
-    n_complex = (n_coefs + first + 2) // 2 + 1
-    spec = np.fft.rfft(x, axis=-1)[..., :n_complex]
-    lay = np.empty(spec.shape[:-1] + (2 * spec.shape[-1],), dtype=np.float64)
-    lay[..., 0::2] = spec.real
-    lay[..., 1::2] = spec.imag
-    lay = np.delete(lay, 1, axis=-1)  # Im0
-    return lay[..., first:first + n_coefs]
+    return x @ _dft_basis(x.shape[-1], int(n_coefs), bool(drop_sum))
 
 
 def _train_terms(train: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -305,11 +316,16 @@ class BOSSClassifier(ClassifierMixin, BaseEstimator):
 
     def _words(self, coefs: np.ndarray, seg: SFASegment, seg_index: int,
                levels: np.ndarray | None = None) -> np.ndarray:
-        # symbol = number of edges strictly below the value (np.digitize right=True)
-        sym = (coefs[..., None] > seg.bin_edges[None, None]).sum(axis=-1)
+        # symbol = number of edges strictly below the value (np.digitize right=True); the word
+        # is accumulated edge by edge (integers: the same codes as summing a 4-D comparison,
+        # without the temporary)
         base = int(self.n_bins)
         powers = base ** np.arange(int(self.word_size) - 1, -1, -1, dtype=np.int64)
-        words = (sym.astype(np.int64) * powers).sum(axis=-1)
+        words = np.zeros(coefs.shape[:-1], dtype=np.int64)
+        for j, power in enumerate(powers.tolist()):
+            c = coefs[..., j]
+            for edge in seg.bin_edges[j].tolist():
+                words += (c > edge) * power
         if int(self.level_bins):
             lsym = (levels[..., None] > seg.level_edges[None, None]).sum(axis=-1)
             words = words * int(self.level_bins) + lsym.astype(np.int64)
