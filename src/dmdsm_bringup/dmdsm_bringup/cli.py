@@ -53,8 +53,7 @@ def _cmd_process(args: argparse.Namespace) -> int:
             total = reader.topics.get('/dmdsm/raw').count if '/dmdsm/raw' in reader.topics \
                 else 0
         with Progress(total, 'process') as prog:
-            result = pipeline.run(Path(args.bag), args.params, progress=prog.advance)
-        pipeline.write_bag(result, Path(args.bag), out)
+            result = pipeline.process(Path(args.bag), out, args.params, progress=prog.advance)
     except (BagError, pipeline.PipelineError) as exc:
         raise UsageError(str(exc)) from exc
     print(f'{out}: {len(result.pulses)} pulses, {result.metrics["n_scan_points"]} scan points, '

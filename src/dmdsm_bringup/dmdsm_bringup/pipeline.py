@@ -11,7 +11,10 @@ from __future__ import annotations
 
 import functools
 import json
+import shutil
+import threading
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -20,7 +23,7 @@ import numpy as np
 
 from dmdsm_common.messages import raw_to_arrays, stamp_to_ns, truth_to_arrays
 from dmdsm_common.params import load_params_file, resolve_table
-from dmdsm_common.pointcloud import from_array, xyz
+from dmdsm_common.pointcloud import concat_rows, to_cdr, xyz
 from dmdsm_driver import bag as bagmod
 from dmdsm_fusion.contour import ContourModel
 from dmdsm_fusion.params import TABLE as FUSION_TABLE
@@ -31,7 +34,7 @@ from dmdsm_fusion.stage import (
     add_fused,
     contour_rows,
     fuse_batch,
-    validate_tof_rows,
+    validate_tof_batch,
 )
 from dmdsm_msm.params import TABLE as MSM_TABLE
 from dmdsm_tof.params import TABLE as TOF_TABLE
@@ -81,13 +84,13 @@ class PipelineResult:
     def tof_rows(self) -> np.ndarray:
         """Every /dmdsm/tof/points row, in pulse order."""
         rows = [p.tof for p in self.pulses if p.tof is not None]
-        return np.concatenate(rows) if rows else np.zeros(0, TOF_DTYPE)
+        return concat_rows(rows, TOF_DTYPE)
 
     @functools.cached_property
     def fused_rows(self) -> np.ndarray:
         """Every fused scan point, in pulse order."""
         rows = [p.fused for p in self.pulses if p.fused is not None]
-        return np.concatenate(rows) if rows else np.zeros(0, FUSED_DTYPE)
+        return concat_rows(rows, FUSED_DTYPE)
 
 
 def node_params(params_file: str | None) -> dict[str, dict[str, Any]]:
@@ -155,24 +158,29 @@ def msm_stage(values: dict[str, Any], classes: list[str] | None) -> tuple[Any, s
         raise PipelineError(f'msm_node: {exc}') from exc
 
 
-def run(bag_path: Path, params_file: str | None = None,
-        progress: Callable[[int], None] | None = None, chunk: int = 256) -> PipelineResult:
-    """Run every stage over the RawScans of ``bag_path`` (in bag order)."""
-    params = node_params(params_file)
-    with bagmod.BagReader(bag_path) as reader:
-        raws, truths, scene_text, classes = _read_inputs(reader)
-    if not raws:
-        raise PipelineError(f'{bag_path} holds no {bagmod.RAW_TOPIC} messages')
-    tof = ToFStage(estimator_config(params['tof_node']))
-    model = ContourModel(contour_config(params['fusion_node']))
+def _classify(msm: Any, msgs: list[Any]) -> np.ndarray:
+    return msm.classify(raw_to_arrays(msgs).voltage)
+
+
+def _run_stages(raws: list[Any], tof: ToFStage, model: ContourModel, msm: Any,
+                params: dict[str, dict[str, Any]], pool: ThreadPoolExecutor,
+                progress: Callable[[int], None] | None, chunk: int
+                ) -> tuple[list[PulseResult], list[Future]]:
+    """ToF, checks and fusion per chunk of RawScans (adding the scan points to ``model``);
+    the chunk's scan pulses are handed to ``pool`` for classification. Returns the pulse
+    results and the classification futures, in pulse order."""
     pulses: list[PulseResult] = []
+    probs: list[Future] = []
     for start in range(0, len(raws), chunk):
         batch = raws[start:start + chunk]
-        done = []
-        for msg, (rows, reason) in zip(batch, tof.process_messages(batch)):
+        done, scan = [], []
+        tofs = tof.process_messages(batch)
+        # what fusion_node rejects is not fused here either
+        whys = iter(validate_tof_batch([rows for rows, _ in tofs if rows is not None]))
+        for msg, (rows, reason) in zip(batch, tofs):
             ok = False
             if rows is not None:
-                why = validate_tof_rows(rows)  # what fusion_node rejects is not fused here
+                why = next(whys)
                 if why is None:
                     ok = True
                 else:
@@ -192,21 +200,46 @@ def run(bag_path: Path, params_file: str | None = None,
                     reason = f"fusion: {st['errors'][k]}"  # what fusion_node rejects too
                 k += 1
             if fused is not None and fused.size:
-                add_fused(model, fused)
+                scan.append((msg, fused))
             pulses.append(PulseResult(msg, rows, fused, reason))
+        add_fused(model, concat_rows([f for _, f in scan], FUSED_DTYPE))  # one add per chunk
+        scan = [m for m, _ in scan]
+        if msm is not None and scan:
+            probs.append(pool.submit(_classify, msm, scan))
         if progress is not None:
             progress(len(batch))
-    contour = contour_rows(model) if len(model) else np.zeros(0, CONTOUR_DTYPE)
+    return pulses, probs
+
+
+def run(bag_path: Path, params_file: str | None = None,
+        progress: Callable[[int], None] | None = None, chunk: int = 256,
+        on_pulses: Callable[[list[PulseResult]], None] | None = None) -> PipelineResult:
+    """Run every stage over the RawScans of ``bag_path`` (in bag order). ``on_pulses`` is
+    called with the pulse results (ToF and fusion done) before the contour is computed."""
+    params = node_params(params_file)
+    with bagmod.BagReader(bag_path) as reader:
+        raws, truths, scene_text, classes = _read_inputs(reader)
+    if not raws:
+        raise PipelineError(f'{bag_path} holds no {bagmod.RAW_TOPIC} messages')
+    tof = ToFStage(estimator_config(params['tof_node']))
+    model = ContourModel(contour_config(params['fusion_node']))
+    msm, msm_note = msm_stage(params['msm_node'], classes)
+    # BOSS classifies each chunk's scan pulses on a second thread while this one runs the
+    # next chunk's ToF and then the contour (numpy releases the GIL in the FFTs and products;
+    # a series' probabilities do not depend on what it is batched with)
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix='boss') as pool:
+        pulses, probs = _run_stages(raws, tof, model, msm, params, pool, progress, chunk)
+        if on_pulses is not None:
+            on_pulses(pulses)
+        contour = contour_rows(model) if len(model) else np.zeros(0, CONTOUR_DTYPE)
+        probs = [f.result() for f in probs]
     result = PipelineResult(pulses=pulses, contour=contour, frame_id=raws[-1].header.frame_id,
-                            last_stamp=raws[-1].header.stamp, params=params)
-    result.msm, result.msm_note = msm_stage(params['msm_node'], classes)
+                            last_stamp=raws[-1].header.stamp, params=params, msm=msm,
+                            msm_note=msm_note)
     if result.msm is not None:
-        scan = [p for p in pulses if p.fused is not None and p.fused.size]
-        probs = [result.msm.classify(raw_to_arrays([p.msg for p in scan[i:i + chunk]]).voltage)
-                 for i in range(0, len(scan), chunk)]
         result.probs = (np.concatenate(probs) if probs
                         else np.zeros((0, result.msm.n_classes)))
-        if scan:
+        if len(result.probs):
             result.map = result.msm.build_map(result.fused_rows, result.probs, contour)
     if truths:
         result.truth = truth_to_arrays(truths)
@@ -281,48 +314,103 @@ def tpr_ablation(result: PipelineResult) -> dict[str, float]:
     return out
 
 
-def write_bag(result: PipelineResult, in_bag: Path, out_bag: Path) -> None:
-    """OUT: the input topics copied unchanged, then every stage topic."""
-    from rclpy.serialization import serialize_message
-
-    with bagmod.BagReader(in_bag) as reader, bagmod.BagWriter(out_bag) as writer:
+def _write_pulses(writer: bagmod.BagWriter, in_bag: Path, pulses: list[PulseResult]) -> None:
+    """The input topics copied unchanged, then /dmdsm/tof/points and /dmdsm/fusion/points of
+    every pulse (straight to CDR with to_cdr: the bytes serialize_message writes, without
+    building 20 000 messages)."""
+    with bagmod.BagReader(in_bag) as reader:
         for topic, info in reader.topics.items():
             writer.add_topic(topic, info.msgtype, info.offered_qos or None,
                              msgdef=info.msgdef, rihs01=info.rihs01)
         for rec in reader.records():
             writer.write(rec.topic, rec.t_ns, rec.data)
-        cloud_type = 'sensor_msgs/msg/PointCloud2'
-        for topic in (TOF_TOPIC, FUSED_TOPIC):
-            writer.add_topic(topic, cloud_type)
-        writer.add_topic(CONTOUR_TOPIC, cloud_type, [bagmod.qos(keep_all=False, depth=2)])
-        for p in result.pulses:
-            if p.tof is None:
-                continue
-            t_ns = stamp_to_ns(p.msg.header.stamp)
-            header = (p.msg.header.frame_id, p.msg.header.stamp)
-            writer.write(TOF_TOPIC, t_ns, serialize_message(from_array(p.tof, *header)))
-            writer.write(FUSED_TOPIC, t_ns, serialize_message(from_array(p.fused, *header)))
-        t_last = stamp_to_ns(result.last_stamp)
-        writer.write(CONTOUR_TOPIC, t_last,
-                     serialize_message(from_array(result.contour, result.frame_id,
-                                                  result.last_stamp)))
-        if result.msm is not None:
-            from dmdsm_msgs.msg import ClassSet
-            from dmdsm_msm.markers import boundary_markers
+    cloud_type = 'sensor_msgs/msg/PointCloud2'
+    for topic in (TOF_TOPIC, FUSED_TOPIC):
+        writer.add_topic(topic, cloud_type)
+    for p in pulses:
+        if p.tof is None:
+            continue
+        t_ns = stamp_to_ns(p.msg.header.stamp)
+        header = (p.msg.header.frame_id, p.msg.header.stamp)
+        writer.write(TOF_TOPIC, t_ns, to_cdr(p.tof, *header))
+        writer.write(FUSED_TOPIC, t_ns, to_cdr(p.fused, *header))
 
-            writer.add_topic(MSM_CLASSES_TOPIC, 'dmdsm_msgs/msg/ClassSet', [bagmod.LATCHED])
-            classes = ClassSet(names=result.msm.class_names)
-            classes.header.stamp = result.last_stamp
-            writer.write(MSM_CLASSES_TOPIC, t_last, serialize_message(classes))
-        if result.map is not None:
-            writer.add_topic(MAP_TOPIC, cloud_type, [bagmod.qos(keep_all=False, depth=2)])
-            writer.add_topic(BOUNDARIES_TOPIC, 'visualization_msgs/msg/MarkerArray',
-                             [bagmod.qos(keep_all=False, depth=2)])
-            writer.write(MAP_TOPIC, t_last, serialize_message(
-                from_array(result.map.rows, result.frame_id, result.last_stamp)))
-            writer.write(BOUNDARIES_TOPIC, t_last, serialize_message(boundary_markers(
-                result.map, result.contour, result.frame_id, result.last_stamp,
-                result.msm.class_names)))
+
+def _write_products(writer: bagmod.BagWriter, result: PipelineResult) -> None:
+    """The contour, and the MSM classes, map and boundaries where there is an MSM stage."""
+    from rclpy.serialization import serialize_message
+
+    cloud_type = 'sensor_msgs/msg/PointCloud2'
+    writer.add_topic(CONTOUR_TOPIC, cloud_type, [bagmod.qos(keep_all=False, depth=2)])
+    t_last = stamp_to_ns(result.last_stamp)
+    writer.write(CONTOUR_TOPIC, t_last, to_cdr(result.contour, result.frame_id, result.last_stamp))
+    if result.msm is not None:
+        from dmdsm_msgs.msg import ClassSet
+
+        writer.add_topic(MSM_CLASSES_TOPIC, 'dmdsm_msgs/msg/ClassSet', [bagmod.LATCHED])
+        classes = ClassSet(names=result.msm.class_names)
+        classes.header.stamp = result.last_stamp
+        writer.write(MSM_CLASSES_TOPIC, t_last, serialize_message(classes))
+    if result.map is not None:
+        from dmdsm_msm.markers import boundary_markers
+
+        writer.add_topic(MAP_TOPIC, cloud_type, [bagmod.qos(keep_all=False, depth=2)])
+        writer.add_topic(BOUNDARIES_TOPIC, 'visualization_msgs/msg/MarkerArray',
+                         [bagmod.qos(keep_all=False, depth=2)])
+        writer.write(MAP_TOPIC, t_last,
+                     to_cdr(result.map.rows, result.frame_id, result.last_stamp))
+        writer.write(BOUNDARIES_TOPIC, t_last, serialize_message(boundary_markers(
+            result.map, result.contour, result.frame_id, result.last_stamp,
+            result.msm.class_names)))
+
+
+def _writer(out_bag: Path) -> bagmod.BagWriter:
+    return bagmod.BagWriter(out_bag, flush_period_s=5.0)  # nothing is live: flush every 5 s
+
+
+def write_bag(result: PipelineResult, in_bag: Path, out_bag: Path) -> None:
+    """OUT: the input topics copied unchanged, then every stage topic."""
+    with _writer(out_bag) as writer:
+        _write_pulses(writer, in_bag, result.pulses)
+        _write_products(writer, result)
+
+
+def process(bag_path: Path, out_bag: Path, params_file: str | None = None,
+            progress: Callable[[int], None] | None = None) -> PipelineResult:
+    """``run`` + ``write_bag`` in one pass, the same bag: the input copy and the per-pulse
+    clouds are written on a thread while this one computes the contour and the map (writing
+    is compression and I/O; the contour is numpy). ``out_bag`` must not exist."""
+    writer = _writer(out_bag)
+    failure: list[BaseException] = []
+    thread: threading.Thread | None = None
+
+    def write(pulses: list[PulseResult]) -> None:
+        try:
+            _write_pulses(writer, bag_path, pulses)
+        except BaseException as exc:  # noqa: BLE001 - re-raised in the caller's thread
+            failure.append(exc)
+
+    def start(pulses: list[PulseResult]) -> None:
+        nonlocal thread
+        thread = threading.Thread(target=write, args=(pulses,), name='bag-writer')
+        thread.start()
+
+    try:
+        result = run(bag_path, params_file, progress, on_pulses=start)
+        if thread is not None:
+            thread.join()
+            thread = None
+        if failure:
+            raise failure[0]
+        _write_products(writer, result)
+    except BaseException:
+        if thread is not None:
+            thread.join()
+        writer.close()
+        shutil.rmtree(out_bag, ignore_errors=True)  # no half-written output (we created it)
+        raise
+    writer.close()
+    return result
 
 
 def write_metrics(result: PipelineResult, path: Path) -> None:

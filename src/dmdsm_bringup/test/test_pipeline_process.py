@@ -1,0 +1,62 @@
+"""``pipeline.process`` (the bag written on a thread while the contour is computed) writes
+what ``run`` + ``write_bag`` write, and leaves nothing behind when it fails."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from dmdsm_bringup import pipeline
+
+BAGS = Path(__file__).resolve().parents[3] / 'bags'
+
+
+def _messages(bag: Path) -> list[tuple[str, int, object]]:
+    """(topic, log time, payload) of every message; the payload is the CDR bytes, or the
+    decoded message where rclpy serialised it (its CDR padding is left uninitialised)."""
+    from rclpy.serialization import deserialize_message
+    from visualization_msgs.msg import MarkerArray
+
+    from dmdsm_msgs.msg import ClassSet
+
+    decode = {'/dmdsm/msm/boundaries': MarkerArray, '/dmdsm/msm/classes': ClassSet}
+    out = []
+    with open(next(bag.glob('*.mcap')), 'rb') as f:
+        for _, channel, msg in make_reader(f).iter_messages(log_time_order=False):
+            cls = decode.get(channel.topic)
+            out.append((channel.topic, msg.log_time,
+                        deserialize_message(msg.data, cls) if cls else msg.data))
+    return sorted(out, key=lambda m: (m[0], m[1]))
+
+
+def test_process_writes_what_run_and_write_bag_write(tmp_path):
+    bag = BAGS / 'water_bottle'
+    res = pipeline.process(bag, tmp_path / 'a')
+    ref = pipeline.run(bag)
+    pipeline.write_bag(ref, bag, tmp_path / 'b')
+    assert res.metrics == ref.metrics
+    np.testing.assert_array_equal(res.probs, ref.probs)
+    a, b = _messages(tmp_path / 'a'), _messages(tmp_path / 'b')
+    assert len(a) == len(b) > 40
+    assert a == b
+
+
+def test_a_failing_writer_thread_fails_process_and_removes_the_output(tmp_path, monkeypatch):
+    def broken(*_):
+        raise OSError('disk full (simulated)')
+
+    monkeypatch.setattr(pipeline, '_write_pulses', broken)
+    with pytest.raises(OSError, match='disk full'):
+        pipeline.process(BAGS / 'water_bottle', tmp_path / 'out')
+    assert not (tmp_path / 'out').exists()
+
+
+def test_process_of_a_bag_without_rawscans_leaves_no_output(tmp_path):
+    from dmdsm_driver.bag import BagWriter
+
+    with BagWriter(tmp_path / 'empty') as w:
+        w.add_topic('/dmdsm/sim/scene', 'std_msgs/msg/String')
+    with pytest.raises(pipeline.PipelineError, match='no /dmdsm/raw'):
+        pipeline.process(tmp_path / 'empty', tmp_path / 'out')
+    assert not (tmp_path / 'out').exists()
