@@ -13,7 +13,7 @@
   medoid pair on a small set (is PAM at the optimum?).
 * ``boss``: the per-pulse BOSS classification the msm node does for every RawScan.
 * ``contour``: ``ContourModel.compute()`` (GP implicit surface + interpolation + projection)
-  against N; exact GP up to ``max_exact`` = 2000 training points (666 scan points), local GPs
+  against N; exact GP up to ``max_exact`` = 600 training points (200 scan points), local GPs
   beyond.
 
 One BLAS/OpenMP thread (the node shares two cores with five other processes).
@@ -231,8 +231,8 @@ def main() -> int:
     say(f"  brute force: {out['pam_brute_force']}")
     out['boss'] = boss_rate(args.quick)
     say(f"  BOSS classify: {out['boss']['pulses_per_s']:.0f} pulses/s")
-    out['contour_curve'] = contour_curve([100, 300, 666, 1000] if args.quick
-                                         else [100, 300, 666, 1000, 2000, 5000, 10000])
+    out['contour_curve'] = contour_curve([100, 200, 300, 1000] if args.quick
+                                         else [100, 200, 300, 1000, 2000, 5000, 10000])
     write_fragment(args.json, out)
     return 0
 

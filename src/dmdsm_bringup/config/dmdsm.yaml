@@ -98,8 +98,8 @@ fusion_node:
     contour.radius_factor: 2.0
     # GP nugget relative to R^3 (numerical stability) [0.0, 0.01]
     contour.nugget: 1.0e-08
-    # largest training set solved exactly; beyond it local GPs over nearest neighbours [10, 20000]
-    contour.max_exact: 2000
+    # largest training set (3 per scan point) solved exactly; beyond it local GPs over nearest neighbours [10, 20000]
+    contour.max_exact: 600
     # neighbours of a local GP [4, 1000]
     contour.local_k: 48
     # QoS of the per-pulse topics (reliable | sensor_data) (read-only)

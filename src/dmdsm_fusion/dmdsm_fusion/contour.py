@@ -40,15 +40,19 @@ seq / scan_id of the first neighbour.
 For every output point the GP posterior variance of f [m^2] is exposed too, and the 95 %
 band half-width along the normal, ``1.96 sqrt(var f) / |grad f|`` [m].
 
-Scale: with up to ``max_exact`` training points (3 per scan point) the GP is exact (one
-Cholesky). Beyond that a query is answered by a local GP over the ``local_k`` nearest
-training points of a centre, factorised in chunks so memory stays bounded (O(chunk *
-local_k^2)). In the contour the centres are the scan points: a scan point and the chord points
-on its side of each gap (within half a gap) share its fit, one fit per scan point instead of
-one per output point. On the 10 000-pulse ring scene of ``bench/bench_process.py`` that took
-the contour from 12.0 s to 4.5 s; the interpolated points' mean distance to the true surface
-went from 0.064 to 0.068 mm (p99 0.217 -> 0.222 mm); the scan points' values are unchanged
-(one fit per scan point either way).
+Scale: with up to ``max_exact`` training points (3 per scan point; default 600 = 200 scan
+points) the GP is exact (one Cholesky). The exact path costs O(n^2) per query (O(n^3) in all):
+on the 1 000-pulse ring scene of the benches its first 300 / 666 / 1 000 scan points took 0.88
+/ 4.2 / 11.8 s exact against 0.09 / 0.22 / 0.40 s local, and the local GPs were as accurate
+(interpolated points' mean distance to the true surface 0.072 / 0.071 / 0.070 mm exact, 0.072 /
+0.070 / 0.069 mm local), hence the default. Beyond that a query is answered by a local GP over
+the ``local_k`` nearest training points of a centre, factorised in chunks so memory stays
+bounded (O(chunk * local_k^2)). In the contour the centres are the scan points: a scan point
+and the chord points on its side of each gap (within half a gap) share its fit, one fit per
+scan point instead of one per output point. On the 10 000-pulse ring scene of
+``bench/bench_process.py`` that took the contour from 12.0 s to 4.5 s; the interpolated points'
+mean distance to the true surface went from 0.064 to 0.068 mm (p99 0.217 -> 0.222 mm); the scan
+points' values are unchanged (one fit per scan point either way).
 """
 
 from __future__ import annotations
@@ -113,7 +117,7 @@ class ContourConfig:
     radius: float | None = None
     radius_factor: float = 2.0
     nugget: float = 1e-8
-    max_exact: int = 2000
+    max_exact: int = 600
     local_k: int = 48
     chunk: int = 512
     newton_iters: int = 10

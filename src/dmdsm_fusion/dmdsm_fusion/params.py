@@ -29,8 +29,9 @@ TABLE: dict[str, ParamSpec] = {
                                        1.0, 10.0),
     'contour.nugget': ParamSpec(1e-8, 'GP nugget relative to R^3 (numerical stability)',
                                 0.0, 1e-2),
-    'contour.max_exact': ParamSpec(2000, 'largest training set solved exactly; beyond it '
-                                   'local GPs over nearest neighbours', 10, 20000),
+    'contour.max_exact': ParamSpec(600, 'largest training set (3 per scan point) solved '
+                                   'exactly; beyond it local GPs over nearest neighbours', 10,
+                                   20000),
     'contour.local_k': ParamSpec(48, 'neighbours of a local GP', 4, 1000),
 }
 
