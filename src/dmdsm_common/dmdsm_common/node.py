@@ -7,6 +7,11 @@
   worker threads stop, a recorder closes its bag). rclpy's own handler shuts the context
   down and then chains to the previously installed handler, which for SIGTERM would be the
   default (terminate, exit 143) — so a handler raising KeyboardInterrupt is installed first.
+* BLAS / OpenMP pools are limited to ``DMDSM_NODE_BLAS_THREADS`` threads (default 1). The graph
+  runs six processes on a few cores; OpenBLAS's worker threads spin while they wait, and
+  oversubscribed they stalled tof_node's vectorised batches for seconds (live graph at 500
+  pulses/s, 20 s: default pools -> backlog of 12 s and the run cut; one thread -> all 10 000
+  pulses fused, none lost; ``bench/bench_live.py``).
 """
 
 from __future__ import annotations
@@ -19,6 +24,22 @@ from typing import Any
 
 def _interrupt(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt
+
+
+def limit_blas_threads() -> int:
+    """Limit this process's BLAS / OpenMP pools to ``$DMDSM_NODE_BLAS_THREADS`` (default 1)
+    threads; returns the limit (0: the variable says ``0``, pools untouched)."""
+    import os
+
+    try:
+        n = int(os.environ.get('DMDSM_NODE_BLAS_THREADS', '1'))
+    except ValueError:
+        n = 1
+    if n > 0:
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(n)
+    return max(n, 0)
 
 
 def run_node(factory: Callable[[], Any], name: str, args: list[str] | None = None,
@@ -46,6 +67,7 @@ def run_nodes(factories: Sequence[Callable[[], Any]], name: str,
     from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
     signal.signal(signal.SIGTERM, _interrupt)
+    limit_blas_threads()
     try:
         with rclpy.init(args=args):
             nodes: list[Any] = []
