@@ -8,9 +8,10 @@ what each node does per pulse, with the nodes' own functions and rclpy's (de)ser
 (which the DDS publish / take also pays), on the same simulated pulses, batches of 256:
 
 * driver: ``FrameParser.feed`` of the wire bytes, ``rig.forward``, ``make_raw``, serialise;
-* tof: deserialise RawScan, ``ToFStage.process_messages``, ``from_array``, serialise;
-* fusion: deserialise, ``to_array``, the finite / modality checks, ``fuse_rows``,
-  ``from_array``, serialise, ``add_fused`` (the contour thread not included);
+* tof: deserialise RawScan, ``ToFStage.process_messages``, ``to_cdr`` (what it publishes);
+* fusion: per batch of queued clouds as the node drains them (the batch here: 256):
+  deserialise, ``to_array``, ``validate_tof_batch``, ``fuse_batch``, ``to_cdr`` per pulse,
+  one ``add_fused`` (the contour thread not included);
 * msm: deserialise RawScan, BOSS ``classify``, deserialise the fused cloud, ``to_array``,
   the per-row join;
 * recorder: ``BagWriter.write`` of the raw, tof and fused messages (zstd chunks).
@@ -61,13 +62,12 @@ def main() -> int:
 
     from dmdsm_common.messages import batch_to_raw, make_raw, raw_to_arrays
     from dmdsm_common.params import resolve_table
-    from dmdsm_common.pointcloud import from_array, to_array
+    from dmdsm_common.pointcloud import concat_rows, to_array, to_cdr
     from dmdsm_driver import bag as bagmod
     from dmdsm_driver.protocol import Frame, FrameParser, encode_frame, quantize
     from dmdsm_driver.rig import RigParams, forward
     from dmdsm_fusion.contour import ContourModel
-    from dmdsm_fusion.fusion_node import FINITE_FIELDS
-    from dmdsm_fusion.stage import FUSED_DTYPE, add_fused, fuse_rows
+    from dmdsm_fusion.stage import FUSED_DTYPE, add_fused, fuse_batch, validate_tof_batch
     from dmdsm_msgs.msg import RawScan
     from dmdsm_msm.model_io import load_model
     from dmdsm_msm.stage import MSMStage, resolve_model
@@ -103,26 +103,23 @@ def main() -> int:
         out = []
         for m, (rows, _) in zip(msgs, tof_stage.process_messages(msgs)):
             if rows is not None:
-                out.append(serialize_message(from_array(rows.astype(TOF_DTYPE, copy=False),
-                                                        m.header.frame_id, m.header.stamp)))
+                out.append(to_cdr(rows.astype(TOF_DTYPE, copy=False), m.header.frame_id,
+                                  m.header.stamp))
         return out
 
     tof_bytes = tof()
     model = ContourModel()
 
     def fusion() -> list[bytes]:
-        out = []
-        for b in tof_bytes:
-            msg = deserialize_message(b, PointCloud2)
-            rows = to_array(msg)
-            if rows.size:
-                [np.all(np.isfinite(rows[f])) for f in FINITE_FIELDS]
-                np.isin(np.unique(rows['modality']), (1, 2)).all()
-            fused = fuse_rows(rows)
-            out.append(serialize_message(from_array(fused.astype(FUSED_DTYPE, copy=False),
-                                                    msg.header.frame_id, msg.header.stamp)))
-            if fused.size:
-                add_fused(model, fused)
+        msgs = [deserialize_message(b, PointCloud2) for b in tof_bytes]
+        sets = [to_array(m) for m in msgs]
+        assert all(why is None for why in validate_tof_batch(sets))
+        out, added = [], []
+        for msg, fused in zip(msgs, fuse_batch(sets)):
+            out.append(to_cdr(fused.astype(FUSED_DTYPE, copy=False), msg.header.frame_id,
+                              msg.header.stamp))
+            added.append(fused)
+        add_fused(model, concat_rows(added, FUSED_DTYPE))
         return out
 
     fused_bytes = fusion()

@@ -7,11 +7,13 @@
   worker threads stop, a recorder closes its bag). rclpy's own handler shuts the context
   down and then chains to the previously installed handler, which for SIGTERM would be the
   default (terminate, exit 143) — so a handler raising KeyboardInterrupt is installed first.
-* BLAS / OpenMP pools are limited to ``DMDSM_NODE_BLAS_THREADS`` threads (default 1). The graph
-  runs six processes on a few cores; OpenBLAS's worker threads spin while they wait, and
-  oversubscribed they stalled tof_node's vectorised batches for seconds (live graph at 500
-  pulses/s, 20 s: default pools -> backlog of 12 s and the run cut; one thread -> all 10 000
-  pulses fused, none lost; ``bench/bench_live.py``).
+* BLAS / OpenMP pools are limited to ``DMDSM_NODE_BLAS_THREADS`` threads (default 1, ``0``
+  leaves them alone). The graph runs six processes on a few cores and every node already
+  has an executor and a worker thread; OpenBLAS's pool threads spin while they wait. With
+  the default pools py-spy found tof_node's worker inside one ``np.matvec`` in four dumps
+  1.5 s apart at 500 pulses/s; one 20 s run at 500/s with single-thread pools (environment
+  variables) then fused all 10 000 pulses, a 30 s run with this limit was still cut with a
+  10 s backlog: it removes one stall, it is not the live graph's limit (docs/performance.md).
 """
 
 from __future__ import annotations
@@ -68,6 +70,7 @@ def run_nodes(factories: Sequence[Callable[[], Any]], name: str,
 
     signal.signal(signal.SIGTERM, _interrupt)
     limit_blas_threads()
+
     try:
         with rclpy.init(args=args):
             nodes: list[Any] = []

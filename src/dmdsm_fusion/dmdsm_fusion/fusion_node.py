@@ -40,14 +40,13 @@ from std_srvs.srv import Trigger
 from dmdsm_common.diagnostics import Diagnostics
 from dmdsm_common.node import run_node
 from dmdsm_common.params import QUEUE_LIMIT, ParamSpec, declare_table
-from dmdsm_common.pointcloud import PointCloudError, concat_rows, from_array, to_array
+from dmdsm_common.pointcloud import PointCloudError, concat_rows, to_array, to_cdr
 from dmdsm_common.qos import QOS_CHOICES, stream_profile, throttled
 from dmdsm_fusion.contour import ContourModel
 from dmdsm_fusion.params import TABLE, contour_config
 from dmdsm_fusion.stage import (
     CONTOUR_DTYPE,
     FUSED_DTYPE,
-    TOF_FIELDS,
     add_fused,
     contour_rows,
     fuse_batch,
@@ -64,9 +63,6 @@ NODE_TABLE = {
 }
 #: Most queued messages the worker fuses in one call (bounds the latency a batch adds).
 BATCH_MAX = 64
-#: Kept for importers (bench/bench_nodes.py): the fields checked by validate_tof_rows.
-REQUIRED_FIELDS = TOF_FIELDS
-FINITE_FIELDS = tuple(f for f in REQUIRED_FIELDS if f not in ('modality', 'seq', 'scan_id'))
 
 
 def _seqs(rows: np.ndarray) -> str:
@@ -201,9 +197,8 @@ class FusionNode(Node):
             self.diag.reject('fusion_failed', f'seq {_seqs(sets[i])}: {why}')
         done = [(m, f) for m, f in zip(good, fused_sets) if f is not None]
         for msg, fused in done:
-            out = from_array(fused.astype(FUSED_DTYPE, copy=False), msg.header.frame_id,
-                             msg.header.stamp)
-            self._points_pub.publish(out)
+            self._points_pub.publish(to_cdr(fused.astype(FUSED_DTYPE, copy=False),
+                                            msg.header.frame_id, msg.header.stamp))
             self.diag.count('published')
         added = [(m, f) for m, f in done if f.size]
         if not added:
@@ -236,7 +231,7 @@ class FusionNode(Node):
             with self._lock:  # a reset (new generation) since the snapshot: drop this contour
                 if generation != self._generation:
                     continue
-                self._contour_pub.publish(from_array(rows, self._frame_id, self._stamp))
+                self._contour_pub.publish(to_cdr(rows, self._frame_id, self._stamp))
             self.diag.count('contours')
             self.diag.set('contour_points', len(rows))
 

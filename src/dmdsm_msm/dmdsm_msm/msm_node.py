@@ -38,7 +38,7 @@ from dmdsm_common.diagnostics import ERROR, OK, Diagnostics
 from dmdsm_common.messages import raw_to_arrays
 from dmdsm_common.node import run_node
 from dmdsm_common.params import QUEUE_LIMIT, ParamSpec, declare_table
-from dmdsm_common.pointcloud import PointCloudError, from_array, to_array
+from dmdsm_common.pointcloud import PointCloudError, to_array, to_cdr
 from dmdsm_common.qos import QOS_CHOICES, latched, stream_profile, throttled
 from dmdsm_msgs.msg import ClassSet, RawScan
 from dmdsm_msm.markers import boundary_markers
@@ -271,7 +271,7 @@ class MSMNode(Node):
                 generation = self._generation
             if fused is None:  # nothing yet, or just reset: publish the empty map
                 empty = np.zeros(0, map_dtype(self.stage.n_classes))
-                self._map_pub.publish(from_array(empty, frame_id, stamp))
+                self._map_pub.publish(to_cdr(empty, frame_id, stamp))
                 self._bnd_pub.publish(boundary_markers(MapResult(empty), None, frame_id, stamp,
                                                        self.stage.class_names))
                 self.diag.set('map_points', 0)
@@ -285,7 +285,7 @@ class MSMNode(Node):
             with self._lock:
                 if generation != self._generation:  # reset while building: drop it
                     continue
-                self._map_pub.publish(from_array(result.rows, frame_id, stamp))
+                self._map_pub.publish(to_cdr(result.rows, frame_id, stamp))
                 self._bnd_pub.publish(markers)
             self.diag.count('maps')
             self.diag.set('map_points', len(result.rows))

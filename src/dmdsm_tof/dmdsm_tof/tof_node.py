@@ -31,7 +31,7 @@ from sensor_msgs.msg import PointCloud2
 from dmdsm_common.diagnostics import Diagnostics
 from dmdsm_common.node import run_node
 from dmdsm_common.params import ParamSpec, declare_table
-from dmdsm_common.pointcloud import from_array
+from dmdsm_common.pointcloud import to_cdr
 from dmdsm_common.qos import QOS_CHOICES, stream_profile
 from dmdsm_msgs.msg import RawScan
 from dmdsm_tof.params import TABLE, estimator_config
@@ -147,9 +147,9 @@ class ToFNode(Node):
             if rows is None:
                 self.diag.reject(reason_key(reason), f'seq {msg.seq}: {reason}')
                 continue
-            cloud = from_array(rows.astype(TOF_DTYPE, copy=False), msg.header.frame_id,
-                               msg.header.stamp)
-            self._pub.publish(cloud)
+            # serialised by to_cdr: the bytes rclpy would send, without building the message
+            self._pub.publish(to_cdr(rows.astype(TOF_DTYPE, copy=False), msg.header.frame_id,
+                                     msg.header.stamp))
             self.diag.count('published')
             self.diag.count('echo.oa', int((rows['modality'] == 1).sum()))
             self.diag.count('echo.us', int((rows['modality'] == 2).sum()))
