@@ -84,8 +84,9 @@ def run_cli(bag: Path, out: Path) -> tuple[float, str]:
 
 
 def profile_stages(bag: Path, out: Path) -> dict:
-    """pipeline.run + write_bag under cProfile: cumulative seconds per stage and the top
-    functions by internal time."""
+    """pipeline.run + write_bag under cProfile, all in one thread (``dmdsm process`` runs
+    BOSS and the bag writing on threads of their own): cumulative seconds per stage and the
+    top functions by internal time."""
     from dmdsm_bringup import pipeline
 
     if out.exists():
@@ -93,7 +94,7 @@ def profile_stages(bag: Path, out: Path) -> dict:
     prof = cProfile.Profile()
     t = time.perf_counter()
     prof.enable()
-    result = pipeline.run(bag)
+    result = pipeline.run(bag, threads=False)  # cProfile sees one thread: BOSS inline
     pipeline.write_bag(result, bag, out)
     prof.disable()
     total = time.perf_counter() - t

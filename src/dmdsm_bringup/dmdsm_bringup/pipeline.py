@@ -163,7 +163,7 @@ def _classify(msm: Any, msgs: list[Any]) -> np.ndarray:
 
 
 def _run_stages(raws: list[Any], tof: ToFStage, model: ContourModel, msm: Any,
-                params: dict[str, dict[str, Any]], pool: ThreadPoolExecutor,
+                params: dict[str, dict[str, Any]], pool: Any,
                 progress: Callable[[int], None] | None, chunk: int
                 ) -> tuple[list[PulseResult], list[Future]]:
     """ToF, checks and fusion per chunk of RawScans (adding the scan points to ``model``);
@@ -211,11 +211,31 @@ def _run_stages(raws: list[Any], tof: ToFStage, model: ContourModel, msm: Any,
     return pulses, probs
 
 
+class _InlinePool:
+    """``ThreadPoolExecutor`` stand-in that runs each task at once in the caller's thread."""
+
+    def submit(self, fn: Callable[..., Any], *args: Any) -> Future:
+        fut: Future = Future()
+        try:
+            fut.set_result(fn(*args))
+        except Exception as exc:  # noqa: BLE001 - delivered by result(), as a pool would
+            fut.set_exception(exc)
+        return fut
+
+    def __enter__(self) -> _InlinePool:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        pass
+
+
 def run(bag_path: Path, params_file: str | None = None,
         progress: Callable[[int], None] | None = None, chunk: int = 256,
-        on_pulses: Callable[[list[PulseResult]], None] | None = None) -> PipelineResult:
+        on_pulses: Callable[[list[PulseResult]], None] | None = None,
+        threads: bool = True) -> PipelineResult:
     """Run every stage over the RawScans of ``bag_path`` (in bag order). ``on_pulses`` is
-    called with the pulse results (ToF and fusion done) before the contour is computed."""
+    called with the pulse results (ToF and fusion done) before the contour is computed.
+    ``threads=False`` classifies in this thread (same results; for profiling)."""
     params = node_params(params_file)
     with bagmod.BagReader(bag_path) as reader:
         raws, truths, scene_text, classes = _read_inputs(reader)
@@ -227,7 +247,8 @@ def run(bag_path: Path, params_file: str | None = None,
     # BOSS classifies each chunk's scan pulses on a second thread while this one runs the
     # next chunk's ToF and then the contour (numpy releases the GIL in the FFTs and products;
     # a series' probabilities do not depend on what it is batched with)
-    with ThreadPoolExecutor(max_workers=1, thread_name_prefix='boss') as pool:
+    with (ThreadPoolExecutor(max_workers=1, thread_name_prefix='boss') if threads
+          else _InlinePool()) as pool:
         pulses, probs = _run_stages(raws, tof, model, msm, params, pool, progress, chunk)
         if on_pulses is not None:
             on_pulses(pulses)

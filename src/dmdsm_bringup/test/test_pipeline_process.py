@@ -60,3 +60,11 @@ def test_process_of_a_bag_without_rawscans_leaves_no_output(tmp_path):
     with pytest.raises(pipeline.PipelineError, match='no /dmdsm/raw'):
         pipeline.process(tmp_path / 'empty', tmp_path / 'out')
     assert not (tmp_path / 'out').exists()
+
+
+def test_classification_thread_changes_nothing():
+    bag = BAGS / 'coke_bottle'
+    a, b = pipeline.run(bag), pipeline.run(bag, threads=False)
+    np.testing.assert_array_equal(a.probs, b.probs)
+    assert a.metrics == b.metrics
+    assert a.map.rows.tobytes() == b.map.rows.tobytes()
