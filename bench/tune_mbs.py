@@ -74,12 +74,15 @@ def cases(seeds: int) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--seeds', type=int, default=3)
+    ap.add_argument('--only', default='', help='comma list of candidate names')
     a = ap.parse_args(argv)
     warnings.filterwarnings('ignore', module='sklearn')
     data = cases(a.seeds)
     print(f'{len(data)} cases (label sets x held-out scene x seed x spacing)')
     print(f'{"candidate":12s} {"initial":>8s} {"lnf":>8s} {"mbs":>8s} {"lnf_mbs":>8s} below')
     for name, over in CANDIDATES.items():
+        if a.only and name not in a.only.split(','):
+            continue
         rows = []
         for _, A, y, x in data:
             r = [float(np.mean(A.argmax(axis=1) == y))]
