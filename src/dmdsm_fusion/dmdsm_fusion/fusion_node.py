@@ -93,6 +93,7 @@ class FusionNode(Node):
         self._frame_id = ''
         self._stamp = None
         self._generation = 0  # bumped by reset / contour parameter changes
+        self._object = 0  # bumped by reset only: the object a queued message belongs to
         self._queue: queue.Queue = queue.Queue()
         self._points_pub = self.create_publisher(PointCloud2, '/dmdsm/fusion/points', qos)
         self._contour_pub = self.create_publisher(PointCloud2, '/dmdsm/fusion/contour',
@@ -139,7 +140,7 @@ class FusionNode(Node):
         if self._queue.qsize() >= self.values['queue_limit']:
             self.diag.reject('queue_full', f"worker queue holds {self.values['queue_limit']}")
             return
-        self._queue.put(msg)
+        self._queue.put((self._object, msg))  # taken before a reset: the previous object
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response
                   ) -> Trigger.Response:
@@ -147,6 +148,7 @@ class FusionNode(Node):
             n = len(self.model)
             self.model.reset()
             self._generation += 1
+            self._object += 1
             self._dirty = True
         self.diag.count('resets')
         response.success = True
@@ -169,22 +171,26 @@ class FusionNode(Node):
             except Exception as exc:  # noqa: BLE001 - a bad message must never kill the node
                 self.diag.reject('internal_error', repr(exc))
 
-    def _process(self, msgs: list[PointCloud2]) -> None:
-        """Decode and check each message, fuse the good ones together (``fuse_batch``: per
-        message equal to fusing it alone), publish one cloud per message in arrival order."""
+    def _process(self, queued: list[tuple[int, PointCloud2]]) -> None:
+        """Decode and check each (object, message), fuse the good ones together
+        (``fuse_batch``: per message equal to fusing it alone), publish one cloud per message
+        in arrival order; add to the contour only the points of the current object (a
+        message taken before a reset still gets its fused point published, but it does not
+        enter the new object's contour)."""
         decoded = []
-        for msg in msgs:
+        for obj, msg in queued:
             try:
-                decoded.append((msg, to_array(msg)))
+                decoded.append((obj, msg, to_array(msg)))
             except PointCloudError as exc:
                 self.diag.reject('bad_cloud', str(exc))
         good, sets = [], []
         # the same check as dmdsm process
-        for (msg, rows), why in zip(decoded, validate_tof_batch([r for _, r in decoded])):
+        for (obj, msg, rows), why in zip(decoded,
+                                         validate_tof_batch([r for _, _, r in decoded])):
             if why is not None:
                 self.diag.reject(reject_key(why), why)
                 continue
-            good.append(msg)
+            good.append((obj, msg))
             sets.append(rows)
         if not good:
             return
@@ -195,17 +201,16 @@ class FusionNode(Node):
             self.diag.count('gated', stats['gated'])  # OA and US inconsistent: a mixture
         for i, why in stats['errors'].items():
             self.diag.reject('fusion_failed', f'seq {_seqs(sets[i])}: {why}')
-        done = [(m, f) for m, f in zip(good, fused_sets) if f is not None]
-        for msg, fused in done:
+        done = [(o, m, f) for (o, m), f in zip(good, fused_sets) if f is not None]
+        for _, msg, fused in done:
             self._points_pub.publish(to_cdr(fused.astype(FUSED_DTYPE, copy=False),
                                             msg.header.frame_id, msg.header.stamp))
             self.diag.count('published')
-        added = [(m, f) for m, f in done if f.size]
-        if not added:
-            return
-        rows = concat_rows([f for _, f in added], FUSED_DTYPE)
-        with self._lock:
-            add_fused(self.model, rows)
+        with self._lock:  # the object is compared under the lock a reset takes
+            added = [(m, f) for o, m, f in done if f.size and o == self._object]
+            if not added:
+                return
+            add_fused(self.model, concat_rows([f for _, f in added], FUSED_DTYPE))
             self._dirty = True
             self._frame_id, self._stamp = added[-1][0].header.frame_id, added[-1][0].header.stamp
 
