@@ -7,13 +7,6 @@
   worker threads stop, a recorder closes its bag). rclpy's own handler shuts the context
   down and then chains to the previously installed handler, which for SIGTERM would be the
   default (terminate, exit 143) — so a handler raising KeyboardInterrupt is installed first.
-* BLAS / OpenMP pools are limited to ``DMDSM_NODE_BLAS_THREADS`` threads (default 1, ``0``
-  leaves them alone). The graph runs six processes on a few cores and every node already
-  has an executor and a worker thread; OpenBLAS's pool threads spin while they wait. With
-  the default pools py-spy found tof_node's worker inside one ``np.matvec`` in four dumps
-  1.5 s apart at 500 pulses/s; one 20 s run at 500/s with single-thread pools (environment
-  variables) then fused all 10 000 pulses, a 30 s run with this limit was still cut with a
-  10 s backlog: it removes one stall, it is not the live graph's limit (docs/performance.md).
 """
 
 from __future__ import annotations
@@ -26,22 +19,6 @@ from typing import Any
 
 def _interrupt(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt
-
-
-def limit_blas_threads() -> int:
-    """Limit this process's BLAS / OpenMP pools to ``$DMDSM_NODE_BLAS_THREADS`` (default 1)
-    threads; returns the limit (0: the variable says ``0``, pools untouched)."""
-    import os
-
-    try:
-        n = int(os.environ.get('DMDSM_NODE_BLAS_THREADS', '1'))
-    except ValueError:
-        n = 1
-    if n > 0:
-        from threadpoolctl import threadpool_limits
-
-        threadpool_limits(n)
-    return max(n, 0)
 
 
 def run_node(factory: Callable[[], Any], name: str, args: list[str] | None = None,
@@ -69,8 +46,6 @@ def run_nodes(factories: Sequence[Callable[[], Any]], name: str,
     from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
     signal.signal(signal.SIGTERM, _interrupt)
-    limit_blas_threads()
-
     try:
         with rclpy.init(args=args):
             nodes: list[Any] = []
