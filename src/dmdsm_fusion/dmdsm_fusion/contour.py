@@ -123,8 +123,9 @@ class ContourConfig:
     newton_iters: int = 10
     #: Newton stops early once no point of a chunk moves more than this [m]; the iteration
     #: converges quadratically (largest step on the 10 000-pulse ring scene: 4e-4, 3e-6,
-    #: 6e-11, 1e-16 m in steps 1-4), so 1e-12 m ends it after 4 steps instead of 10.
-    newton_tol: float = 1e-12
+    #: 6e-11, 1e-16 m in steps 1-4), so it ends after 3 steps instead of 10. 1e-9 m is below
+    #: the float32 resolution of the published positions (~7e-9 m at 0.1 m).
+    newton_tol: float = 1e-9
 
 
 @dataclass
