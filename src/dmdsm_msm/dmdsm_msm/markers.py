@@ -70,8 +70,9 @@ def boundary_markers(result: Any, contour: np.ndarray | None, frame_id: str, sta
         band = np.asarray(contour['band'], np.float64)[:, None]
         ok = np.all(np.isfinite(x), axis=1) & np.all(np.isfinite(n), axis=1) & \
             np.isfinite(band[:, 0])
-        for a, b in zip((x - band * n)[ok], (x + band * n)[ok]):
-            m.points.append(Point(x=float(a[0]), y=float(a[1]), z=float(a[2])))
-            m.points.append(Point(x=float(b[0]), y=float(b[1]), z=float(b[2])))
+        ends = np.empty((int(ok.sum()), 2, 3))  # segment i: ends[i, 0] -> ends[i, 1]
+        ends[:, 0], ends[:, 1] = (x - band * n)[ok], (x + band * n)[ok]
+        # one list of Python floats, one assignment (appending validates the list each time)
+        m.points = [Point(x=px, y=py, z=pz) for px, py, pz in ends.reshape(-1, 3).tolist()]
         out.markers.append(m)
     return out
