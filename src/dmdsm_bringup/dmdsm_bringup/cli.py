@@ -53,7 +53,9 @@ def _cmd_process(args: argparse.Namespace) -> int:
             total = reader.topics.get('/dmdsm/raw').count if '/dmdsm/raw' in reader.topics \
                 else 0
         with Progress(total, 'process') as prog:
-            result = pipeline.process(Path(args.bag), out, args.params, progress=prog.advance)
+            # the scores (contour errors, TPR ablation) only when --metrics asks for them
+            result = pipeline.process(Path(args.bag), out, args.params, progress=prog.advance,
+                                      scores=bool(args.metrics))
     except (BagError, pipeline.PipelineError) as exc:
         raise UsageError(str(exc)) from exc
     print(f'{out}: {len(result.pulses)} pulses, {result.metrics["n_scan_points"]} scan points, '

@@ -232,10 +232,11 @@ class _InlinePool:
 def run(bag_path: Path, params_file: str | None = None,
         progress: Callable[[int], None] | None = None, chunk: int = 256,
         on_pulses: Callable[[list[PulseResult]], None] | None = None,
-        threads: bool = True) -> PipelineResult:
+        threads: bool = True, scores: bool = True) -> PipelineResult:
     """Run every stage over the RawScans of ``bag_path`` (in bag order). ``on_pulses`` is
     called with the pulse results (ToF and fusion done) before the contour is computed.
-    ``threads=False`` classifies in this thread (same results; for profiling)."""
+    ``threads=False`` classifies in this thread (same results; for profiling);
+    ``scores=False`` leaves the scores out of ``metrics`` (see :func:`metrics`)."""
     params = node_params(params_file)
     with bagmod.BagReader(bag_path) as reader:
         raws, truths, scene_text, classes = _read_inputs(reader)
@@ -270,7 +271,7 @@ def run(bag_path: Path, params_file: str | None = None,
         from dmdsm_driver.scene import scene_from_dict
 
         result.scene = scene_from_dict(yaml.safe_load(scene_text), check_range=False)
-    result.metrics = metrics(result)
+    result.metrics = metrics(result, scores)
     return result
 
 
@@ -281,14 +282,18 @@ def _err_stats(err_m: np.ndarray) -> dict[str, float]:
     return {'mean': float(err_mm.mean()), 'std': float(err_mm.std()), 'n': int(err_mm.size)}
 
 
-def metrics(result: PipelineResult) -> dict[str, Any]:
-    """SPEC §7 metrics where the bag has truth, plus counts."""
+def metrics(result: PipelineResult, scores: bool = True) -> dict[str, Any]:
+    """SPEC §7 metrics where the bag has truth, plus counts (``scores=False``: the counts
+    only, without the contour errors and the TPR ablation, which builds the map three more
+    times)."""
     out: dict[str, Any] = {
         'n_pulses': len(result.pulses),
         'n_rejected': sum(1 for p in result.pulses if p.tof is None),
         'n_scan_points': int(result.fused_rows.size),
         'n_contour_points': int(result.contour.size),
     }
+    if not scores:
+        return out
     if result.scene is not None:
         tof, fused = result.tof_rows, result.fused_rows
         dist = result.scene.distance_to_surface
@@ -397,7 +402,8 @@ def write_bag(result: PipelineResult, in_bag: Path, out_bag: Path) -> None:
 
 
 def process(bag_path: Path, out_bag: Path, params_file: str | None = None,
-            progress: Callable[[int], None] | None = None) -> PipelineResult:
+            progress: Callable[[int], None] | None = None, scores: bool = True
+            ) -> PipelineResult:
     """``run`` + ``write_bag`` in one pass, the same bag: the input copy and the per-pulse
     clouds are written on a thread while this one computes the contour and the map (writing
     is compression and I/O; the contour is numpy). ``out_bag`` must not exist."""
@@ -417,7 +423,7 @@ def process(bag_path: Path, out_bag: Path, params_file: str | None = None,
         thread.start()
 
     try:
-        result = run(bag_path, params_file, progress, on_pulses=start)
+        result = run(bag_path, params_file, progress, on_pulses=start, scores=scores)
         if thread is not None:
             thread.join()
             thread = None

@@ -68,3 +68,13 @@ def test_classification_thread_changes_nothing():
     np.testing.assert_array_equal(a.probs, b.probs)
     assert a.metrics == b.metrics
     assert a.map.rows.tobytes() == b.map.rows.tobytes()
+
+
+def test_scores_only_when_asked():
+    bag = BAGS / 'coke_bottle'
+    full, counts = pipeline.run(bag), pipeline.run(bag, scores=False)
+    assert {'tpr', 'contour_error_mm', 'classes'} <= set(full.metrics)
+    assert set(counts.metrics) == {'n_pulses', 'n_rejected', 'n_scan_points',
+                                   'n_contour_points'}
+    assert all(counts.metrics[k] == full.metrics[k] for k in counts.metrics)
+    assert counts.map.rows.tobytes() == full.map.rows.tobytes()  # the map is still built
