@@ -50,9 +50,10 @@ the ``local_k`` nearest training points of a centre, factorised in chunks so mem
 bounded (O(chunk * local_k^2)). In the contour the centres are the scan points: a scan point
 and the chord points on its side of each gap (within half a gap) share its fit, one fit per
 scan point instead of one per output point. On the 10 000-pulse ring scene of
-``bench/bench_process.py`` that took the contour from 12.0 s to 4.5 s; the interpolated points'
-mean distance to the true surface went from 0.064 to 0.068 mm (p99 0.217 -> 0.222 mm); the scan
-points' values are unchanged (one fit per scan point either way).
+``bench/bench_process.py`` that and the batched ``L^-1`` (``_lower_inverse``) took the contour
+from 12.0 s to 4.5 s, 3.3 s with ``newton_tol``; the interpolated points' mean distance to the
+true surface went from 0.064 to 0.068 mm (p99 0.217 -> 0.222 mm); the scan points' values are
+unchanged (one fit per scan point either way).
 """
 
 from __future__ import annotations
