@@ -362,12 +362,15 @@ class Graph:
 def assert_refuses_parameter(package: str, exe: str, override: str, name: str,
                              timeout: float = 30.0) -> None:
     """Start ``exe`` with the bad parameter ``override`` (``key:=value``): it must exit with
-    code 2 and print exactly one line naming ``name``, no traceback (dmdsm_common.node)."""
+    code 2 and print exactly one line naming ``name``, no traceback (dmdsm_common.node).
+    Fast DDS's own transport log lines (``RTPS_...``, e.g. a shared-memory port still locked
+    by a killed process, seen once in a CI rehearsal) are not the node's and are left out."""
     argv = [str(executable(package, exe)), '--ros-args', '-p', override]
     res = subprocess.run(argv, env=loopback_env(pick_domain_id()), capture_output=True,
                          text=True, timeout=timeout, check=False)
     assert res.returncode == 2, res.stdout + res.stderr
-    lines = [ln for ln in (res.stdout + res.stderr).splitlines() if ln.strip()]
+    lines = [ln for ln in (res.stdout + res.stderr).splitlines()
+             if ln.strip() and 'RTPS_' not in ln]
     assert len(lines) == 1 and 'refusing to start' in lines[0] and name in lines[0], lines
     assert 'Traceback' not in res.stderr
 
