@@ -12,7 +12,6 @@ from __future__ import annotations
 import functools
 import json
 import shutil
-import threading
 from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -250,11 +249,11 @@ def run(bag_path: Path, params_file: str | None = None,
     # a series' probabilities do not depend on what it is batched with)
     with (ThreadPoolExecutor(max_workers=1, thread_name_prefix='boss') if threads
           else _InlinePool()) as pool:
-        pulses, probs = _run_stages(raws, tof, model, msm, params, pool, progress, chunk)
+        pulses, futures = _run_stages(raws, tof, model, msm, params, pool, progress, chunk)
         if on_pulses is not None:
             on_pulses(pulses)
         contour = contour_rows(model) if len(model) else np.zeros(0, CONTOUR_DTYPE)
-        probs = [f.result() for f in probs]
+        probs = [f.result() for f in futures]
     result = PipelineResult(pulses=pulses, contour=contour, frame_id=raws[-1].header.frame_id,
                             last_stamp=raws[-1].header.stamp, params=params, msm=msm,
                             msm_note=msm_note)
@@ -408,34 +407,23 @@ def process(bag_path: Path, out_bag: Path, params_file: str | None = None,
     clouds are written on a thread while this one computes the contour and the map (writing
     is compression and I/O; the contour is numpy). ``out_bag`` must not exist."""
     writer = _writer(out_bag)
-    failure: list[BaseException] = []
-    thread: threading.Thread | None = None
-
-    def write(pulses: list[PulseResult]) -> None:
-        try:
-            _write_pulses(writer, bag_path, pulses)
-        except BaseException as exc:  # noqa: BLE001 - re-raised in the caller's thread
-            failure.append(exc)
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix='bag-writer')
+    pending: list[Future] = []
 
     def start(pulses: list[PulseResult]) -> None:
-        nonlocal thread
-        thread = threading.Thread(target=write, args=(pulses,), name='bag-writer')
-        thread.start()
+        pending.append(pool.submit(_write_pulses, writer, bag_path, pulses))
 
     try:
         result = run(bag_path, params_file, progress, on_pulses=start, scores=scores)
-        if thread is not None:
-            thread.join()
-            thread = None
-        if failure:
-            raise failure[0]
+        for fut in pending:
+            fut.result()  # the writer thread's exception, if any, is raised here
         _write_products(writer, result)
     except BaseException:
-        if thread is not None:
-            thread.join()
+        pool.shutdown(wait=True)  # the writer is done with the bag before it is closed
         writer.close()
         shutil.rmtree(out_bag, ignore_errors=True)  # no half-written output (we created it)
         raise
+    pool.shutdown(wait=True)
     writer.close()
     return result
 
