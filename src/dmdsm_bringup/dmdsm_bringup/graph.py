@@ -264,13 +264,28 @@ def _warm_up(g: Graph, opts: RunOptions, scene: Any, collectors: list, last: Any
     # The publisher and clients stay alive with the probe node: destroying an entity while
     # the probe's executor thread waits on it can kill that thread (rclpy InvalidHandle in
     # add_to_wait_set), after which no collector receives anything.
-    for service in ('/dmdsm/fusion/reset', '/dmdsm/msm/reset'):
-        client = g.node.create_client(Trigger, service)
-        if client.wait_for_service(timeout_sec=2.0):
-            g.call(client, Trigger.Request())
+    clients = [g.node.create_client(Trigger, s) for s in ('/dmdsm/fusion/reset',
+                                                          '/dmdsm/msm/reset')]
     whole_state = collectors[1:]  # contour and map: after the reset their last message is empty
-    g.wait_until(lambda: all(not c.snapshot() or to_array(c.snapshot()[-1]).size == 0
-                             for c in whole_state), 30.0, 'the reset graph', procs)
+
+    def reset_graph() -> bool:
+        return all(not c.snapshot() or to_array(c.snapshot()[-1]).size == 0
+                   for c in whole_state)
+
+    # The warm-up is sent more than once: a copy still in flight when a reset is served enters
+    # the new object's contour or map (the likely cause of a CI-rehearsal failure in which
+    # they did not come out empty within 30 s), so reset again until both publish empty.
+    deadline = time.monotonic() + 30.0
+    while True:
+        for client in clients:
+            if client.wait_for_service(timeout_sec=2.0):
+                g.call(client, Trigger.Request())
+        try:
+            g.wait_until(reset_graph, 3.0, 'the reset graph', procs)
+            break
+        except HarnessError:
+            if time.monotonic() > deadline:
+                raise
     for c in collectors:
         with c.lock:
             c.messages.clear()
