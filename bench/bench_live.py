@@ -155,6 +155,7 @@ def run_rate(rate: float, duration: float, scene_path: Path, reset_every: int | 
     from sensor_msgs.msg import PointCloud2
     from std_srvs.srv import Trigger
 
+    from dmdsm_common.node import create_draining_subscription
     from dmdsm_common.qos import reliable_keep_all
     from dmdsm_common.testing import Graph, executable
     from dmdsm_driver.driver_node import rig_parameters
@@ -176,7 +177,7 @@ def run_rate(rate: float, duration: float, scene_path: Path, reset_every: int | 
                            'fusion_params': fusion_params or {}}
     probe, diag = FusedProbe(), DiagProbe()
     with Graph(name='bench_live_probe', log_dir=log_dir) as g:
-        g.node.create_subscription(PointCloud2, FUSED, probe, reliable_keep_all())
+        create_draining_subscription(g.node, PointCloud2, FUSED, probe, reliable_keep_all())
         g.node.create_subscription(DiagnosticArray, '/diagnostics', diag, 100)
         resets = [g.node.create_client(Trigger, s) for s in ('/dmdsm/fusion/reset',
                                                               '/dmdsm/msm/reset')]

@@ -6,6 +6,7 @@
   <description>The dmdsm command line (simulate, process, run, record, play, train, plot), the offline pipeline and the live graph runner with default parameter files.</description>
   <maintainer email="maintainers@dmdsm.dev">dmdsm maintainers</maintainer>
   <license>Apache-2.0</license>
+  <exec_depend>dmdsm_common</exec_depend>
   <exec_depend>dmdsm_driver</exec_depend>
   <exec_depend>dmdsm_tof</exec_depend>
   <exec_depend>dmdsm_fusion</exec_depend>

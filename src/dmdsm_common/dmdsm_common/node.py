@@ -73,3 +73,54 @@ def run_nodes(factories: Sequence[Callable[[], Any]], name: str,
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     return 0
+
+
+def create_draining_subscription(node: Any, msg_type: Any, topic: str,
+                                 callback: Callable[..., None], qos: Any, *,
+                                 raw: bool = False, with_info: bool = False,
+                                 limit: int = 256) -> Any:
+    """A subscription whose callback also takes the messages already waiting behind the one
+    the executor took, up to ``limit`` per call, in arrival order.
+
+    Why: on this machine rclpy spends ~0.5 ms of CPU per executor wake-up (the wait set is
+    rebuilt and waited on in Python) and ~0.1 ms per message taken straight from the handle
+    (``bench/bench_transport.py``). Under load messages queue up, and taking them in one
+    callback makes the cost per message fall as the rate rises instead of staying at the
+    wake-up cost. ``limit`` bounds one call so that timers and services of the node still
+    run. Order is preserved: the executor takes from a subscription only inside its
+    (mutually exclusive) callback group, so nothing else takes from it meanwhile.
+
+    ``callback(msg)``, or ``callback(msg, info)`` with ``with_info`` (``info`` is the
+    message-info dict rclpy gives: ``source_timestamp``, ``received_timestamp``, ...).
+    """
+    from rclpy.exceptions import InvalidHandle
+
+    subscription: list[Any] = []
+
+    def take_rest() -> None:
+        handle = subscription[0].handle
+        for _ in range(limit - 1):
+            try:
+                with handle:
+                    taken = handle.take_message(msg_type, raw)
+            except InvalidHandle:  # destroyed meanwhile (node shutting down)
+                return
+            if taken is None:
+                return
+            if with_info:
+                callback(taken[0], taken[1])
+            else:
+                callback(taken[0])
+
+    if with_info:
+        def on_message(msg: Any, info: Any) -> None:
+            callback(msg, info)
+            take_rest()
+    else:
+        def on_message(msg: Any) -> None:  # type: ignore[misc]
+            callback(msg)
+            take_rest()
+
+    subscription.append(node.create_subscription(msg_type, topic, on_message, qos, raw=raw))
+    return subscription[0]
+

@@ -50,6 +50,7 @@ from rosbags.interfaces import (
 )
 
 from dmdsm_common.diagnostics import ERROR, OK, Diagnostics
+from dmdsm_common.node import create_draining_subscription
 from dmdsm_common.params import declare
 from dmdsm_driver.bag import BagError, BagWriter
 
@@ -209,8 +210,8 @@ class RecorderNode(Node):
             offered = [i.qos_profile for i in infos]
             self._queue.put(('add', topic, msgtype, [qos_from_rclpy(q) for q in offered]))
             qos = subscription_qos(offered)
-            self._subs[topic] = self.create_subscription(cls, topic, self._callback(topic),
-                                                         qos, raw=True)
+            self._subs[topic] = create_draining_subscription(
+                self, cls, topic, self._callback(topic), qos, raw=True, with_info=True)
             self.diag.set('topics', len(self._subs))
             self.diag.status(OK, f'recording {len(self._subs)} topics')
             self.get_logger().info(

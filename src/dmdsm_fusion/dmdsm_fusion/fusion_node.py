@@ -38,7 +38,7 @@ from sensor_msgs.msg import PointCloud2
 from std_srvs.srv import Trigger
 
 from dmdsm_common.diagnostics import Diagnostics
-from dmdsm_common.node import run_node
+from dmdsm_common.node import create_draining_subscription, run_node
 from dmdsm_common.params import QUEUE_LIMIT, ParamSpec, declare_table
 from dmdsm_common.pointcloud import PointCloudError, concat_rows, to_array, to_cdr
 from dmdsm_common.qos import QOS_CHOICES, stream_profile, throttled
@@ -98,8 +98,8 @@ class FusionNode(Node):
         self._points_pub = self.create_publisher(PointCloud2, '/dmdsm/fusion/points', qos)
         self._contour_pub = self.create_publisher(PointCloud2, '/dmdsm/fusion/contour',
                                                   throttled())
-        self._sub = self.create_subscription(PointCloud2, '/dmdsm/tof/points', self._on_points,
-                                             qos)
+        self._sub = create_draining_subscription(self, PointCloud2, '/dmdsm/tof/points',
+                                                 self._on_points, qos)
         self._srv = self.create_service(Trigger, '/dmdsm/fusion/reset', self._on_reset)
         self._stop = threading.Event()
         self._worker = threading.Thread(target=self._work, name='fusion_worker', daemon=True)

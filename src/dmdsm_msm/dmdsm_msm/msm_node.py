@@ -36,7 +36,7 @@ from visualization_msgs.msg import MarkerArray
 
 from dmdsm_common.diagnostics import ERROR, OK, Diagnostics
 from dmdsm_common.messages import raw_to_arrays
-from dmdsm_common.node import run_node
+from dmdsm_common.node import create_draining_subscription, run_node
 from dmdsm_common.params import QUEUE_LIMIT, ParamSpec, declare_table
 from dmdsm_common.pointcloud import PointCloudError, to_array, to_cdr
 from dmdsm_common.qos import QOS_CHOICES, latched, stream_profile, throttled
@@ -95,8 +95,9 @@ class MSMNode(Node):
             msg = ClassSet(names=self.stage.class_names)
             msg.header.stamp = self.get_clock().now().to_msg()
             self._cls_pub.publish(msg)
-        self.create_subscription(RawScan, '/dmdsm/raw', self._on_raw, qos)
-        self.create_subscription(PointCloud2, '/dmdsm/fusion/points', self._on_fused, qos)
+        create_draining_subscription(self, RawScan, '/dmdsm/raw', self._on_raw, qos)
+        create_draining_subscription(self, PointCloud2, '/dmdsm/fusion/points', self._on_fused,
+                                     qos)
         self.create_subscription(PointCloud2, '/dmdsm/fusion/contour', self._on_contour,
                                  throttled())
         self.create_service(Trigger, '/dmdsm/msm/reset', self._on_reset)

@@ -29,7 +29,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 
 from dmdsm_common.diagnostics import Diagnostics
-from dmdsm_common.node import run_node
+from dmdsm_common.node import create_draining_subscription, run_node
 from dmdsm_common.params import ParamSpec, declare_table
 from dmdsm_common.pointcloud import to_cdr
 from dmdsm_common.qos import QOS_CHOICES, stream_profile
@@ -79,7 +79,7 @@ class ToFNode(Node):
         self._queue: queue.Queue = queue.Queue()
         self._pub = self.create_publisher(PointCloud2, '/dmdsm/tof/points', qos)
         self._echo_pub = self.create_publisher(RawScan, '/dmdsm/tof/debug/raw', qos)
-        self._sub = self.create_subscription(RawScan, '/dmdsm/raw', self._on_raw, qos)
+        self._sub = create_draining_subscription(self, RawScan, '/dmdsm/raw', self._on_raw, qos)
         self._stop = threading.Event()
         self._worker = threading.Thread(target=self._work, name='tof_worker', daemon=True)
         self._worker.start()
