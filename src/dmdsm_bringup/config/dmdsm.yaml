@@ -42,6 +42,8 @@ driver_node:
     qos: reliable
     # hold the first pulse until /dmdsm/raw has matched this many subscriptions (frames wait in the port buffer, none is lost); 0 = publish at once [0, 1000] (read-only)
     wait_for_subscribers: 0
+    # publish the pulses read within this period back to back (fewer wake-ups downstream); adds at most this much latency [s]; 0 = each pulse at once [0.0, 0.1] (read-only)
+    publish_period_s: 0.005
     # longest hold for wait_for_subscribers [s]; then publish anyway (logged) [0.0, 3600.0] (read-only)
     wait_timeout_s: 30.0
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import signal
 import sys
+import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -123,4 +124,39 @@ def create_draining_subscription(node: Any, msg_type: Any, topic: str,
 
     subscription.append(node.create_subscription(msg_type, topic, on_message, qos, raw=raw))
     return subscription[0]
+
+
+#: how rmw_fastrtps reports a RELIABLE KEEP_ALL writer whose history stayed full (a reader
+#: not acknowledging) for the writer's max_blocking_time
+PUBLISH_TIMEOUT_TEXT = 'cannot publish data'
+
+
+def publish_retrying(publisher: Any, msg: Any, stop: Any = None, diag: Any = None,
+                     max_retries: int | None = None) -> bool:
+    """``publisher.publish(msg)``, retried while the writer times out on a full history.
+
+    A RELIABLE KEEP_ALL writer blocks while a reader has not acknowledged what it holds; after
+    its max_blocking_time rmw_fastrtps gives up with "cannot publish data". That is flow
+    control (a slow reader downstream), not a bad message: dropping the message there would
+    lose a pulse, so it is published again (counted as ``publish_retries`` in ``diag``) until
+    it goes out, ``stop`` (a ``threading.Event``) is set, or ``max_retries`` is reached. Other
+    errors are raised. Returns whether the message was published.
+    """
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+    tries = 0
+    while True:
+        try:
+            publisher.publish(msg)
+            return True
+        except _rclpy.RCLError as exc:
+            if PUBLISH_TIMEOUT_TEXT not in str(exc):
+                raise
+        tries += 1
+        time.sleep(0.001)  # the write blocked max_blocking_time already; never spin hot
+        if diag is not None:
+            diag.count('publish_retries')
+        if (stop is not None and stop.is_set()) or (max_retries is not None
+                                                    and tries > max_retries):
+            return False
 

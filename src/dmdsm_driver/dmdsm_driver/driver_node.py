@@ -17,6 +17,13 @@ blocks in ``main``. Each good frame becomes one RawScan:
   given the last pose held; after that wait it gets what the buffer holds (the newest pose if
   within the tolerance, else it is dropped).
 
+Publication: the RawScans made within ``publish_period_s`` (default 5 ms) are published back
+to back by a flusher thread, in seq order, instead of one at a time as they are read. rclpy
+costs ~0.5 ms of CPU per wake-up of a subscriber and ~0.1 ms per message it takes in a burst
+(``bench/bench_transport.py``); every node downstream takes a burst in one callback and works
+on it as one batch. The price is at most ``publish_period_s`` of latency; 0 publishes each
+pulse as it is read.
+
 Stamps: ``header.stamp`` is the trigger time from the frame (device clock, ns) with
 ``stamp_source: device`` (default), or the ROS clock at reception with ``ros``. In topic mode
 the pose stamps must be on the same clock as the trigger stamps.
@@ -41,7 +48,7 @@ from rclpy.node import Node
 
 from dmdsm_common.diagnostics import ERROR, OK, WARN, Diagnostics
 from dmdsm_common.messages import make_raw
-from dmdsm_common.node import run_node
+from dmdsm_common.node import publish_retrying, run_node
 from dmdsm_common.params import ParamSpec, declare_table
 from dmdsm_common.qos import QOS_CHOICES, stream_profile
 from dmdsm_driver.pose_interp import Pose, PoseBuffer
@@ -95,6 +102,10 @@ TABLE: dict[str, ParamSpec] = {
                                       'many subscriptions (frames wait in the port buffer, '
                                       'none is lost); 0 = publish at once', 0, 1000,
                                       read_only=True),
+    'publish_period_s': ParamSpec(0.005, 'publish the pulses read within this period back to '
+                                  'back (fewer wake-ups downstream); adds at most this much '
+                                  'latency [s]; 0 = each pulse at once', 0.0, 0.1,
+                                  read_only=True),
     'wait_timeout_s': ParamSpec(30.0, 'longest hold for wait_for_subscribers [s]; then publish '
                                 'anyway (logged)', 0.0, 3600.0, read_only=True),
 }
@@ -187,6 +198,15 @@ class DriverNode(Node):
                 stream_profile('reliable'))
             self._release_timer = self.create_timer(0.01, self._release)
         self._matched = self.values['wait_for_subscribers'] == 0
+        self._outbox: list[RawScan] = []  # made, not yet published (publish_period_s)
+        self._outbox_since = 0.0
+        self._out_cv = threading.Condition(self._lock)
+        self._closing = False
+        self._flusher: threading.Thread | None = None
+        if self.values['publish_period_s'] > 0:
+            self._flusher = threading.Thread(target=self._flush_loop, name='raw_flusher',
+                                             daemon=True)
+            self._flusher.start()
         self.reader = SerialReader(self.values['port'], self.values['baudrate'],
                                    self.values['timeout_s'], on_frame=self._on_frame,
                                    use_queue=False, max_samples=self.values['max_samples'],
@@ -291,8 +311,43 @@ class DriverNode(Node):
                  v: np.ndarray, cov_v: np.ndarray) -> None:
         msg = make_raw(self.values['frame_id'], stamp_ns, frame.seq, frame.scan_id,
                        frame.sample_rate, frame.voltage(), p, cov_p, v, cov_v)
-        self._pub.publish(msg)
-        self.diag.count('published')
+        if self._flusher is None:
+            publish_retrying(self._pub, msg, diag=self.diag)
+            self.diag.count('published')
+            return
+        with self._out_cv:
+            if not self._outbox:
+                self._outbox_since = time.monotonic()
+                self._out_cv.notify()
+            self._outbox.append(msg)
+
+    def _flush_loop(self) -> None:
+        """Flusher thread: publish the outbox ``publish_period_s`` after its first pulse."""
+        period = self.values['publish_period_s']
+        while True:
+            with self._out_cv:
+                while not self._outbox and not self._closing:
+                    self._out_cv.wait()
+                if self._closing and not self._outbox:
+                    return
+                delay = self._outbox_since + period - time.monotonic()
+                if delay > 0 and not self._closing:
+                    self._out_cv.wait(delay)  # woken early only by close
+            self._flush_outbox()
+
+    def _flush_outbox(self) -> None:
+        """Publish what the outbox holds, oldest first (under the lock: seq order)."""
+        with self._lock:
+            msgs, self._outbox = self._outbox, []
+            for msg in msgs:
+                try:
+                    publish_retrying(self._pub, msg, diag=self.diag)
+                except Exception as exc:  # noqa: BLE001 - one bad pulse must not stop the rest
+                    self.diag.count('dropped.error')
+                    self.get_logger().error(f'seq {msg.seq}: pulse dropped: {exc!r}',
+                                            throttle_duration_sec=1.0)
+                else:
+                    self.diag.count('published')
 
     def _update_diagnostics(self) -> None:
         if self.reader is None:
@@ -321,6 +376,11 @@ class DriverNode(Node):
             self.reader.stop()
             if self._poses is not None:
                 self._release(force=True)
+        if getattr(self, '_flusher', None) is not None:
+            with self._out_cv:
+                self._closing = True
+                self._out_cv.notify_all()
+            self._flusher.join(timeout=5.0)  # it publishes what the outbox holds, then ends
         super().destroy_node()
 
 

@@ -46,6 +46,7 @@ from rclpy.task import Future
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosReliability
 
 from dmdsm_common.diagnostics import ERROR, OK, Diagnostics
+from dmdsm_common.node import publish_retrying
 from dmdsm_common.params import declare
 from dmdsm_driver.bag import BagError, BagReader, typestore
 from dmdsm_driver.recorder_node import message_class
@@ -272,7 +273,8 @@ class PlayerNode(Node):
                     delay = t0_wall + (t_rec - t0_bag) / 1e9 / self.rate - time.monotonic()
                     if delay > 0 and self._stop.wait(delay):
                         break
-                self._pubs[rec.topic].publish(rec.data)
+                if not publish_retrying(self._pubs[rec.topic], rec.data, self._stop, self.diag):
+                    break  # stopping
                 self.published += 1
                 self.diag.count('published')
                 since_ack += len(rec.data)

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 
 from dmdsm_common.testing import Collector, Graph, NodeProcess
 
@@ -121,7 +122,10 @@ def stop_cleanly(proc: NodeProcess) -> None:
 
 
 # ----------------------------------------------------------------------------- tests
-def test_1000_pulses_at_200hz_equal_the_simulator(tmp_path):
+@pytest.mark.parametrize('period', [None, 0.0, 0.1], ids=['default_5ms', 'at_once', '100ms'])
+def test_1000_pulses_at_200hz_equal_the_simulator(tmp_path, period):
+    """Every pulse, in order, equal to the simulator's, whether the driver publishes each at
+    once or gathers what it read within ``publish_period_s`` (default 5 ms; 100 ms holds ~20)."""
     from dmdsm_common.diagnostics import status_values
     from dmdsm_driver.protocol import quantize
     from dmdsm_driver.scene import load_scene, scene_path
@@ -129,7 +133,8 @@ def test_1000_pulses_at_200hz_equal_the_simulator(tmp_path):
 
     n_pulses = 1000
     with Graph() as g:
-        driver, raw, diag, link = setup_graph(g, tmp_path)
+        params = {} if period is None else {'publish_period_s': period}
+        driver, raw, diag, link = setup_graph(g, tmp_path, **params)
         vals = driver_values(diag)
         assert vals['serial.connected'] == 'False'  # no device yet: retrying with backoff
         g.wait_until(lambda: int(driver_values(diag)['serial.open_failures']) >= 2, 10,

@@ -114,7 +114,8 @@ def test_sigint_while_waiting_for_a_reader(tmp_path):
 
 
 def test_bad_fault_spec_exits_2(tmp_path):
-    env = dict(os.environ, PYTHONPATH=str(PKG))
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(
+        [str(PKG)] + [p for p in [os.environ.get('PYTHONPATH')] if p]))  # + dmdsm_common
     r = subprocess.run([sys.executable, '-m', 'dmdsm_driver.virtual_device', '--faults',
                         'meteor:every=3'], env=env, capture_output=True, text=True, timeout=30,
                        check=False)

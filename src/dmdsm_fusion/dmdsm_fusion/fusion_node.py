@@ -38,7 +38,7 @@ from sensor_msgs.msg import PointCloud2
 from std_srvs.srv import Trigger
 
 from dmdsm_common.diagnostics import Diagnostics
-from dmdsm_common.node import create_draining_subscription, run_node
+from dmdsm_common.node import create_draining_subscription, publish_retrying, run_node
 from dmdsm_common.params import QUEUE_LIMIT, ParamSpec, declare_table
 from dmdsm_common.pointcloud import PointCloudError, concat_rows, to_array, to_cdr
 from dmdsm_common.qos import QOS_CHOICES, stream_profile, throttled
@@ -203,9 +203,10 @@ class FusionNode(Node):
             self.diag.reject('fusion_failed', f'seq {_seqs(sets[i])}: {why}')
         done = [(o, m, f) for (o, m), f in zip(good, fused_sets) if f is not None]
         for _, msg, fused in done:
-            self._points_pub.publish(to_cdr(fused.astype(FUSED_DTYPE, copy=False),
-                                            msg.header.frame_id, msg.header.stamp))
-            self.diag.count('published')
+            if publish_retrying(self._points_pub, to_cdr(fused.astype(FUSED_DTYPE, copy=False),
+                                                         msg.header.frame_id, msg.header.stamp),
+                                self._stop, self.diag):
+                self.diag.count('published')
         with self._lock:  # the object is compared under the lock a reset takes
             added = [(m, f) for o, m, f in done if f.size and o == self._object]
             if not added:

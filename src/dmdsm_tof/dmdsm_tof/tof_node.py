@@ -29,7 +29,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 
 from dmdsm_common.diagnostics import Diagnostics
-from dmdsm_common.node import create_draining_subscription, run_node
+from dmdsm_common.node import create_draining_subscription, publish_retrying, run_node
 from dmdsm_common.params import ParamSpec, declare_table
 from dmdsm_common.pointcloud import to_cdr
 from dmdsm_common.qos import QOS_CHOICES, stream_profile
@@ -148,8 +148,10 @@ class ToFNode(Node):
                 self.diag.reject(reason_key(reason), f'seq {msg.seq}: {reason}')
                 continue
             # serialised by to_cdr: the bytes rclpy would send, without building the message
-            self._pub.publish(to_cdr(rows.astype(TOF_DTYPE, copy=False), msg.header.frame_id,
-                                     msg.header.stamp))
+            data = to_cdr(rows.astype(TOF_DTYPE, copy=False), msg.header.frame_id,
+                          msg.header.stamp)
+            if not publish_retrying(self._pub, data, self._stop, self.diag):
+                continue  # stopping
             self.diag.count('published')
             self.diag.count('echo.oa', int((rows['modality'] == 1).sum()))
             self.diag.count('echo.us', int((rows['modality'] == 2).sum()))
