@@ -16,7 +16,8 @@ Crash safety and recovery (design):
   at the next write, and the recorder calls it from a timer as well, so a SIGKILL loses at most
   about a second of the stream.
 * While the bag is open the writer keeps a *provisional* ``metadata.yaml`` (written when a
-  topic is added and refreshed on every flush; ``custom_data: {dmdsm.provisional: 'true'}``)
+  topic is added and refreshed by an explicit flush, by the periodic ones at most every
+  ``METADATA_PERIOD_S``; ``custom_data: {dmdsm.provisional: 'true'}``)
   so the topics, their offered QoS and RIHS01 type hashes survive a crash. ``close()``
   replaces it with the final one.
 * A killed writer leaves an MCAP file without summary and footer (rosbags: "File end magic is
@@ -128,6 +129,10 @@ RELIABLE_KEEP_ALL = qos()
 LATCHED = qos(keep_all=False, depth=1, transient_local=True)
 
 
+#: the periodic flushes refresh the provisional metadata.yaml at most this often [s]
+METADATA_PERIOD_S = 5.0
+
+
 # -- writing -----------------------------------------------------------------------------------
 class BagWriter:
     """Write serialized messages into a new rosbag2 MCAP bag.
@@ -153,6 +158,7 @@ class BagWriter:
         self._connections: dict[str, Any] = {}
         self._flush_period_s = flush_period_s
         self._pending_since: float | None = None
+        self._metadata_at = 0.0  # monotonic time of the last provisional metadata.yaml
         self.counts: dict[str, int] = {}
         self._closed = False
 
@@ -189,15 +195,22 @@ class BagWriter:
         if self._pending_since is None:
             self._pending_since = now
         elif now - self._pending_since >= self._flush_period_s:
-            self.flush()
+            self.flush(metadata=None)
 
-    def flush(self) -> None:
-        """Close the pending chunk and flush it to disk (survives a later SIGKILL)."""
+    def flush(self, metadata: bool | None = True) -> None:
+        """Close the pending chunk and flush it to disk (survives a later SIGKILL).
+
+        ``metadata``: refresh the provisional metadata.yaml (message counts, duration) too;
+        ``None``: only if :data:`METADATA_PERIOD_S` has passed since the last refresh (the
+        periodic flushes: a YAML dump costs ~20 ms, and what a crash needs from it, the
+        topics and their QoS and hashes, is written whenever a topic is added)."""
         storage = self._writer.storage
         if storage is not None and storage.chunk.bio.tell() > 0:
             storage.close_chunk()
             storage.bio.flush()
-            self._write_provisional_metadata()
+            if metadata or (metadata is None and time.monotonic() - self._metadata_at
+                            >= METADATA_PERIOD_S):
+                self._write_provisional_metadata()
         self._pending_since = None
 
     def _write_provisional_metadata(self) -> None:
@@ -212,6 +225,7 @@ class BagWriter:
         text = _metadata_text([w.storage.path.name], topics, start,
                               max(0, w.max_timestamp - start), {PROVISIONAL_KEY: 'true'})
         _atomic_write(self.path / 'metadata.yaml', text)
+        self._metadata_at = time.monotonic()
 
     def close(self) -> None:
         """Write the summary and metadata.yaml. Safe to call twice."""

@@ -236,7 +236,7 @@ class RecorderNode(Node):
                 return
             try:
                 if item is _FLUSH:
-                    self._bag.flush()
+                    self._bag.flush(metadata=None)  # counts in metadata.yaml every 5 s
                     self.diag.set('queue', self._queue.qsize())
                 elif item[0] == 'add':
                     _, topic, msgtype, offered = item

@@ -103,6 +103,31 @@ def test_provisional_metadata_while_open(tmp_path):
     assert bagmod.bag_problems(path) == []
 
 
+def _counts(path):
+    meta = bagmod._read_metadata(path)
+    return {t['topic_metadata']['name']: t['message_count']
+            for t in meta['topics_with_message_count']}
+
+
+def test_periodic_flush_refreshes_metadata_at_most_every_period(tmp_path, monkeypatch):
+    path = tmp_path / 'bag'
+    w = _write_bag(path, n=120, close=False)
+    w.flush()  # explicit: always
+    assert _counts(path)['/a'] == 120
+    monkeypatch.setattr(bagmod, 'METADATA_PERIOD_S', 1e9)
+    for i in range(10):
+        w.write('/a', 10**12 + i, b'x' * 10)
+    w.flush(metadata=None)  # periodic, within the period: the chunk goes out, not the YAML
+    assert _counts(path)['/a'] == 120
+    assert w.counts['/a'] == 130
+    monkeypatch.setattr(bagmod, 'METADATA_PERIOD_S', 0.0)
+    w.write('/a', 2 * 10**12, b'x' * 10)
+    w.flush(metadata=None)  # periodic, period over
+    assert _counts(path)['/a'] == 131
+    w.close()
+    assert _counts(path)['/a'] == 131 and bagmod.bag_problems(path) == []
+
+
 KILLED_WRITER = textwrap.dedent('''
     import os, sys
     sys.path[:0] = {paths!r}
