@@ -37,7 +37,7 @@ TARGET_S = 10.0
 
 #: functions whose cumulative time is the stage time (module file name, function name)
 STAGES = {
-    'read_bag': ('pipeline.py', '_read_inputs'),
+    'read_bag': ('pipeline.py', '_raw_chunks'),
     'tof': ('stage.py', 'process_messages'),
     'fuse': ('stage.py', 'fuse_rows'),
     'contour': ('stage.py', 'contour_rows'),

@@ -9,10 +9,11 @@ give identical numbers on the same bag. No DDS is involved.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import shutil
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,7 +23,7 @@ import numpy as np
 
 from dmdsm_common.messages import raw_to_arrays, stamp_to_ns, truth_to_arrays
 from dmdsm_common.params import load_params_file, resolve_table
-from dmdsm_common.pointcloud import concat_rows, to_cdr, xyz
+from dmdsm_common.pointcloud import concat_rows, dense_flags, to_cdr, xyz
 from dmdsm_driver import bag as bagmod
 from dmdsm_fusion.contour import ContourModel
 from dmdsm_fusion.params import TABLE as FUSION_TABLE
@@ -40,6 +41,9 @@ from dmdsm_tof.params import TABLE as TOF_TABLE
 from dmdsm_tof.params import estimator_config
 from dmdsm_tof.stage import TOF_DTYPE, ToFStage
 
+#: threads for the GP contour's chunks offline (the machine's two cores; fusion_node computes
+#: its contour in one thread so that it leaves the cores to the per-pulse path)
+CONTOUR_THREADS = 2
 SCENE_TOPIC = '/dmdsm/sim/scene'
 CLASSES_TOPIC = '/dmdsm/sim/classes'
 TOF_TOPIC = '/dmdsm/tof/points'
@@ -65,12 +69,21 @@ class PulseResult:
 
 
 @dataclass
+class BagInputs:
+    """The input bag's topics (name -> rosbags topic info) and its records in file order
+    (topic, log time [ns], CDR bytes): what the output bag copies, read once."""
+
+    topics: dict[str, Any]
+    records: list[tuple[str, int, bytes]]
+
+
+@dataclass
 class PipelineResult:
     pulses: list[PulseResult]
     contour: np.ndarray
     frame_id: str
     last_stamp: Any
-    truth: Any = None            # TruthArrays or None
+    truth_data: list[bytes] = field(default_factory=list)  # GroundTruth CDR, in bag order
     scene: Any = None            # Scene or None
     msm: Any = None              # MSMStage or None (no model for these classes)
     msm_note: str = ''           # why there is no MSM stage
@@ -78,6 +91,19 @@ class PipelineResult:
     map: Any = None              # MapResult or None
     params: dict[str, dict[str, Any]] = field(default_factory=dict)
     metrics: dict[str, Any] = field(default_factory=dict)
+    inputs: BagInputs | None = None
+
+    @functools.cached_property
+    def truth(self) -> Any:
+        """TruthArrays of the bag's GroundTruth messages, or None; deserialised on first use
+        (only scores and figures need them: 0.4 s of 10 000 messages otherwise spent)."""
+        if not self.truth_data:
+            return None
+        from rclpy.serialization import deserialize_message
+
+        from dmdsm_msgs.msg import GroundTruth
+
+        return truth_to_arrays([deserialize_message(d, GroundTruth) for d in self.truth_data])
 
     @functools.cached_property
     def tof_rows(self) -> np.ndarray:
@@ -117,24 +143,53 @@ def node_params(params_file: str | None) -> dict[str, dict[str, Any]]:
     return out
 
 
-def _read_inputs(reader: bagmod.BagReader) -> tuple[list[Any], list[Any], Any, Any]:
+@dataclass
+class _Reading:
+    """What a streaming read of the input bag collected besides the RawScans."""
+
+    topics: dict[str, Any]
+    records: list[tuple[str, int, bytes]] = field(default_factory=list)
+    truths: list[bytes] = field(default_factory=list)  # GroundTruth CDR (PipelineResult.truth)
+    scene: str | None = None
+    classes: list[str] | None = None
+    last: Any = None  # the last RawScan
+
+
+def _raw_chunks(reader: bagmod.BagReader, reading: _Reading, chunk: int
+                ) -> Iterator[list[Any]]:
+    """The bag's RawScans in chunks of ``chunk``, deserialised as they are read (so the
+    stages start on the first chunk while the rest is still on disk); every record, the
+    GroundTruth CDR, the scene text and the ClassSet names go to ``reading``."""
     from rclpy.serialization import deserialize_message
     from std_msgs.msg import String
 
-    from dmdsm_msgs.msg import ClassSet, GroundTruth, RawScan
+    from dmdsm_msgs.msg import ClassSet, RawScan
 
-    raws, truths, scene, classes = [], [], None, None
-    for rec in reader.records([bagmod.RAW_TOPIC, bagmod.TRUTH_TOPIC, SCENE_TOPIC,
-                               CLASSES_TOPIC]):
+    batch: list[Any] = []
+    for rec in reader.records():
+        reading.records.append((rec.topic, rec.t_ns, rec.data))
         if rec.topic == bagmod.RAW_TOPIC:
-            raws.append(deserialize_message(rec.data, RawScan))
+            batch.append(deserialize_message(rec.data, RawScan))
+            if len(batch) == chunk:
+                reading.last = batch[-1]
+                yield batch
+                batch = []
         elif rec.topic == bagmod.TRUTH_TOPIC:
-            truths.append(deserialize_message(rec.data, GroundTruth))
+            reading.truths.append(rec.data)
         elif rec.topic == SCENE_TOPIC:
-            scene = deserialize_message(rec.data, String).data
-        else:
-            classes = list(deserialize_message(rec.data, ClassSet).names)
-    return raws, truths, scene, classes
+            reading.scene = deserialize_message(rec.data, String).data
+        elif rec.topic == CLASSES_TOPIC:
+            reading.classes = list(deserialize_message(rec.data, ClassSet).names)
+    if batch:
+        reading.last = batch[-1]
+        yield batch
+
+
+def _msm_decidable(values: dict[str, Any], reading: _Reading) -> bool:
+    """Whether :func:`msm_stage` can be chosen now: msm_node names its model or classes, or
+    the bag's ClassSet has been read (else only at the end of the bag)."""
+    return bool(values['model'] or values['expected_classes'].strip()
+                or reading.classes is not None)
 
 
 def msm_stage(values: dict[str, Any], classes: list[str] | None) -> tuple[Any, str]:
@@ -157,21 +212,27 @@ def msm_stage(values: dict[str, Any], classes: list[str] | None) -> tuple[Any, s
         raise PipelineError(f'msm_node: {exc}') from exc
 
 
-def _classify(msm: Any, msgs: list[Any]) -> np.ndarray:
-    return msm.classify(raw_to_arrays(msgs).voltage)
+def _classify(stage: Future, msgs: list[Any]) -> np.ndarray | None:
+    """BOSS probabilities of the pulses ``msgs`` with the MSM stage ``stage`` will hold
+    (None if there is no stage)."""
+    msm = stage.result()[0]
+    return None if msm is None else msm.classify(raw_to_arrays(msgs).voltage)
 
 
-def _run_stages(raws: list[Any], tof: ToFStage, model: ContourModel, msm: Any,
-                params: dict[str, dict[str, Any]], pool: Any,
-                progress: Callable[[int], None] | None, chunk: int
-                ) -> tuple[list[PulseResult], list[Future]]:
+def _run_stages(chunks: Iterable[list[Any]], reading: _Reading, tof: ToFStage,
+                model: ContourModel, params: dict[str, dict[str, Any]], pool: Any,
+                progress: Callable[[int], None] | None
+                ) -> tuple[list[PulseResult], list[Future], Any, str]:
     """ToF, checks and fusion per chunk of RawScans (adding the scan points to ``model``);
-    the chunk's scan pulses are handed to ``pool`` for classification. Returns the pulse
-    results and the classification futures, in pulse order."""
+    the chunk's scan pulses are handed to ``pool`` for classification as soon as the MSM
+    stage is known (:func:`_msm_decidable`; chunks before that wait, in order). Returns the
+    pulse results, the classification futures in pulse order, the MSM stage and its note."""
     pulses: list[PulseResult] = []
     probs: list[Future] = []
-    for start in range(0, len(raws), chunk):
-        batch = raws[start:start + chunk]
+    values = params['msm_node']
+    stage: Future | None = None  # (msm stage or None, note), loaded on the BOSS thread
+    waiting: list[list[Any]] = []  # scan pulses of chunks read before the stage was known
+    for batch in chunks:
         done, scan = [], []
         tofs = tof.process_messages(batch)
         # what fusion_node rejects is not fused here either
@@ -202,12 +263,21 @@ def _run_stages(raws: list[Any], tof: ToFStage, model: ContourModel, msm: Any,
                 scan.append((msg, fused))
             pulses.append(PulseResult(msg, rows, fused, reason))
         add_fused(model, concat_rows([f for _, f in scan], FUSED_DTYPE))  # one add per chunk
-        scan = [m for m, _ in scan]
-        if msm is not None and scan:
-            probs.append(pool.submit(_classify, msm, scan))
+        if scan:
+            waiting.append([m for m, _ in scan])
+        if stage is None and _msm_decidable(values, reading):
+            # loaded (scikit-learn imported, ~1 s) on the BOSS thread while this one goes on
+            stage = pool.submit(msm_stage, values, reading.classes)
+        if stage is not None:
+            probs += [pool.submit(_classify, stage, w) for w in waiting]
+            waiting = []
         if progress is not None:
             progress(len(batch))
-    return pulses, probs
+    if stage is None:
+        stage = pool.submit(msm_stage, values, reading.classes)
+        probs += [pool.submit(_classify, stage, w) for w in waiting]
+    msm, msm_note = stage.result()
+    return pulses, probs if msm is not None else [], msm, msm_note
 
 
 class _InlinePool:
@@ -230,46 +300,52 @@ class _InlinePool:
 
 def run(bag_path: Path, params_file: str | None = None,
         progress: Callable[[int], None] | None = None, chunk: int = 256,
-        on_pulses: Callable[[list[PulseResult]], None] | None = None,
+        on_pulses: Callable[[list[PulseResult], BagInputs], None] | None = None,
         threads: bool = True, scores: bool = True) -> PipelineResult:
     """Run every stage over the RawScans of ``bag_path`` (in bag order). ``on_pulses`` is
-    called with the pulse results (ToF and fusion done) before the contour is computed.
-    ``threads=False`` classifies in this thread (same results; for profiling);
-    ``scores=False`` leaves the scores out of ``metrics`` (see :func:`metrics`)."""
+    called with the pulse results (ToF and fusion done) and the input records before the
+    contour is computed. ``threads=False`` classifies and computes the contour in this
+    thread (same results; for profiling); ``scores=False`` leaves the scores out of
+    ``metrics`` (see :func:`metrics`)."""
     params = node_params(params_file)
-    with bagmod.BagReader(bag_path) as reader:
-        raws, truths, scene_text, classes = _read_inputs(reader)
-    if not raws:
-        raise PipelineError(f'{bag_path} holds no {bagmod.RAW_TOPIC} messages')
     tof = ToFStage(estimator_config(params['tof_node']))
     model = ContourModel(contour_config(params['fusion_node']))
-    msm, msm_note = msm_stage(params['msm_node'], classes)
-    # BOSS classifies each chunk's scan pulses on a second thread while this one runs the
-    # next chunk's ToF and then the contour (numpy releases the GIL in the FFTs and products;
-    # a series' probabilities do not depend on what it is batched with)
-    with (ThreadPoolExecutor(max_workers=1, thread_name_prefix='boss') if threads
-          else _InlinePool()) as pool:
-        pulses, futures = _run_stages(raws, tof, model, msm, params, pool, progress, chunk)
+    # The bag is read chunk by chunk while the stages run; BOSS classifies each chunk's scan
+    # pulses on a second thread while this one reads and runs the next chunk's ToF and then
+    # the contour (numpy releases the GIL in the FFTs and products; a series' probabilities
+    # do not depend on what it is batched with), the contour's chunks on two more threads
+    # (identical rows: each chunk is independent).
+    with bagmod.BagReader(bag_path) as reader, \
+            (ThreadPoolExecutor(max_workers=1, thread_name_prefix='boss') if threads
+             else _InlinePool()) as pool, \
+            (ThreadPoolExecutor(max_workers=CONTOUR_THREADS, thread_name_prefix='contour')
+             if threads else contextlib.nullcontext()) as contour_pool:
+        reading = _Reading(dict(reader.topics))
+        pulses, futures, msm, msm_note = _run_stages(
+            _raw_chunks(reader, reading, chunk), reading, tof, model, params, pool, progress)
+        if not pulses:
+            raise PipelineError(f'{bag_path} holds no {bagmod.RAW_TOPIC} messages')
+        inputs = BagInputs(reading.topics, reading.records)
         if on_pulses is not None:
-            on_pulses(pulses)
-        contour = contour_rows(model) if len(model) else np.zeros(0, CONTOUR_DTYPE)
+            on_pulses(pulses, inputs)
+        contour = (contour_rows(model, contour_pool) if len(model)
+                   else np.zeros(0, CONTOUR_DTYPE))
         probs = [f.result() for f in futures]
-    result = PipelineResult(pulses=pulses, contour=contour, frame_id=raws[-1].header.frame_id,
-                            last_stamp=raws[-1].header.stamp, params=params, msm=msm,
-                            msm_note=msm_note)
+    last = reading.last
+    result = PipelineResult(pulses=pulses, contour=contour, frame_id=last.header.frame_id,
+                            last_stamp=last.header.stamp, params=params, msm=msm,
+                            msm_note=msm_note, truth_data=reading.truths, inputs=inputs)
     if result.msm is not None:
         result.probs = (np.concatenate(probs) if probs
                         else np.zeros((0, result.msm.n_classes)))
         if len(result.probs):
             result.map = result.msm.build_map(result.fused_rows, result.probs, contour)
-    if truths:
-        result.truth = truth_to_arrays(truths)
-    if scene_text is not None:
+    if reading.scene is not None:
         import yaml
 
         from dmdsm_driver.scene import scene_from_dict
 
-        result.scene = scene_from_dict(yaml.safe_load(scene_text), check_range=False)
+        result.scene = scene_from_dict(yaml.safe_load(reading.scene), check_range=False)
     result.metrics = metrics(result, scores)
     return result
 
@@ -339,26 +415,30 @@ def tpr_ablation(result: PipelineResult) -> dict[str, float]:
     return out
 
 
-def _write_pulses(writer: bagmod.BagWriter, in_bag: Path, pulses: list[PulseResult]) -> None:
+def _write_pulses(writer: bagmod.BagWriter, inputs: BagInputs,
+                  pulses: list[PulseResult]) -> None:
     """The input topics copied unchanged, then /dmdsm/tof/points and /dmdsm/fusion/points of
     every pulse (straight to CDR with to_cdr: the bytes serialize_message writes, without
     building 20 000 messages)."""
-    with bagmod.BagReader(in_bag) as reader:
-        for topic, info in reader.topics.items():
-            writer.add_topic(topic, info.msgtype, info.offered_qos or None,
-                             msgdef=info.msgdef, rihs01=info.rihs01)
-        for rec in reader.records():
-            writer.write(rec.topic, rec.t_ns, rec.data)
+    for topic, info in inputs.topics.items():
+        writer.add_topic(topic, info.msgtype, info.offered_qos or None,
+                         msgdef=info.msgdef, rihs01=info.rihs01)
+    for topic, t_ns, data in inputs.records:
+        writer.write(topic, t_ns, data)
     cloud_type = 'sensor_msgs/msg/PointCloud2'
     for topic in (TOF_TOPIC, FUSED_TOPIC):
         writer.add_topic(topic, cloud_type)
-    for p in pulses:
-        if p.tof is None:
-            continue
+    done = [p for p in pulses if p.tof is not None]
+    # is_dense of every cloud in one pass per topic (what to_cdr would find per cloud)
+    dense_tof = dense_flags([p.tof for p in done], TOF_DTYPE)
+    dense_fused = iter(dense_flags([p.fused for p in done if p.fused is not None],
+                                   FUSED_DTYPE))
+    for p, d_tof in zip(done, dense_tof):
         t_ns = stamp_to_ns(p.msg.header.stamp)
         header = (p.msg.header.frame_id, p.msg.header.stamp)
-        writer.write(TOF_TOPIC, t_ns, to_cdr(p.tof, *header))
-        writer.write(FUSED_TOPIC, t_ns, to_cdr(p.fused, *header))
+        writer.write(TOF_TOPIC, t_ns, to_cdr(p.tof, *header, is_dense=d_tof))
+        if p.fused is not None:  # fusion_node publishes nothing for a cloud it rejects
+            writer.write(FUSED_TOPIC, t_ns, to_cdr(p.fused, *header, is_dense=next(dense_fused)))
 
 
 def _write_products(writer: bagmod.BagWriter, result: PipelineResult) -> None:
@@ -377,16 +457,16 @@ def _write_products(writer: bagmod.BagWriter, result: PipelineResult) -> None:
         classes.header.stamp = result.last_stamp
         writer.write(MSM_CLASSES_TOPIC, t_last, serialize_message(classes))
     if result.map is not None:
-        from dmdsm_msm.markers import boundary_markers
+        from dmdsm_msm.markers import boundary_cdr
 
         writer.add_topic(MAP_TOPIC, cloud_type, [bagmod.qos(keep_all=False, depth=2)])
         writer.add_topic(BOUNDARIES_TOPIC, 'visualization_msgs/msg/MarkerArray',
                          [bagmod.qos(keep_all=False, depth=2)])
         writer.write(MAP_TOPIC, t_last,
                      to_cdr(result.map.rows, result.frame_id, result.last_stamp))
-        writer.write(BOUNDARIES_TOPIC, t_last, serialize_message(boundary_markers(
+        writer.write(BOUNDARIES_TOPIC, t_last, boundary_cdr(
             result.map, result.contour, result.frame_id, result.last_stamp,
-            result.msm.class_names)))
+            result.msm.class_names))
 
 
 def _writer(out_bag: Path) -> bagmod.BagWriter:
@@ -395,8 +475,13 @@ def _writer(out_bag: Path) -> bagmod.BagWriter:
 
 def write_bag(result: PipelineResult, in_bag: Path, out_bag: Path) -> None:
     """OUT: the input topics copied unchanged, then every stage topic."""
+    inputs = result.inputs
+    if inputs is None:
+        with bagmod.BagReader(in_bag) as reader:
+            inputs = BagInputs(dict(reader.topics),
+                               [(r.topic, r.t_ns, r.data) for r in reader.records()])
     with _writer(out_bag) as writer:
-        _write_pulses(writer, in_bag, result.pulses)
+        _write_pulses(writer, inputs, result.pulses)
         _write_products(writer, result)
 
 
@@ -410,8 +495,8 @@ def process(bag_path: Path, out_bag: Path, params_file: str | None = None,
     pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix='bag-writer')
     pending: list[Future] = []
 
-    def start(pulses: list[PulseResult]) -> None:
-        pending.append(pool.submit(_write_pulses, writer, bag_path, pulses))
+    def start(pulses: list[PulseResult], inputs: BagInputs) -> None:
+        pending.append(pool.submit(_write_pulses, writer, inputs, pulses))
 
     try:
         result = run(bag_path, params_file, progress, on_pulses=start, scores=scores)

@@ -78,3 +78,33 @@ def test_scores_only_when_asked():
                                    'n_contour_points'}
     assert all(counts.metrics[k] == full.metrics[k] for k in counts.metrics)
     assert counts.map.rows.tobytes() == full.map.rows.tobytes()  # the map is still built
+
+
+def test_a_classset_after_the_pulses_gives_the_same_results(tmp_path):
+    """The bag is read in chunks and classification starts once the model is known; when the
+    ClassSet that names it comes after every RawScan, the pulses wait and are classified at
+    the end: the same probabilities, map and metrics as with the ClassSet first."""
+    from dmdsm_driver.bag import BagReader, BagWriter
+
+    src = BAGS / 'water_bottle'
+    late = tmp_path / 'late'
+    with BagReader(src) as reader, BagWriter(late) as writer:
+        for topic, info in reader.topics.items():
+            writer.add_topic(topic, info.msgtype, info.offered_qos or None,
+                             msgdef=info.msgdef, rihs01=info.rihs01)
+        records = list(reader.records())
+        t_end = max(r.t_ns for r in records) + 1
+        for r in records:
+            if r.topic != pipeline.CLASSES_TOPIC:
+                writer.write(r.topic, r.t_ns, r.data)
+        classes = [r for r in records if r.topic == pipeline.CLASSES_TOPIC]
+        assert classes, 'the fixture has a ClassSet'
+        for r in classes:
+            writer.write(r.topic, t_end, r.data)
+    with BagReader(late) as reader:
+        assert [r.topic for r in reader.records()][-1] == pipeline.CLASSES_TOPIC
+    a, b = pipeline.run(src, chunk=16), pipeline.run(late, chunk=16)
+    assert a.msm is not None and b.msm is not None
+    np.testing.assert_array_equal(a.probs, b.probs)
+    assert a.map.rows.tobytes() == b.map.rows.tobytes()
+    assert a.metrics == b.metrics

@@ -170,18 +170,44 @@ def _layout(points: np.ndarray, is_dense: bool | None) -> tuple[int, int, bool, 
         height, width = points.shape
     else:
         raise PointCloudError('points must be 1-D or 2-D')
-    dtype = points.dtype
+    is_bigendian = _big_endian(points.dtype)
+    if is_dense is None:
+        is_dense = bool(_finite_rows(points.reshape(-1)).all())
+    return int(height), int(width), is_bigendian, bool(is_dense)
+
+
+@functools.lru_cache(maxsize=256)
+def _big_endian(dtype: np.dtype) -> bool:
+    """Whether the fields of ``dtype`` are big endian (they must share one byte order)."""
     native = '>' if sys.byteorder == 'big' else '<'
     endian = {native if b == '=' else b
               for b in (dtype.fields[n][0].base.byteorder for n in dtype.names or ())
               if b != '|'}
     if len(endian) > 1:
         raise PointCloudError('all fields must share one byte order')
-    if is_dense is None:
-        raw = np.ascontiguousarray(points).reshape(-1).view(np.uint8).reshape(-1, dtype.itemsize)
-        is_dense = all(np.isfinite(raw[:, cols].copy().view(base)).all()
-                       for base, cols in _float_columns(dtype))
-    return int(height), int(width), endian == {'>'}, bool(is_dense)
+    return endian == {'>'}
+
+
+def _finite_rows(points: np.ndarray) -> np.ndarray:
+    """Per point of a 1-D structured array: every float field finite (bool array)."""
+    dtype = points.dtype
+    ok = np.ones(len(points), bool)
+    raw = np.ascontiguousarray(points).view(np.uint8).reshape(-1, dtype.itemsize)
+    for base, cols in _float_columns(dtype):
+        ok &= np.isfinite(raw[:, cols].copy().view(base)).all(axis=1)
+    return ok
+
+
+def dense_flags(parts: Sequence[np.ndarray], dtype: np.dtype) -> list[bool]:
+    """``is_dense`` of each 1-D structured array in ``parts`` (all of ``dtype``), in one pass
+    over their concatenation: what :func:`to_cdr` would compute per part, for a caller that
+    serialises many small clouds (an empty part is dense)."""
+    if not parts:
+        return []
+    bad = np.concatenate([[0], np.cumsum(~_finite_rows(concat_rows(parts, dtype)))])
+    ends = np.cumsum([len(p) for p in parts])
+    starts = np.concatenate([[0], ends[:-1]])
+    return (bad[ends] == bad[starts]).tolist()  # no non-finite row between start and end
 
 
 @functools.lru_cache(maxsize=256)

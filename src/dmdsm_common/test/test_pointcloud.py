@@ -234,3 +234,28 @@ def test_concat_rows_equals_numpy_concatenate():
     other = pc.make_dtype([('f0', np.int8)])
     with pytest.raises(TypeError):
         pc.concat_rows([parts[0], np.zeros(1, other)], dtype)
+
+
+@pytest.mark.parametrize('order', ['<', '>'])
+def test_dense_flags_equal_each_clouds_own_is_dense(order):
+    dtype = np.dtype({'names': ['a', 'v', 'k', 'd'],
+                      'formats': [np.dtype('u1'), np.dtype((np.dtype(order + 'f4'), (3,))),
+                                  np.dtype(order + 'i4'), np.dtype(order + 'f8')],
+                      'offsets': [0, 1, 13, 17], 'itemsize': 28})
+    rng = np.random.default_rng(3)
+    parts = []
+    for n in rng.integers(0, 4, 60):
+        p = np.zeros(n, dtype)
+        p['k'] = -1
+        if n and rng.random() < 0.4:  # one non-finite value somewhere in some clouds
+            field = ('v', 'd')[int(rng.integers(2))]
+            i = int(rng.integers(n))
+            if field == 'v':
+                p['v'][i, int(rng.integers(3))] = (np.nan, np.inf)[int(rng.integers(2))]
+            else:
+                p['d'][i] = -np.inf
+        parts.append(p)
+    got = pc.dense_flags(parts, dtype)
+    assert got == [pc.from_array(p).is_dense for p in parts]
+    assert False in got and True in got  # both cases occur
+    assert pc.dense_flags([], dtype) == []

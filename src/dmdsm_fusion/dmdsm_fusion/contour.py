@@ -58,7 +58,11 @@ unchanged (one fit per scan point either way).
 
 from __future__ import annotations
 
+from collections import deque
+from collections.abc import Callable, Iterable
+from concurrent.futures import Executor, Future
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve, solve_triangular
@@ -89,6 +93,23 @@ def _lower_inverse(lo: np.ndarray) -> np.ndarray:
     """
     eye = np.broadcast_to(np.eye(lo.shape[-1]), lo.shape)
     return np.linalg.solve(lo, eye)
+
+
+def _each(fn: Callable[[Any], None], items: Iterable[Any], pool: Executor | None) -> None:
+    """``fn(item)`` for every item: in this thread, or on ``pool`` (at most two chunks ahead
+    of the workers, so memory stays O(workers * chunk)); re-raises a worker's exception."""
+    if pool is None:
+        for item in items:
+            fn(item)
+        return
+    ahead: deque[Future] = deque()
+    limit = 2 * max(1, getattr(pool, '_max_workers', 2))
+    for item in items:
+        ahead.append(pool.submit(fn, item))
+        while len(ahead) >= limit:
+            ahead.popleft().result()
+    while ahead:
+        ahead.popleft().result()
 
 
 def _pairwise(xs: np.ndarray) -> np.ndarray:
@@ -258,16 +279,19 @@ class GPImplicitSurface:
         return np.maximum(rad ** 3 - np.sum(v * v, axis=1), 0.0)
 
     def _chunks(self, q: np.ndarray, centres: np.ndarray | None, owner: np.ndarray | None):
-        """Yield (query indices, mean-and-gradient function, variance function) per chunk.
+        """Yield (query indices, fit) per chunk; ``fit()`` returns the chunk's mean-and-gradient
+        function and its variance function (the local fits are made when it is called, so
+        they can be made on a worker thread).
 
         Exact GP: chunks of queries. Local GPs: chunks of fits, at ``centres[owner[i]]`` for
         query i (several queries share one fit), or at each query itself without centres.
         """
         chunk = self.cfg.chunk
         if self.exact:
+            def exact():
+                return self._exact_mean_grad, self._exact_var
             for s in range(0, len(q), chunk):
-                yield np.arange(s, min(s + chunk, len(q))), self._exact_mean_grad, \
-                    self._exact_var
+                yield np.arange(s, min(s + chunk, len(q))), exact
             return
         if centres is None:
             centres, owner = q, np.arange(len(q))
@@ -279,15 +303,18 @@ class GPImplicitSurface:
                 continue
             idx = order[lo:hi]
             used, o = np.unique(sorted_owner[lo:hi] - s, return_inverse=True)
-            xs, li, al, rad = self._local_fit(centres[s + used])
-            xs, li, al, rad = xs[o], li[o], al[o], rad[o]
 
-            def mg(z, xs=xs, al=al, rad=rad):
-                return self._local_mean_grad(z, xs, al, rad)
+            def fit(where=centres[s + used], o=o):
+                xs, li, al, rad = self._local_fit(where)
+                xs, li, al, rad = xs[o], li[o], al[o], rad[o]
 
-            def var(z, xs=xs, li=li, rad=rad):
-                return self._local_var(z, xs, li, rad)
-            yield idx, mg, var
+                def mg(z):
+                    return self._local_mean_grad(z, xs, al, rad)
+
+                def var(z):
+                    return self._local_var(z, xs, li, rad)
+                return mg, var
+            yield idx, fit
 
     def _check_owner(self, q: np.ndarray, centres: np.ndarray | None,
                      owner: np.ndarray | None) -> tuple[np.ndarray | None, np.ndarray | None]:
@@ -302,24 +329,29 @@ class GPImplicitSurface:
 
     # -- public --------------------------------------------------------------------------
     def predict(self, q: np.ndarray, centres: np.ndarray | None = None,
-                owner: np.ndarray | None = None
+                owner: np.ndarray | None = None, pool: Executor | None = None
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Mean f, gradient of the mean (B, 3) and posterior variance of f at ``q`` (B, 3).
 
         Local GPs only: ``centres`` (M, 3) and ``owner`` (B,) make query i use the fit at
         ``centres[owner[i]]`` instead of its own (queries close together share one fit).
+        ``pool``: evaluate the chunks on this executor's threads (see :meth:`project`).
         """
         q = np.asarray(q, dtype=np.float64).reshape(-1, 3)
         centres, owner = self._check_owner(q, centres, owner)
         m, g, v = np.empty(len(q)), np.empty((len(q), 3)), np.empty(len(q))
-        for idx, mg, var in self._chunks(q, centres, owner):
+
+        def one(item: tuple) -> None:
+            idx, fit = item
+            mg, var = fit()
             m[idx], g[idx] = mg(q[idx])
             v[idx] = var(q[idx])
+        _each(one, self._chunks(q, centres, owner), pool)
         return m, g, v
 
     def project(self, q: np.ndarray, max_step: float | None = None,
                 centres: np.ndarray | None = None, owner: np.ndarray | None = None,
-                fixed: np.ndarray | None = None
+                fixed: np.ndarray | None = None, pool: Executor | None = None
                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Project ``q`` (B, 3) onto the zero level set along the gradient (Newton).
 
@@ -328,6 +360,9 @@ class GPImplicitSurface:
         throw a point away. The local fits (neighbour sets) are made once, at ``q`` or at
         ``centres[owner]`` as in :meth:`predict`. Queries where ``fixed`` (B,) is true are
         not moved, only evaluated (scan points sharing their fits with the moved points).
+        ``pool``: fit and project the chunks on this executor's threads (numpy releases the
+        GIL in the batched products and factorisations). A chunk's result does not depend on
+        which thread computes it or when, so the output is identical with or without.
         """
         q = np.asarray(q, dtype=np.float64).reshape(-1, 3).copy()
         centres, owner = self._check_owner(q, centres, owner)
@@ -335,7 +370,9 @@ class GPImplicitSurface:
         out_n, out_v, out_g = np.empty_like(q), np.empty(len(q)), np.empty(len(q))
         movable = (np.ones(len(q), bool) if fixed is None
                    else ~np.asarray(fixed, dtype=bool).reshape(len(q)))
-        for idx, mg, var in self._chunks(q, centres, owner):
+        def one(item: tuple) -> None:
+            idx, fit = item
+            mg, var = fit()
             x = q[idx]
             moves = movable[idx][:, None]
             for _ in range(self.cfg.newton_iters if moves.any() else 0):
@@ -353,6 +390,7 @@ class GPImplicitSurface:
             out_g[idx] = gn
             out_v[idx] = var(x)
             q[idx] = x
+        _each(one, self._chunks(q, centres, owner), pool)
         return q, out_n, out_v, out_g
 
 
@@ -458,7 +496,9 @@ class ContourModel:
         keep = (np.linalg.norm(x[pa] - x[pb], axis=1) <= cfg.max_gap) & (kk > 0)
         return pa[keep], pb[keep], kk[keep]
 
-    def compute(self) -> Contour:
+    def compute(self, pool: Executor | None = None) -> Contour:
+        """The contour of the points added so far (``pool``: threads for the GP's chunks; the
+        result is identical without)."""
         cfg = self.config
         if len(self) == 0:
             z = np.zeros(0)
@@ -489,7 +529,7 @@ class ContourModel:
         pts, nrm_all, var_all, gn_all = gp.project(
             np.concatenate([x, q0]), centres=x,
             owner=np.concatenate([np.arange(n), np.where(frac <= 0.5, ia, ib)]),
-            fixed=np.arange(n + len(q0)) < n)
+            fixed=np.arange(n + len(q0)) < n, pool=pool)
         q, n_q, var_q, gn_q = pts[n:], nrm_all[n:], var_all[n:], gn_all[n:]
         var_s, gn_s, normal_s = var_all[:n], gn_all[:n], nrm_all[:n]
         sig_q = np.maximum(sig[ia], sig[ib])

@@ -7,6 +7,8 @@ the offline path fuse identical inputs. No rclpy.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from dmdsm_common.pointcloud import (
@@ -281,9 +283,10 @@ def fuse_batch(row_sets: list[np.ndarray], shared_pose: bool = True,
     return out
 
 
-def contour_rows(model: ContourModel) -> np.ndarray:
-    """The whole contour so far (scan points, then interpolated ones) as CONTOUR_DTYPE rows."""
-    c = model.compute()
+def contour_rows(model: ContourModel, pool: Any = None) -> np.ndarray:
+    """The whole contour so far (scan points, then interpolated ones) as CONTOUR_DTYPE rows
+    (``pool``: a ``concurrent.futures`` executor for the GP's chunks; same rows without)."""
+    c = model.compute(pool)
     out = np.zeros(len(c), CONTOUR_DTYPE)
     out['x'], out['y'], out['z'] = (c.positions[:, i] for i in range(3))
     pack_covariance(out, c.cov)

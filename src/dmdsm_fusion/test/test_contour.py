@@ -208,3 +208,42 @@ def test_thousands_of_points_local_path():
     assert np.percentile(np.abs(np.linalg.norm(q[:, :2], axis=1) - 0.03), 99) < 5e-6
     # an exact GP on 4500 training points would hold 4500^2 doubles (162 MB) per matrix
     assert peak < 100e6, peak
+
+
+@pytest.mark.parametrize('max_exact', [2000, 10])  # exact and local paths
+def test_threads_give_the_same_contour_bit_for_bit(max_exact):
+    """compute(pool): the GP's chunks on worker threads, each independent of the others, so
+    every array equals the one-thread result exactly (dmdsm process uses two threads,
+    fusion_node one, and they must agree)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    x, v = circle(36, step_deg=9.0)
+    x = np.concatenate([x, x + [0, 0, 0.001]])
+    v = np.concatenate([v, v])
+    m = ContourModel(ContourConfig(per_gap=3, max_exact=max_exact, chunk=7))  # many chunks
+    m.add(x, np.tile(1e-12 * np.eye(3), (72, 1, 1)), scan_id=np.repeat([0, 1], 36),
+          seq=np.arange(72), direction=v)
+    ref = m.compute()
+    with ThreadPoolExecutor(max_workers=3) as pool:
+        got = m.compute(pool)
+    for name in ('positions', 'cov', 'sigma', 'variance', 'band', 'normal', 'seq'):
+        assert getattr(got, name).tobytes() == getattr(ref, name).tobytes(), name
+
+
+def test_a_worker_error_reaches_the_caller(monkeypatch):
+    from concurrent.futures import ThreadPoolExecutor
+
+    import dmdsm_fusion.contour as contour_mod
+
+    x, v = circle(30)
+    m = ContourModel(ContourConfig(per_gap=3, max_exact=10, chunk=5))
+    m.add(x, np.tile(1e-12 * np.eye(3), (30, 1, 1)), scan_id=0, seq=np.arange(30),
+          direction=v)
+
+    def boom(self, q):
+        raise FloatingPointError('simulated')
+
+    monkeypatch.setattr(contour_mod.GPImplicitSurface, '_local_fit', boom)
+    with ThreadPoolExecutor(max_workers=2) as pool, \
+            pytest.raises(FloatingPointError, match='simulated'):
+        m.compute(pool)

@@ -9,6 +9,7 @@ The first marker is a DELETEALL so a new array replaces the previous one in a vi
 
 from __future__ import annotations
 
+import struct
 from typing import Any
 
 import numpy as np
@@ -30,9 +31,22 @@ def _plane_patch(k: np.ndarray, b: float, lo: np.ndarray, hi: np.ndarray) -> np.
     return np.array(corners)
 
 
+def _band_ends(contour: np.ndarray) -> np.ndarray:
+    """Band segment ends (2 N, 3) [m]: x - band * n, x + band * n per finite contour point."""
+    x = np.stack([contour['x'], contour['y'], contour['z']], axis=-1).astype(np.float64)
+    n = np.stack([contour['nx'], contour['ny'], contour['nz']], axis=-1).astype(np.float64)
+    band = np.asarray(contour['band'], np.float64)[:, None]
+    ok = np.all(np.isfinite(x), axis=1) & np.all(np.isfinite(n), axis=1) & \
+        np.isfinite(band[:, 0])
+    ends = np.empty((int(ok.sum()), 2, 3))  # segment i: ends[i, 0] -> ends[i, 1]
+    ends[:, 0], ends[:, 1] = (x - band * n)[ok], (x + band * n)[ok]
+    return ends.reshape(-1, 3)
+
+
 def boundary_markers(result: Any, contour: np.ndarray | None, frame_id: str, stamp: Any,
-                     class_names: list[str]) -> MarkerArray:
-    """MarkerArray of a MapResult (hyperplanes) and a contour (band, nx ny nz fields)."""
+                     class_names: list[str], band_points: bool = True) -> MarkerArray:
+    """MarkerArray of a MapResult (hyperplanes) and a contour (band, nx ny nz fields).
+    ``band_points=False`` leaves the band marker's points empty (see :func:`boundary_cdr`)."""
     out = MarkerArray()
     clear = Marker(action=Marker.DELETEALL)
     clear.header.frame_id = frame_id
@@ -65,14 +79,110 @@ def boundary_markers(result: Any, contour: np.ndarray | None, frame_id: str, sta
         m.scale.x = 0.0002
         m.color.r, m.color.g, m.color.b, m.color.a = 1.0, 0.6, 0.0, 0.6
         m.pose.orientation.w = 1.0
-        x = np.stack([contour['x'], contour['y'], contour['z']], axis=-1).astype(np.float64)
-        n = np.stack([contour['nx'], contour['ny'], contour['nz']], axis=-1).astype(np.float64)
-        band = np.asarray(contour['band'], np.float64)[:, None]
-        ok = np.all(np.isfinite(x), axis=1) & np.all(np.isfinite(n), axis=1) & \
-            np.isfinite(band[:, 0])
-        ends = np.empty((int(ok.sum()), 2, 3))  # segment i: ends[i, 0] -> ends[i, 1]
-        ends[:, 0], ends[:, 1] = (x - band * n)[ok], (x + band * n)[ok]
-        # one list of Python floats, one assignment (appending validates the list each time)
-        m.points = [Point(x=px, y=py, z=pz) for px, py, pz in ends.reshape(-1, 3).tolist()]
+        if band_points:
+            # one list of Python floats, one assignment (appending validates the list)
+            m.points = [Point(x=px, y=py, z=pz) for px, py, pz in _band_ends(contour).tolist()]
         out.markers.append(m)
     return out
+
+
+def boundary_cdr(result: Any, contour: np.ndarray | None, frame_id: str, stamp: Any,
+                 class_names: list[str]) -> bytes:
+    """What ``serialize_message(boundary_markers(...))`` gives, without building a
+    ``geometry_msgs/Point`` per band end (138 000 of them took 0.8 s for a 10 000-pulse
+    contour): the band's points go from numpy straight into the CDR."""
+    msg = boundary_markers(result, contour, frame_id, stamp, class_names, band_points=False)
+    w = _Cdr()
+    w.u32(len(msg.markers))
+    for m in msg.markers:
+        band = m.ns == 'band' and contour is not None
+        _marker(w, m, _band_ends(contour) if band else None)
+    return w.bytes()
+
+
+class _Cdr:
+    """Little-endian CDR (XCDR1, as Fast-CDR writes for ROS 2): alignment to the size of each
+    primitive, counted from the end of the 4-byte encapsulation header."""
+
+    def __init__(self) -> None:
+        self._parts: list[bytes] = [b'\0\1\0\0']
+        self._n = 0  # body bytes so far
+
+    def _put(self, data: bytes, align: int) -> None:
+        pad = -self._n % align
+        if pad:
+            self._parts.append(b'\0' * pad)
+        self._parts.append(data)
+        self._n += pad + len(data)
+
+    def u32(self, v: int) -> None:
+        self._put(struct.pack('<I', v), 4)
+
+    def i32(self, v: int) -> None:
+        self._put(struct.pack('<i', v), 4)
+
+    def boolean(self, v: bool) -> None:
+        self._put(struct.pack('<?', v), 1)
+
+    def f64s(self, *v: float) -> None:
+        self._put(struct.pack(f'<{len(v)}d', *v), 8)
+
+    def f32s(self, *v: float) -> None:
+        self._put(struct.pack(f'<{len(v)}f', *v), 4)
+
+    def string(self, text: str) -> None:
+        raw = text.encode('utf-8') + b'\0'
+        self.u32(len(raw))
+        self._put(raw, 1)
+
+    def octets(self, data: Any) -> None:
+        raw = bytes(data)
+        self.u32(len(raw))
+        if raw:
+            self._put(raw, 1)
+
+    def array(self, a: np.ndarray, align: int) -> None:
+        """A sequence's elements (the count written before), from a little-endian array."""
+        if a.size:
+            self._put(np.ascontiguousarray(a).tobytes(), align)
+
+    def header(self, h: Any) -> None:
+        self.i32(h.stamp.sec)
+        self.u32(h.stamp.nanosec)
+        self.string(h.frame_id)
+
+    def bytes(self) -> bytes:
+        return b''.join(self._parts)
+
+
+def _marker(w: _Cdr, m: Marker, points: np.ndarray | None) -> None:
+    """One visualization_msgs/Marker; ``points`` (N, 3) [m] replaces ``m.points``."""
+    w.header(m.header)
+    w.string(m.ns)
+    w.i32(m.id)
+    w.i32(m.type)
+    w.i32(m.action)
+    p, q = m.pose.position, m.pose.orientation
+    w.f64s(p.x, p.y, p.z, q.x, q.y, q.z, q.w)
+    w.f64s(m.scale.x, m.scale.y, m.scale.z)
+    w.f32s(m.color.r, m.color.g, m.color.b, m.color.a)
+    w.i32(m.lifetime.sec)
+    w.u32(m.lifetime.nanosec)
+    w.boolean(m.frame_locked)
+    if points is None:
+        points = np.array([[c.x, c.y, c.z] for c in m.points], np.float64).reshape(-1, 3)
+    w.u32(len(points))
+    w.array(points.astype('<f8', copy=False), 8)
+    w.u32(len(m.colors))
+    w.array(np.array([[c.r, c.g, c.b, c.a] for c in m.colors], '<f4'), 4)
+    w.string(m.texture_resource)
+    w.header(m.texture.header)
+    w.string(m.texture.format)
+    w.octets(m.texture.data)
+    w.u32(len(m.uv_coordinates))
+    w.array(np.array([[c.u, c.v] for c in m.uv_coordinates], '<f4'), 4)
+    w.string(m.text)
+    w.string(m.mesh_resource)
+    w.string(m.mesh_file.filename)
+    w.octets(m.mesh_file.data)
+    w.boolean(m.mesh_use_embedded_materials)

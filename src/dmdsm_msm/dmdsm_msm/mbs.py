@@ -60,7 +60,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial import cKDTree
-from sklearn.svm import LinearSVC
 
 from .lnf import DEFAULT_N, DEFAULT_SCALE, lnf, median_spacing
 from .pam import PAMResult, clara, pam
@@ -240,6 +239,8 @@ def _fit_pair(z: np.ndarray, y: np.ndarray, C: float, loss: str, trim: int
     and the SVM is refitted, at most ``trim`` times, stopping when nothing changes or one
     class would be left out entirely.
     """
+    from sklearn.svm import LinearSVC  # here: importing scikit-learn costs ~1 s
+
     keep = np.ones(y.size, dtype=bool)
     for _ in range(max(int(trim), 0) + 1):
         svm = LinearSVC(C=C, loss=loss, dual=(loss == 'hinge'), intercept_scaling=10.0,

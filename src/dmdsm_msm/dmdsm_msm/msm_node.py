@@ -41,7 +41,7 @@ from dmdsm_common.params import QUEUE_LIMIT, ParamSpec, declare_table
 from dmdsm_common.pointcloud import PointCloudError, to_array, to_cdr
 from dmdsm_common.qos import QOS_CHOICES, latched, stream_profile, throttled
 from dmdsm_msgs.msg import ClassSet, RawScan
-from dmdsm_msm.markers import boundary_markers
+from dmdsm_msm.markers import boundary_cdr
 from dmdsm_msm.params import TABLE
 from dmdsm_msm.stage import (
     MapResult,
@@ -273,8 +273,8 @@ class MSMNode(Node):
             if fused is None:  # nothing yet, or just reset: publish the empty map
                 empty = np.zeros(0, map_dtype(self.stage.n_classes))
                 self._map_pub.publish(to_cdr(empty, frame_id, stamp))
-                self._bnd_pub.publish(boundary_markers(MapResult(empty), None, frame_id, stamp,
-                                                       self.stage.class_names))
+                self._bnd_pub.publish(boundary_cdr(MapResult(empty), None, frame_id, stamp,
+                                                   self.stage.class_names))
                 self.diag.set('map_points', 0)
                 continue
             try:
@@ -282,7 +282,8 @@ class MSMNode(Node):
             except Exception as exc:  # noqa: BLE001
                 self.diag.reject('map_failed', repr(exc))
                 continue
-            markers = boundary_markers(result, contour, frame_id, stamp, self.stage.class_names)
+            # serialised straight from numpy (the band's points: no Point objects)
+            markers = boundary_cdr(result, contour, frame_id, stamp, self.stage.class_names)
             with self._lock:
                 if generation != self._generation:  # reset while building: drop it
                     continue

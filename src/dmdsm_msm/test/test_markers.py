@@ -44,3 +44,35 @@ def test_no_contour_no_band():
     result = SimpleNamespace(rows=np.zeros(0, CONTOUR_DTYPE), hyperplanes=[])
     out = boundary_markers(result, None, 'base', None, [])
     assert [m.action for m in out.markers] == [Marker.DELETEALL]
+
+
+def test_boundary_cdr_is_what_rclpy_serialises():
+    """Same bytes as serialize_message of the message (rclpy leaves alignment padding
+    uninitialised, so equality is checked field by field after decoding, and on length),
+    for an empty map, a map with planes and a band, and odd string lengths (alignment)."""
+    from builtin_interfaces.msg import Time
+    from rclpy.serialization import deserialize_message, serialize_message
+    from visualization_msgs.msg import MarkerArray
+
+    from dmdsm_msm.markers import boundary_cdr
+
+    contour = _contour(7)
+    contour['band'][3] = np.inf
+    planes = [Hyperplane(k=np.array([0.0, 0.6, 0.8]), b=0.001, c1=0, c2=2),
+              Hyperplane(k=np.array([1.0, 0.0, 0.0]), b=-0.002, c1=2, c2=1)]
+    cases = [
+        (SimpleNamespace(rows=contour[['x', 'y', 'z']][:0], hyperplanes=[]), None, 'b'),
+        (SimpleNamespace(rows=contour[['x', 'y', 'z']], hyperplanes=planes), contour, 'base'),
+        (SimpleNamespace(rows=contour[['x', 'y', 'z']], hyperplanes=planes[:1]), contour,
+         'frame_of_odd_len'),
+    ]
+    for result, cont, frame in cases:
+        stamp = Time(sec=17, nanosec=999)
+        msg = boundary_markers(result, cont, frame, stamp, ['air', 'water', 'pet'])
+        ours = boundary_cdr(result, cont, frame, stamp, ['air', 'water', 'pet'])
+        ref = serialize_message(msg)
+        assert len(ours) == len(ref)
+        # decoded against decoded: float32 fields (colours) hold the rounded values on both
+        assert deserialize_message(ours, MarkerArray) == deserialize_message(ref, MarkerArray)
+        assert len(deserialize_message(ours, MarkerArray).markers) == len(msg.markers)
+        assert ours[:4] == ref[:4]
