@@ -114,30 +114,56 @@ def sfa_coefficients(
     return x @ _dft_basis(x.shape[-1], int(n_coefs), bool(drop_sum))
 
 
-def _train_terms(train: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(t.T, (t*t).T) of training histograms t (n_train, V), C-contiguous."""
+#: integers up to this are exact in float32
+_F32_EXACT = float(2 ** 24)
+
+
+@dataclass(frozen=True)
+class _TrainTerms:
+    """t.T and (t*t).T of training histograms t (n_train, V), C-contiguous, in float64 and
+    float32, and the largest row sum of t (the bound that decides which is exact)."""
+
+    t_t: np.ndarray
+    t_sq_t: np.ndarray
+    t_t32: np.ndarray
+    t_sq_t32: np.ndarray
+    max_row_sum: float
+
+
+def _train_terms(train: np.ndarray) -> _TrainTerms:
     t = np.asarray(train, dtype=np.float64)
-    return np.ascontiguousarray(t.T), np.ascontiguousarray((t * t).T)
+    tT, tsqT = np.ascontiguousarray(t.T), np.ascontiguousarray((t * t).T)
+    return _TrainTerms(tT, tsqT, tT.astype(np.float32), tsqT.astype(np.float32),
+                       float(t.sum(axis=1).max(initial=0.0)))
 
 
 def boss_distance(query: np.ndarray | sparse.spmatrix, train: np.ndarray,
-                  terms: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+                  terms: _TrainTerms | None = None) -> np.ndarray:
     """BOSS distance matrix (n_query, n_train): sum over words with query count > 0 of (q-t)^2.
 
     ``sum_w q_w^2 - 2 q . t + sum_{w: q_w > 0} t_w^2`` with the query as a sparse matrix (a
     pulse uses a few dozen of thousands of words), so the cost is nnz(query) x n_train.
-    Histograms are word counts, so every product and sum is an exact integer in float64 and
-    the result does not depend on the summation order.  ``terms``: ``_train_terms(train)``,
-    precomputed once per model.
+    Histograms are word counts, so every product and partial result is an integer of
+    magnitude at most (row sum of q + row sum of t)^2: below 2^24 that is exact in float32,
+    which halves the memory the product streams through (2x faster on 2 560 pulses x 400
+    training series), else float64 is used. Either way the result is exact and does not
+    depend on the summation order. ``terms``: ``_train_terms(train)``, once per model.
     """
     q = sparse.csr_matrix(query, dtype=np.float64, copy=True)  # never touch the caller's
     q.eliminate_zeros()
-    tT, tsqT = _train_terms(train) if terms is None else terms
+    terms = _train_terms(train) if terms is None else terms
+    q_max = float(np.asarray(q.sum(axis=1)).max(initial=0.0))
+    # every term and partial result is an integer of magnitude <= (sum q + sum t)^2
+    if (q_max + terms.max_row_sum) ** 2 < _F32_EXACT:
+        q = q.astype(np.float32)
+        tT, tsqT = terms.t_t32, terms.t_sq_t32
+    else:
+        tT, tsqT = terms.t_t, terms.t_sq_t
     mask = q.copy()
     mask.data[:] = 1.0
     qq = np.asarray(q.multiply(q).sum(axis=1)).ravel()
     d = qq[:, None] - 2.0 * np.asarray(q @ tT) + np.asarray(mask @ tsqT)
-    return np.maximum(d, 0.0)
+    return np.maximum(d, 0.0).astype(np.float64, copy=False)
 
 
 class BOSSClassifier(ClassifierMixin, BaseEstimator):

@@ -207,3 +207,23 @@ def test_gunpoint_accuracy():
                          drop_sum=True).fit(Xtr, ytr)
     acc = (clf.predict(Xte) == yte).mean()
     assert acc >= 0.99, acc
+
+
+def test_boss_distance_float32_path_and_its_fallback_are_exact():
+    """Small counts take the float32 path, counts whose sums reach 2^24 the float64 one;
+    both equal the brute force exactly (integers)."""
+    from scipy import sparse
+
+    from dmdsm_msm import boss as boss_mod
+
+    rng = np.random.default_rng(5)
+    for scale in (1, 3000):  # (sum q + sum t)^2 well below, and above, 2^24
+        q = rng.integers(0, 4, (6, 40)) * (rng.random((6, 40)) < 0.3) * scale
+        t = rng.integers(0, 5, (8, 40)) * (rng.random((8, 40)) < 0.4) * scale
+        brute = np.array([[sum(float(qi[w] - tj[w]) ** 2 for w in range(40) if qi[w] > 0)
+                           for tj in t] for qi in q])
+        bound = (q.sum(1).max() + t.sum(1).max()) ** 2
+        assert (bound < boss_mod._F32_EXACT) == (scale == 1)
+        got = boss_distance(sparse.csr_matrix(q), t)
+        assert got.dtype == np.float64
+        np.testing.assert_array_equal(got, brute)
