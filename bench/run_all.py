@@ -6,6 +6,7 @@ peers side by side, and ``bench/results.json``.
 
 Each benchmark runs as its own process (``bench/bench_<name>.py --json FRAGMENT``; the
 compute benchmarks pin themselves to one BLAS/OpenMP thread), in this order: tof, nodes,
+transport,
 msm, process, startup, live. ``--quick`` shrinks sizes and runs the live rates for 10 s
 (default 60 s, ``--duration``). With ``--only`` / ``--skip`` the other entries of an existing
 results.json are kept. Benchmarks are not tests: nothing fails on a missed target; the table
@@ -27,7 +28,8 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 from bench_util import CACHE, SINGLE_CORE_ENV, machine  # noqa: E402
 
-ORDER = ('tof', 'nodes', 'msm', 'process', 'startup', 'fuzz', 'faults', 'live', 'soak')
+ORDER = ('tof', 'nodes', 'transport', 'msm', 'process', 'startup', 'fuzz', 'faults', 'live',
+         'soak')
 RESULTS = HERE / 'results.json'
 
 #: headline key -> (bench, target text, predicate on the value)
@@ -111,6 +113,11 @@ def peers(key: str, d: dict[str, Any]) -> str:
             txt += f"; offline process {_fmt(d['process'].get('process_pulses_per_s'))}/s"
         if 'nodes' in d:
             txt += f"; per-pulse CPU bound {_fmt(d['nodes'].get('pulses_per_s_2_cores'))}/s"
+        tr = (d.get('transport') or {}).get('transport_take_ms')
+        if tr:
+            txt += (f"; rclpy CPU per message taken: alone {tr['executor_burst1']:.2f} ms, "
+                    f"bursts of 10 {tr['executor_burst10']:.2f} ms (executor) / "
+                    f"{tr['drained_burst10']:.2f} ms (drained)")
         return txt
     if key == 'live_p99_ms' and 'live' in d:
         lv = d['live']

@@ -18,7 +18,7 @@ import functools
 import struct
 import sys
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -154,7 +154,9 @@ def to_array(msg: Any, keep_organized: bool = False) -> np.ndarray:
         raise PointCloudError(
             f'data holds {raw.size} bytes, layout needs {row_step * height}')
     if row_step == point_step * width:
-        out = raw[: row_step * height].view(dtype).copy()
+        # copy the bytes, then view: a copy of the structured view need not copy the padding
+        # between fields, and the round trip is meant to be bit-exact
+        out = raw[: row_step * height].copy().view(dtype)
     else:
         rows = np.lib.stride_tricks.as_strided(
             raw, shape=(height, point_step * width), strides=(row_step, 1))
@@ -259,6 +261,106 @@ def from_array(
     msg.is_dense = is_dense
     msg.data = array.array('B', np.ascontiguousarray(points).tobytes())
     return msg
+
+
+class CloudField(NamedTuple):
+    """A PointField as decoded from CDR."""
+
+    name: str
+    offset: int
+    datatype: int
+    count: int
+
+
+class CloudHeader(NamedTuple):
+    """std_msgs/Header as decoded from CDR (``stamp`` is a builtin_interfaces Time)."""
+
+    stamp: Any
+    frame_id: str
+
+
+class CloudCDR(NamedTuple):
+    """A PointCloud2 decoded from its serialised bytes by :func:`from_cdr`: the attributes
+    :func:`to_array` and the nodes read, without building an rclpy message (whose
+    conversion makes one Python PointField per field and per message)."""
+
+    header: CloudHeader
+    height: int
+    width: int
+    fields: tuple[CloudField, ...]
+    is_bigendian: bool
+    point_step: int
+    row_step: int
+    data: bytes
+    is_dense: bool
+
+
+class _CdrIn:
+    """Little-endian CDR reader with bounds checks (alignment from the body start)."""
+
+    def __init__(self, data: bytes) -> None:
+        self.buf = memoryview(data)
+        self.at = 4  # after the encapsulation header
+
+    def take(self, fmt: str, align: int) -> tuple:
+        self.at += -(self.at - 4) % align
+        try:
+            out = struct.unpack_from(fmt, self.buf, self.at)
+        except struct.error:
+            raise PointCloudError(f'truncated PointCloud2 CDR at byte {self.at}') from None
+        self.at += struct.calcsize(fmt)
+        return out
+
+    def octets(self) -> bytes:
+        (n,) = self.take('<I', 4)
+        if self.at + n > len(self.buf):
+            raise PointCloudError(f'PointCloud2 CDR: {n} bytes claimed at {self.at}, '
+                                  f'{len(self.buf) - self.at} left')
+        out = bytes(self.buf[self.at:self.at + n])
+        self.at += n
+        return out
+
+    def string(self) -> str:
+        raw = self.octets()
+        if not raw or raw[-1] != 0:
+            raise PointCloudError('PointCloud2 CDR: a string without its terminating NUL')
+        try:
+            return raw[:-1].decode('utf-8')
+        except UnicodeDecodeError as exc:
+            raise PointCloudError(f'PointCloud2 CDR: a string is not UTF-8 ({exc})') from None
+
+
+#: the CDR of more fields than this is refused (a corrupt count, not a real cloud)
+_MAX_CDR_FIELDS = 1024
+
+
+def from_cdr(data: bytes) -> CloudCDR:
+    """Decode serialised ``sensor_msgs/msg/PointCloud2`` bytes (as a ``raw=True``
+    subscription delivers them; little-endian CDR) into a :class:`CloudCDR`, which
+    :func:`to_array` accepts like a message. Malformed bytes raise PointCloudError."""
+    from builtin_interfaces.msg import Time
+
+    if len(data) < 4 or bytes(data[:2]) != b'\0\1':
+        raise PointCloudError('not little-endian CDR (encapsulation header '
+                              f'{bytes(data[:4])!r})')
+    r = _CdrIn(data)
+    sec, nanosec = r.take('<iI', 4)
+    frame_id = r.string()
+    height, width, n_fields = r.take('<III', 4)
+    if n_fields > _MAX_CDR_FIELDS:
+        raise PointCloudError(f'PointCloud2 CDR claims {n_fields} fields')
+    fields = []
+    for _ in range(n_fields):
+        name = r.string()
+        offset, datatype = r.take('<IB', 4)
+        (count,) = r.take('<I', 4)
+        fields.append(CloudField(name, offset, datatype, count))
+    (is_bigendian,) = r.take('<?', 1)
+    point_step, row_step = r.take('<II', 4)
+    payload = r.octets()
+    (is_dense,) = r.take('<?', 1)
+    return CloudCDR(CloudHeader(Time(sec=sec, nanosec=nanosec), frame_id), height, width,
+                    tuple(fields), is_bigendian, point_step, row_step, payload, is_dense)
 
 
 def _cdr_string(text: str, at: int) -> bytes:

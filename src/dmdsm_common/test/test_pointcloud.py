@@ -259,3 +259,53 @@ def test_dense_flags_equal_each_clouds_own_is_dense(order):
     assert got == [pc.from_array(p).is_dense for p in parts]
     assert False in got and True in got  # both cases occur
     assert pc.dense_flags([], dtype) == []
+
+
+@pytest.mark.parametrize('order', ['<', '>'])
+@pytest.mark.parametrize('frame_id', ['', 'b', 'base_link_odd'])
+def test_from_cdr_decodes_what_rclpy_and_to_cdr_write(order, frame_id):
+    from builtin_interfaces.msg import Time
+    from rclpy.serialization import serialize_message
+
+    pts = _random_points(_twenty_field_dtype(order), 9, seed=4)
+    stamp = Time(sec=-3, nanosec=123456789)
+    msg = pc.from_array(pts, frame_id, stamp)
+    for data in (serialize_message(msg), pc.to_cdr(pts, frame_id, stamp)):
+        view = pc.from_cdr(data)
+        assert (view.header.frame_id, view.header.stamp) == (frame_id, stamp)
+        assert (view.height, view.width, view.point_step, view.row_step) == \
+            (msg.height, msg.width, msg.point_step, msg.row_step)
+        assert view.is_bigendian == msg.is_bigendian and view.is_dense == msg.is_dense
+        assert [tuple(f) for f in view.fields] == \
+            [(f.name, f.offset, f.datatype, f.count) for f in msg.fields]
+        out = pc.to_array(view)
+        assert out.dtype == pts.dtype and out.tobytes() == pts.tobytes()  # padding too
+
+
+def test_from_cdr_organised_cloud_with_row_padding():
+    from rclpy.serialization import serialize_message
+
+    msg = PointCloud2()
+    msg.height, msg.width = 2, 2
+    msg.fields = [PointField(name='x', offset=0, datatype=PointField.FLOAT32, count=1),
+                  PointField(name='i', offset=4, datatype=PointField.UINT16, count=1)]
+    msg.point_step, msg.row_step = 8, 20
+    msg.data = bytes(range(40))
+    got = pc.to_array(pc.from_cdr(serialize_message(msg)), keep_organized=True)
+    assert got.tobytes() == pc.to_array(msg, keep_organized=True).tobytes()
+
+
+def test_from_cdr_refuses_malformed_bytes():
+    from rclpy.serialization import serialize_message
+
+    data = serialize_message(pc.from_array(_random_points(_twenty_field_dtype(), 3), 'base'))
+    for cut in (0, 3, 7, 20, len(data) // 2, len(data) - 1):
+        with pytest.raises(pc.PointCloudError):
+            pc.from_cdr(data[:cut])
+    with pytest.raises(pc.PointCloudError, match='little-endian'):
+        pc.from_cdr(b'\0\0' + data[2:])  # big-endian CDR
+    huge = bytearray(data)
+    # encapsulation 4, stamp 8, frame_id 4 + 'base' NUL 5 + pad 3, height 4, width 4: count
+    huge[32:36] = (10**9).to_bytes(4, 'little')
+    with pytest.raises(pc.PointCloudError):
+        pc.from_cdr(bytes(huge))

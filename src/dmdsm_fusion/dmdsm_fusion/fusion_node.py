@@ -40,7 +40,7 @@ from std_srvs.srv import Trigger
 from dmdsm_common.diagnostics import Diagnostics
 from dmdsm_common.node import create_draining_subscription, publish_retrying, run_node
 from dmdsm_common.params import QUEUE_LIMIT, ParamSpec, declare_table
-from dmdsm_common.pointcloud import PointCloudError, concat_rows, to_array, to_cdr
+from dmdsm_common.pointcloud import PointCloudError, concat_rows, from_cdr, to_array, to_cdr
 from dmdsm_common.qos import QOS_CHOICES, stream_profile, throttled
 from dmdsm_fusion.contour import ContourModel
 from dmdsm_fusion.params import TABLE, contour_config
@@ -98,8 +98,9 @@ class FusionNode(Node):
         self._points_pub = self.create_publisher(PointCloud2, '/dmdsm/fusion/points', qos)
         self._contour_pub = self.create_publisher(PointCloud2, '/dmdsm/fusion/contour',
                                                   throttled())
+        # raw: the clouds are decoded by from_cdr (no rclpy message with a PointField each)
         self._sub = create_draining_subscription(self, PointCloud2, '/dmdsm/tof/points',
-                                                 self._on_points, qos)
+                                                 self._on_points, qos, raw=True)
         self._srv = self.create_service(Trigger, '/dmdsm/fusion/reset', self._on_reset)
         self._stop = threading.Event()
         self._worker = threading.Thread(target=self._work, name='fusion_worker', daemon=True)
@@ -135,8 +136,13 @@ class FusionNode(Node):
         self.get_logger().info('parameters changed: ' + ', '.join(
             f'{p.name}={p.value!r}' for p in params))
 
-    def _on_points(self, msg: PointCloud2) -> None:
+    def _on_points(self, data: bytes) -> None:
         self.diag.count('received')
+        try:
+            msg = from_cdr(data)
+        except PointCloudError as exc:
+            self.diag.reject('bad_cloud', str(exc))
+            return
         if self._queue.qsize() >= self.values['queue_limit']:
             self.diag.reject('queue_full', f"worker queue holds {self.values['queue_limit']}")
             return

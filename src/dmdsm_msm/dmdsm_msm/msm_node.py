@@ -38,7 +38,7 @@ from dmdsm_common.diagnostics import ERROR, OK, Diagnostics
 from dmdsm_common.messages import raw_to_arrays
 from dmdsm_common.node import create_draining_subscription, run_node
 from dmdsm_common.params import QUEUE_LIMIT, ParamSpec, declare_table
-from dmdsm_common.pointcloud import PointCloudError, to_array, to_cdr
+from dmdsm_common.pointcloud import PointCloudError, from_cdr, to_array, to_cdr
 from dmdsm_common.qos import QOS_CHOICES, latched, stream_profile, throttled
 from dmdsm_msgs.msg import ClassSet, RawScan
 from dmdsm_msm.markers import boundary_cdr
@@ -97,7 +97,7 @@ class MSMNode(Node):
             self._cls_pub.publish(msg)
         create_draining_subscription(self, RawScan, '/dmdsm/raw', self._on_raw, qos)
         create_draining_subscription(self, PointCloud2, '/dmdsm/fusion/points', self._on_fused,
-                                     qos)
+                                     qos, raw=True)  # decoded by from_cdr
         self.create_subscription(PointCloud2, '/dmdsm/fusion/contour', self._on_contour,
                                  throttled())
         self.create_service(Trigger, '/dmdsm/msm/reset', self._on_reset)
@@ -161,9 +161,10 @@ class MSMNode(Node):
             return
         self._queue.put(msg)
 
-    def _on_fused(self, msg: PointCloud2) -> None:
+    def _on_fused(self, data: bytes) -> None:
         self.diag.count('received.fused')
         try:
+            msg = from_cdr(data)
             rows = to_array(msg)
         except PointCloudError as exc:
             self.diag.reject('bad_cloud', str(exc))
