@@ -203,12 +203,17 @@ def test_to_cdr_defaults_and_is_dense():
         pc.to_cdr(np.zeros((2, 2, 2), pts.dtype))
 
 
+def _mixed_float_dtype(order: str) -> np.dtype:
+    """u1, a float32 triple, an int32 and a float64, unaligned, with a trailing pad."""
+    return np.dtype({'names': ['a', 'v', 'k', 'd'],
+                     'formats': [np.dtype('u1'), np.dtype((np.dtype(order + 'f4'), (3,))),
+                                 np.dtype(order + 'i4'), np.dtype(order + 'f8')],
+                     'offsets': [0, 1, 13, 17], 'itemsize': 28})
+
+
 @pytest.mark.parametrize('order', ['<', '>'])
 def test_is_dense_checks_every_float_element(order):
-    dtype = np.dtype({'names': ['a', 'v', 'k', 'd'],
-                      'formats': [np.dtype('u1'), np.dtype((np.dtype(order + 'f4'), (3,))),
-                                  np.dtype(order + 'i4'), np.dtype(order + 'f8')],
-                      'offsets': [0, 1, 13, 17], 'itemsize': 28})
+    dtype = _mixed_float_dtype(order)
     pts = np.zeros(4, dtype)
     pts['k'] = -1  # all-ones bytes in an int field are not a float NaN
     assert pc.from_array(pts).is_dense
@@ -238,10 +243,7 @@ def test_concat_rows_equals_numpy_concatenate():
 
 @pytest.mark.parametrize('order', ['<', '>'])
 def test_dense_flags_equal_each_clouds_own_is_dense(order):
-    dtype = np.dtype({'names': ['a', 'v', 'k', 'd'],
-                      'formats': [np.dtype('u1'), np.dtype((np.dtype(order + 'f4'), (3,))),
-                                  np.dtype(order + 'i4'), np.dtype(order + 'f8')],
-                      'offsets': [0, 1, 13, 17], 'itemsize': 28})
+    dtype = _mixed_float_dtype(order)
     rng = np.random.default_rng(3)
     parts = []
     for n in rng.integers(0, 4, 60):
