@@ -148,9 +148,11 @@ def bag_counts(bag: Path) -> dict[str, int]:
 
 
 def run_rate(rate: float, duration: float, scene_path: Path, reset_every: int | None,
-             work: Path, fusion_params: dict[str, Any] | None = None) -> dict[str, Any]:
+             work: Path, fusion_params: dict[str, Any] | None = None,
+             driver_params: dict[str, Any] | None = None) -> dict[str, Any]:
     """One run of the graph at ``rate`` pulses/s for ``duration`` s; see module doc.
-    ``fusion_params``: parameter overrides of fusion_node (the peer run)."""
+    ``fusion_params`` / ``driver_params``: parameter overrides of fusion_node (the peer run)
+    and driver_node (``--publish-period``)."""
     from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import PointCloud2
     from std_srvs.srv import Trigger
@@ -193,7 +195,7 @@ def run_rate(rate: float, duration: float, scene_path: Path, reset_every: int | 
         link = log_dir / 'sensor.pty'
         procs['driver_node'] = g.start('dmdsm_driver', 'driver_node', params={
             'port': str(link), 'frame_id': scene.frame_id, 'reconnect_max_s': 0.2,
-            **rig_parameters(scene.rig)})
+            **rig_parameters(scene.rig), **(driver_params or {})})
         plist = list(procs.values())
         g.wait_until(lambda: g.node.count_subscribers(RAW) >= 3, 60.0,
                      'tof, msm and the recorder on raw', plist)
@@ -338,6 +340,8 @@ def main() -> int:
                     help='run every rate with fusion_node contour_rate:=0')
     ap.add_argument('--no-peer', action='store_true',
                     help='skip the peer run at 1000/s with the contour off')
+    ap.add_argument('--publish-period', type=float, default=None,
+                    help="driver_node's publish_period_s (default: the driver's own)")
     ap.add_argument('--no-reset', action='store_true',
                     help='never reset fusion / msm (contour and map keep growing)')
     args = ap.parse_args()
@@ -347,10 +351,12 @@ def main() -> int:
     work = CACHE / 'live'
     work.mkdir(parents=True, exist_ok=True)
     runs = []
+    driver = None if args.publish_period is None else {'publish_period_s': args.publish_period}
     for rate in rates:
         say(f'live: {rate:.0f} pulses/s for {duration:.0f} s ...')
         r = run_rate(rate, duration, scene_path, None if args.no_reset else SCENE_POINTS, work,
-                     fusion_params={'contour_rate': 0.0} if args.contour_off else None)
+                     fusion_params={'contour_rate': 0.0} if args.contour_off else None,
+                     driver_params=driver)
         lat = r['latency_ms']
         say(f"  sent {r['device_sent']}  driver {r['driver_published']}  tof "
             f"{r['tof_published']}  fused {r['fused_received']}  recorded {r['recorded']}  "
@@ -363,7 +369,7 @@ def main() -> int:
     if args.fallback_rate > 0 and not any(r['zero_loss'] for r in runs):
         say(f'live: no tested rate was lossless; trying {args.fallback_rate:.0f} pulses/s ...')
         r = run_rate(args.fallback_rate, duration, scene_path,
-                     None if args.no_reset else SCENE_POINTS, work)
+                     None if args.no_reset else SCENE_POINTS, work, driver_params=driver)
         r['fallback'] = True
         say(f"  sent {r['device_sent']} fused {r['fused_received']} lost {r['lost']} p99 "
             f"{r['latency_ms']['p99']} ms")
@@ -374,7 +380,7 @@ def main() -> int:
         say(f'live peer: 1000 pulses/s for {d_peer:.0f} s with the contour off '
             '(fusion_node contour_rate:=0) ...')
         peer = run_rate(1000.0, d_peer, scene_path, None if args.no_reset else SCENE_POINTS,
-                        work, fusion_params={'contour_rate': 0.0})
+                        work, fusion_params={'contour_rate': 0.0}, driver_params=driver)
         say(f"  peer: sent {peer['device_sent']} fused {peer['fused_received']} lost "
             f"{peer['lost']} p99 {peer['latency_ms']['p99']} ms cpu {peer['cpu_cores']}")
     ok = [r['rate'] for r in runs if r['zero_loss']]
