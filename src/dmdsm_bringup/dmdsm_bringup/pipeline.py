@@ -147,8 +147,7 @@ def node_params(params_file: str | None) -> dict[str, dict[str, Any]]:
 class _Reading:
     """What a streaming read of the input bag collected besides the RawScans."""
 
-    topics: dict[str, Any]
-    records: list[tuple[str, int, bytes]] = field(default_factory=list)
+    inputs: BagInputs  # every record, in file order (what the output bag copies)
     truths: list[bytes] = field(default_factory=list)  # GroundTruth CDR (PipelineResult.truth)
     scene: str | None = None
     classes: list[str] | None = None
@@ -167,7 +166,7 @@ def _raw_chunks(reader: bagmod.BagReader, reading: _Reading, chunk: int
 
     batch: list[Any] = []
     for rec in reader.records():
-        reading.records.append((rec.topic, rec.t_ns, rec.data))
+        reading.inputs.records.append((rec.topic, rec.t_ns, rec.data))
         if rec.topic == bagmod.RAW_TOPIC:
             batch.append(deserialize_message(rec.data, RawScan))
             if len(batch) == chunk:
@@ -269,6 +268,8 @@ def _run_stages(chunks: Iterable[list[Any]], reading: _Reading, tof: ToFStage,
             # loaded (scikit-learn imported, ~1 s) on the BOSS thread while this one goes on
             stage = pool.submit(msm_stage, values, reading.classes)
         if stage is not None:
+            if stage.done():
+                stage.result()  # a model that does not load stops the run here, not at the end
             probs += [pool.submit(_classify, stage, w) for w in waiting]
             waiting = []
         if progress is not None:
@@ -320,12 +321,12 @@ def run(bag_path: Path, params_file: str | None = None,
              else _InlinePool()) as pool, \
             (ThreadPoolExecutor(max_workers=CONTOUR_THREADS, thread_name_prefix='contour')
              if threads else contextlib.nullcontext()) as contour_pool:
-        reading = _Reading(dict(reader.topics))
+        reading = _Reading(BagInputs(dict(reader.topics), []))
         pulses, futures, msm, msm_note = _run_stages(
             _raw_chunks(reader, reading, chunk), reading, tof, model, params, pool, progress)
         if not pulses:
             raise PipelineError(f'{bag_path} holds no {bagmod.RAW_TOPIC} messages')
-        inputs = BagInputs(reading.topics, reading.records)
+        inputs = reading.inputs
         if on_pulses is not None:
             on_pulses(pulses, inputs)
         contour = (contour_rows(model, contour_pool) if len(model)
