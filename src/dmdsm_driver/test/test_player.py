@@ -63,10 +63,11 @@ def test_timing_at_rate_1(tmp_path):
         got = arrivals(g, '/chatter', String)
         player = start_player(g, bag, rate=1.0)
         # the player ends by itself; the last messages may still be on their way when it does
-        # (a watched process that exits, even with 0, ends a wait: seen in a CI rehearsal)
+        # (a watched process that exits, even with 0, ends a wait: seen in CI rehearsals), so
+        # its exit is checked here and the wait for the messages watches no process
         assert player.popen.wait(timeout=40) == 0, player.output()
         assert 'playback finished: 50 messages' in player.output()
-        g.wait_until(lambda: len(got) >= n, 20, f'{n} messages')
+        g.wait_until(lambda: len(got) >= n, 20, f'{n} messages', processes=[])
     assert [m.data for _, m in got] == [f'm{i}' for i in range(n)]
     gaps = np.diff([t for t, _ in got])
     assert abs(gaps.mean() - period) <= 0.1 * period, gaps
