@@ -95,7 +95,7 @@ def profile_stages(bag: Path, out: Path) -> dict:
     t = time.perf_counter()
     prof.enable()
     result = pipeline.run(bag, threads=False)  # cProfile sees one thread: BOSS inline
-    pipeline.write_bag(result, bag, out)
+    pipeline.write_bag(result, out)
     prof.disable()
     total = time.perf_counter() - t
     st = pstats.Stats(prof)

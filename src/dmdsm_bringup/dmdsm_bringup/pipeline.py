@@ -91,7 +91,7 @@ class PipelineResult:
     map: Any = None              # MapResult or None
     params: dict[str, dict[str, Any]] = field(default_factory=dict)
     metrics: dict[str, Any] = field(default_factory=dict)
-    inputs: BagInputs | None = None
+    inputs: BagInputs | None = None  # set by run()
 
     @functools.cached_property
     def truth(self) -> Any:
@@ -474,15 +474,11 @@ def _writer(out_bag: Path) -> bagmod.BagWriter:
     return bagmod.BagWriter(out_bag, flush_period_s=5.0)  # nothing is live: flush every 5 s
 
 
-def write_bag(result: PipelineResult, in_bag: Path, out_bag: Path) -> None:
-    """OUT: the input topics copied unchanged, then every stage topic."""
-    inputs = result.inputs
-    if inputs is None:
-        with bagmod.BagReader(in_bag) as reader:
-            inputs = BagInputs(dict(reader.topics),
-                               [(r.topic, r.t_ns, r.data) for r in reader.records()])
+def write_bag(result: PipelineResult, out_bag: Path) -> None:
+    """OUT: the input topics copied unchanged (the records ``run`` read), then every stage
+    topic."""
     with _writer(out_bag) as writer:
-        _write_pulses(writer, inputs, result.pulses)
+        _write_pulses(writer, result.inputs, result.pulses)
         _write_products(writer, result)
 
 

@@ -34,7 +34,7 @@ def test_process_writes_what_run_and_write_bag_write(tmp_path):
     bag = BAGS / 'water_bottle'
     res = pipeline.process(bag, tmp_path / 'a')
     ref = pipeline.run(bag)
-    pipeline.write_bag(ref, bag, tmp_path / 'b')
+    pipeline.write_bag(ref, tmp_path / 'b')
     assert res.metrics == ref.metrics
     np.testing.assert_array_equal(res.probs, ref.probs)
     a, b = _messages(tmp_path / 'a'), _messages(tmp_path / 'b')

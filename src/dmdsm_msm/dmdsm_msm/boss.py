@@ -118,23 +118,21 @@ def sfa_coefficients(
 _F32_EXACT = float(2 ** 24)
 
 
-@dataclass(frozen=True)
 class _TrainTerms:
-    """t.T and (t*t).T of training histograms t (n_train, V), C-contiguous, in float64 and
-    float32, and the largest row sum of t (the bound that decides which is exact)."""
+    """t.T and (t*t).T of training histograms t (n_train, V), C-contiguous, in float32, and
+    the largest row sum of t (the bound that decides whether float32 is exact); the float64
+    pair is made only if a query needs it (it is twice the memory: 40 MB for a shipped
+    model)."""
 
-    t_t: np.ndarray
-    t_sq_t: np.ndarray
-    t_t32: np.ndarray
-    t_sq_t32: np.ndarray
-    max_row_sum: float
+    def __init__(self, train: np.ndarray) -> None:
+        self._t = np.asarray(train, dtype=np.float64)
+        self.t_t32 = np.ascontiguousarray(self._t.T, dtype=np.float32)
+        self.t_sq_t32 = np.ascontiguousarray((self._t * self._t).T, dtype=np.float32)
+        self.max_row_sum = float(self._t.sum(axis=1).max(initial=0.0))
 
-
-def _train_terms(train: np.ndarray) -> _TrainTerms:
-    t = np.asarray(train, dtype=np.float64)
-    tT, tsqT = np.ascontiguousarray(t.T), np.ascontiguousarray((t * t).T)
-    return _TrainTerms(tT, tsqT, tT.astype(np.float32), tsqT.astype(np.float32),
-                       float(t.sum(axis=1).max(initial=0.0)))
+    @functools.cached_property
+    def float64(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.ascontiguousarray(self._t.T), np.ascontiguousarray((self._t * self._t).T)
 
 
 def boss_distance(query: np.ndarray | sparse.spmatrix, train: np.ndarray,
@@ -147,18 +145,18 @@ def boss_distance(query: np.ndarray | sparse.spmatrix, train: np.ndarray,
     magnitude at most (row sum of q + row sum of t)^2: below 2^24 that is exact in float32,
     which halves the memory the product streams through (2x faster on 2 560 pulses x 400
     training series), else float64 is used. Either way the result is exact and does not
-    depend on the summation order. ``terms``: ``_train_terms(train)``, once per model.
+    depend on the summation order. ``terms``: ``_TrainTerms(train)``, made once per model.
     """
     q = sparse.csr_matrix(query, dtype=np.float64, copy=True)  # never touch the caller's
     q.eliminate_zeros()
-    terms = _train_terms(train) if terms is None else terms
+    terms = _TrainTerms(train) if terms is None else terms
     q_max = float(np.asarray(q.sum(axis=1)).max(initial=0.0))
     # every term and partial result is an integer of magnitude <= (sum q + sum t)^2
     if (q_max + terms.max_row_sum) ** 2 < _F32_EXACT:
         q = q.astype(np.float32)
         tT, tsqT = terms.t_t32, terms.t_sq_t32
     else:
-        tT, tsqT = terms.t_t, terms.t_sq_t
+        tT, tsqT = terms.float64
     mask = q.copy()
     mask.data[:] = 1.0
     qq = np.asarray(q.multiply(q).sum(axis=1)).ravel()
@@ -410,7 +408,7 @@ class BOSSClassifier(ClassifierMixin, BaseEstimator):
         """BOSS distances (n, n_train) of the series to the training histograms."""
         cache = getattr(self, '_terms_cache', None)
         if cache is None or cache[0] is not self.train_hist_:
-            cache = (self.train_hist_, _train_terms(self.train_hist_))
+            cache = (self.train_hist_, _TrainTerms(self.train_hist_))
             self._terms_cache = cache
         return boss_distance(self._sparse_histograms(views), self.train_hist_, cache[1])
 
