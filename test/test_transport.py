@@ -9,6 +9,7 @@ from dmdsm_msgs.msg import RawScan
 
 N_MSGS = 200
 M = 4096
+SEQ0 = 10_000_000_000  # beyond 32 bits: the uint64 must survive
 
 
 def _raw(i: int, rng: np.random.Generator) -> RawScan:
@@ -16,7 +17,7 @@ def _raw(i: int, rng: np.random.Generator) -> RawScan:
     msg.header.frame_id = 'base'
     msg.header.stamp.sec = 1000 + i
     msg.header.stamp.nanosec = 123 * i
-    msg.seq = 10_000_000_000 + i  # beyond 32 bits: the uint64 must survive
+    msg.seq = SEQ0 + i
     msg.scan_id = i % 3
     msg.sample_rate = 40e6
     msg.voltage = array.array('f', rng.normal(size=M).astype(np.float32).tobytes())
@@ -38,9 +39,21 @@ def test_raw_scans_echo_through_tof_node_process():
         pub = g.publisher('/dmdsm/raw', RawScan)
         g.wait_for_subscribers(pub, 1, timeout=30, processes=[tof])
         g.wait_for_publishers(out, 1, timeout=30, processes=[tof])
+        # Seeing tof_node's echo writer does not mean it has matched our reader yet (discovery
+        # is asymmetric, and a volatile message sent before the match is dropped): echo a
+        # warm-up pulse first. Its seq is below SEQ0, so it is told apart from the 200.
+        warm = _raw(0, np.random.default_rng(7))
+        warm.seq = 1
+        g.publish_until(pub, warm, out, timeout=60, period=0.5, processes=[tof])
         for msg in sent:
             pub.publish(msg)
-        got = g.wait_for_count(out, N_MSGS, timeout=60, processes=[tof])
+
+        def scans() -> list[RawScan]:
+            return [m for m in out.snapshot() if m.seq != warm.seq]
+
+        g.wait_until(lambda: len(scans()) >= N_MSGS, 60, f'{N_MSGS} echoed scans',
+                     processes=[tof])
+        got = scans()
         assert len(got) == N_MSGS  # none lost, none duplicated (checked below)
         assert [m.seq for m in got] == [m.seq for m in sent]
         for a, b in zip(sent, got):
