@@ -132,6 +132,19 @@ LATCHED = qos(keep_all=False, depth=1, transient_local=True)
 #: the periodic flushes refresh the provisional metadata.yaml at most this often [s]
 METADATA_PERIOD_S = 5.0
 
+#: zstd level of the chunks. RawScans are float32 noise: on the fixture bags level 1
+#: compresses 2.2x faster than rosbags' default 3 (286 vs 128 MB/s) for nearly the same
+#: ratio (1.081 vs 1.088); in a 1000 pulses/s live run zstd was half the recorder's CPU.
+ZSTD_LEVEL = 1
+
+
+def _zstd() -> Any:
+    try:
+        from compression import zstd  # type: ignore[import-not-found]
+    except ImportError:
+        from backports import zstd
+    return zstd
+
 
 # -- writing -----------------------------------------------------------------------------------
 class BagWriter:
@@ -155,6 +168,9 @@ class BagWriter:
         if compress:
             self._writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
         self._writer.open()
+        if compress:
+            zstd = _zstd()
+            self._writer.storage.compressor = lambda data: zstd.compress(data, level=ZSTD_LEVEL)
         self._connections: dict[str, Any] = {}
         self._flush_period_s = flush_period_s
         self._pending_since: float | None = None
@@ -411,11 +427,7 @@ def _decompress(data: bytes, compression: str, size: int) -> bytes:
     if compression == '':
         return data
     if compression == 'zstd':
-        try:
-            from compression import zstd  # type: ignore[import-not-found]
-        except ImportError:
-            from backports import zstd
-        return zstd.decompress(data)
+        return _zstd().decompress(data)
     if compression == 'lz4':
         import lz4.frame
 

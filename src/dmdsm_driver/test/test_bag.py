@@ -89,6 +89,26 @@ def test_round_trip_and_offered_qos(tmp_path):
     assert _rosbags_messages(path) == _expected(200)
 
 
+def test_chunks_are_zstd_at_the_module_level(tmp_path):
+    """Chunks are zstd-compressed at ``ZSTD_LEVEL`` (not rosbags' default), and both readers
+    still read them."""
+    path = tmp_path / 'bag'
+    _write_bag(path)
+    mcap = next(path.glob('*.mcap'))
+    data = mcap.read_bytes()
+    with mcap.open('rb') as f:
+        scan = bagmod._scan_mcap(f, len(data))
+    assert scan.chunks and all(c.compression == 'zstd' for c in scan.chunks)
+    zstd = bagmod._zstd()
+    for c in scan.chunks:
+        stored = data[c.start + c.length - c.compressed_size:c.start + c.length]
+        payload = zstd.decompress(stored)
+        assert len(payload) == c.uncompressed_size
+        assert zstd.compress(payload, level=bagmod.ZSTD_LEVEL) == stored
+        assert zstd.compress(payload, level=3) != stored  # the level is really set
+    assert _mcap_messages(path) == _rosbags_messages(path) == _expected(200)
+
+
 def test_provisional_metadata_while_open(tmp_path):
     path = tmp_path / 'bag'
     w = _write_bag(path, n=120, close=False)
