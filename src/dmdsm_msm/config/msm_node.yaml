@@ -30,6 +30,8 @@ msm_node:
     qos: reliable
     # most map rebuilds per second [Hz] [0.01, 100.0]
     map_rate: 2.0
+    # longest wait [s] after a RawScan for more to classify in the same BOSS call (up to 64); 0 classifies what is queued [0.0, 1.0]
+    classify_wait: 0.05
     # most messages waiting for the worker; beyond it a message is rejected and counted, never silently dropped [1, 100000000] (read-only)
     queue_limit: 1000000
     # unmatched pulses kept per input while waiting for the other input [10, 10000000] (read-only)

@@ -521,10 +521,7 @@ class BOSSClassifier(ClassifierMixin, BaseEstimator):
         else:
             d = self._knn_distance(views)
             k = int(min(self.n_neighbors, d.shape[1]))
-            # stable: ties broken by training index
-            nn = np.argsort(d, axis=1, kind='stable')[:, :k]
-            votes = np.zeros((n, n_cls))
-            np.add.at(votes, (np.repeat(np.arange(n), k), self.train_y_[nn].ravel()), 1.0)
+            votes = _knn_votes(d, self.train_y_, k, n_cls)
             a = float(self.alpha)
             p = (votes + a) / (k + n_cls * a)
         f = float(self.prob_floor)
@@ -533,6 +530,20 @@ class BOSSClassifier(ClassifierMixin, BaseEstimator):
     def predict(self, X: np.ndarray) -> np.ndarray:
         """Class of maximum probability (ties -> lowest class index)."""
         return self.classes_[np.argmax(self.predict_proba(X), axis=1)]
+
+
+def _knn_votes(d: np.ndarray, train_y: np.ndarray, k: int, n_cls: int) -> np.ndarray:
+    """Votes (n, n_cls) of the k nearest training series of each row of ``d`` (n, n_train),
+    ties at the k-th distance broken by training index (the first k of a stable argsort),
+    from a partition instead of a full sort."""
+    kth = np.partition(d, k - 1, axis=1)[:, k - 1:k]
+    less = d < kth
+    tie = d == kth
+    need = k - less.sum(axis=1, keepdims=True)
+    chosen = less | (tie & (np.cumsum(tie, axis=1) <= need))
+    onehot = np.zeros((train_y.size, n_cls))
+    onehot[np.arange(train_y.size), train_y] = 1.0
+    return chosen.astype(np.float64) @ onehot
 
 
 def _sublinear(tf: np.ndarray) -> np.ndarray:

@@ -25,6 +25,7 @@ import collections
 import queue
 import sys
 import threading
+import time
 from typing import Any
 
 import numpy as np
@@ -57,10 +58,15 @@ NODE_TABLE = {
     'qos': ParamSpec('reliable', 'QoS of the per-pulse input topics', choices=QOS_CHOICES,
                      read_only=True),
     'map_rate': ParamSpec(2.0, 'most map rebuilds per second [Hz]', 0.01, 100.0),
+    'classify_wait': ParamSpec(0.05, 'longest wait [s] after a RawScan for more to classify in '
+                               'the same BOSS call (up to 64); 0 classifies what is queued',
+                               0.0, 1.0),
     'queue_limit': QUEUE_LIMIT,
     'join_limit': ParamSpec(100_000, 'unmatched pulses kept per input while waiting for the '
                             'other input', 10, 10_000_000, read_only=True),
 }
+CLASSIFY_BATCH = 64       # RawScans a classify call waits for (at most classify_wait)
+CLASSIFY_BATCH_MAX = 256  # and takes at most, when more are queued
 FUSED_FIELDS = ('x', 'y', 'z', 'cov_xx', 'modality', 'seq', 'scan_id')
 
 
@@ -80,7 +86,11 @@ class MSMNode(Node):
             self.diag.status(ERROR, f'model refused: {exc}')
         self._lock = threading.Lock()
         self._probs: dict[int, np.ndarray] = {}
-        self._fused: dict[int, np.ndarray] = {}
+        self._fused: dict[int, np.void] = {}
+        # row layout of the first fused cloud: later rows are kept in it, so the map thread
+        # builds its array with a known dtype (numpy's dtype discovery over thousands of
+        # structured scalars took ~10x longer, under the lock)
+        self._fused_dtype: np.dtype | None = None
         self._pending_raw: collections.OrderedDict = collections.OrderedDict()
         self._pending_fused: collections.OrderedDict = collections.OrderedDict()
         self._contour: np.ndarray | None = None
@@ -172,6 +182,14 @@ class MSMNode(Node):
         if any(f not in (rows.dtype.names or ()) for f in FUSED_FIELDS):
             self.diag.reject('missing_fields', 'fused cloud lacks x/y/z/cov/modality/seq')
             return
+        if self._fused_dtype is None:
+            self._fused_dtype = rows.dtype
+        elif rows.dtype != self._fused_dtype:
+            try:
+                rows = _in_layout(rows, self._fused_dtype)
+            except ValueError as exc:
+                self.diag.reject('layout_changed', str(exc))
+                return
         with self._lock:
             self._frame_id, self._stamp = msg.header.frame_id, msg.header.stamp
             for row in rows:
@@ -215,14 +233,22 @@ class MSMNode(Node):
 
     # -- work ----------------------------------------------------------------------------
     def _classify_loop(self) -> None:
+        # A BOSS call has a fixed cost: 0.48 ms per pulse in calls of 8, 0.27 in calls of 64
+        # (water bottle model). The map is rebuilt at map_rate, so waiting classify_wait for
+        # a fuller batch delays nothing a user sees, and the raw -> fused path is elsewhere.
         while not self._stop.is_set():
             try:
                 batch = [self._queue.get(timeout=0.1)]
             except queue.Empty:
                 continue
-            while len(batch) < 256:
+            deadline = time.monotonic() + self.values['classify_wait']
+            while len(batch) < CLASSIFY_BATCH_MAX:
+                wait = deadline - time.monotonic()
                 try:
-                    batch.append(self._queue.get_nowait())
+                    if len(batch) < CLASSIFY_BATCH and wait > 0:
+                        batch.append(self._queue.get(timeout=wait))
+                    else:
+                        batch.append(self._queue.get_nowait())
                 except queue.Empty:
                     break
             try:
@@ -266,7 +292,8 @@ class MSMNode(Node):
                     continue
                 self._dirty = False
                 seqs = sorted(self._fused)
-                fused = np.array([self._fused[s] for s in seqs]) if seqs else None
+                fused = (np.array([self._fused[s] for s in seqs], dtype=self._fused_dtype)
+                         if seqs else None)
                 probs = np.array([self._probs[s] for s in seqs]) if seqs else None
                 contour = self._contour
                 frame_id, stamp = self._frame_id, self._stamp
@@ -299,6 +326,22 @@ class MSMNode(Node):
         for t in self._threads:
             t.join(timeout=5.0)
         super().destroy_node()
+
+
+def _in_layout(rows: np.ndarray, dtype: np.dtype) -> np.ndarray:
+    """``rows`` copied field by field (by name) into ``dtype``.
+
+    Raises:
+        ValueError: a field of ``dtype`` is missing from ``rows``.
+    """
+    missing = [n for n in dtype.names or () if n not in (rows.dtype.names or ())]
+    if missing:
+        raise ValueError(f"fused cloud lacks the fields {', '.join(missing)} of the first "
+                         f"fused cloud")
+    out = np.zeros(rows.shape, dtype)
+    for name in dtype.names or ():
+        out[name] = rows[name]
+    return out
 
 
 def main(args: list[str] | None = None) -> int:

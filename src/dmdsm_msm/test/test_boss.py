@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from sklearn.base import clone
 
-from dmdsm_msm.boss import BOSSClassifier, boss_distance, sfa_coefficients
+from dmdsm_msm.boss import BOSSClassifier, _knn_votes, boss_distance, sfa_coefficients
 
 
 def _toy(n_per=30, m=256, seed=0):
@@ -88,6 +88,19 @@ def test_knn_laplace_probabilities_by_hand():
     P = clf.predict_proba(X[:5])
     # 3 neighbours, 2 classes, Laplace 1: (v + 1) / 5 -> values in {1/5, 2/5, 3/5, 4/5}
     assert np.all(np.isin(np.round(P * 5, 9), [1, 2, 3, 4]))
+
+
+@pytest.mark.parametrize('k', [1, 3, 5, 12])
+def test_knn_votes_equal_first_k_of_stable_argsort(k):
+    """The partition-based vote picks the same neighbours as a stable full sort, ties at the
+    k-th distance included (distances drawn from 4 values: ties everywhere)."""
+    rng = np.random.default_rng(k)
+    d = rng.integers(0, 4, size=(200, 12)).astype(np.float64)
+    y = rng.integers(0, 3, size=12)
+    nn = np.argsort(d, axis=1, kind='stable')[:, :k]
+    ref = np.zeros((200, 3))
+    np.add.at(ref, (np.repeat(np.arange(200), k), y[nn].ravel()), 1.0)
+    np.testing.assert_array_equal(_knn_votes(d, y, k, 3), ref)
 
 
 def test_floor_keeps_no_zero_probabilities():
