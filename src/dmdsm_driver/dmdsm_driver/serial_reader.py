@@ -18,7 +18,9 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import os
 import queue
+import select
 import threading
 import time
 from collections.abc import Callable
@@ -30,6 +32,8 @@ import serial
 from .protocol import MAX_SAMPLES, Frame, FrameParser, SequenceTracker
 
 __all__ = ['ReaderStats', 'SerialReader']
+
+_READ_MAX = 65536  # bytes per os.read
 
 
 @dataclass
@@ -123,6 +127,7 @@ class SerialReader:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._ser: Any = None
+        self._fd: int | None = None  # the open port's descriptor, if it has one
         self._counts = collections.Counter()
         self._arrivals: collections.deque[float] = collections.deque()
         self._connected = False
@@ -203,8 +208,7 @@ class SerialReader:
                     backoff = self.backoff_initial
                     last_rx = time.monotonic()
                 try:
-                    waiting = self._ser.in_waiting
-                    data = self._ser.read(waiting if waiting > 0 else 1)
+                    data = self._read()
                 except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
                     # TypeError/AttributeError: pyserial internals after the fd vanished
                     self._lost_port(exc)
@@ -220,6 +224,32 @@ class SerialReader:
             self._close()
             self._flush()
 
+    def _read(self) -> bytes:
+        """What the port has now, waiting at most ``timeout`` for the first byte.
+
+        A port with a file descriptor (pyserial on POSIX, a pseudo-terminal) is read with one
+        ``select`` and one ``os.read`` of up to 64 KiB: pyserial's ``in_waiting`` + ``read``
+        cost ~0.3 ms of CPU per 16 KB frame at 1000 frames/s (a pty passes at most 4 KiB
+        per read), half of the driver's CPU. Other port objects go through pyserial's API.
+
+        Raises:
+            serial.SerialException: the descriptor is ready but gives no data (the device
+                was unplugged: pyserial's own check), or pyserial's errors.
+            OSError: the read failed.
+        """
+        fd = self._fd
+        if fd is None:
+            waiting = self._ser.in_waiting
+            return self._ser.read(waiting if waiting > 0 else 1)
+        ready, _, _ = select.select([fd], [], [], self.timeout)
+        if not ready:
+            return b''
+        data = os.read(fd, _READ_MAX)
+        if not data:
+            raise serial.SerialException('device reports readiness to read but returned no '
+                                         'data (device disconnected?)')
+        return data
+
     def _open(self) -> bool:
         try:
             self._ser = self._factory(self.port, self.baudrate, self.timeout)
@@ -229,6 +259,11 @@ class SerialReader:
                 self._last_error = f'open: {exc}'
             self._ser = None
             return False
+        fileno = getattr(self._ser, 'fileno', None)
+        try:
+            self._fd = fileno() if callable(fileno) else None
+        except (OSError, ValueError, serial.SerialException):
+            self._fd = None
         with self._lock:
             self._connected = True
         return True
@@ -242,6 +277,7 @@ class SerialReader:
 
     def _close(self) -> None:
         ser, self._ser = self._ser, None
+        self._fd = None
         with self._lock:
             self._connected = False
         if ser is not None:

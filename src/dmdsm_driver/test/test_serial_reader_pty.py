@@ -71,6 +71,7 @@ def test_1000_pulses_at_200hz_equal_the_simulator(tmp_path):
         try:
             batch, samples = expected_pulses()  # computed while the device streams
             frames = collect(reader, 1000, timeout=15.0)
+            assert reader._fd is not None  # a pty is read through its descriptor
             assert proc.wait(10) == 0
         finally:
             assert reader.stop(2.0)
