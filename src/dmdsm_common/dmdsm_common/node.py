@@ -126,6 +126,89 @@ def create_draining_subscription(node: Any, msg_type: Any, topic: str,
     return subscription[0]
 
 
+class PolledIntake:
+    """Subscriptions taken by one thread every ``period`` seconds instead of by the executor.
+
+    Why: an executor wake-up costs ~0.2 ms of CPU per burst of messages even with a draining
+    subscription (rclpy rebuilds and waits on its wait set in Python), a thread that sleeps
+    ``period`` and takes what waits costs ~0.05 ms per 16 KB message (``bench/
+    bench_transport.py``, mode ``polled``). For inputs that may wait a few milliseconds (the
+    recorder, the map) that is most of their transport cost.
+
+    The subscriptions live on a hidden helper node (``_<node>_intake``, no parameter services,
+    no rosout) that no executor spins, so nothing else takes from them: each is taken in
+    arrival order, all that waits each round (``limit`` per subscription per round; a round
+    that hit the limit is followed at once by the next). Topic names are resolved with the
+    owning node's remappings. ``callback(msg)`` or ``callback(msg, info)`` runs on the intake
+    thread: it must be thread-safe against the node's executor callbacks. A callback that
+    raises is logged and counted (``intake_errors``) and the intake goes on. Call
+    :meth:`close` before destroying the owning node.
+    """
+
+    def __init__(self, node: Any, period: float, diag: Any = None, limit: int = 256) -> None:
+        import threading
+
+        from rclpy.node import Node
+
+        if not period > 0:
+            raise ValueError(f'intake period must be > 0 s, got {period!r}')
+        self.period, self.limit, self._diag = float(period), int(limit), diag
+        self._logger = node.get_logger()
+        self._resolve = node.resolve_topic_name
+        self._helper = Node(f'_{node.get_name()}_intake', namespace=node.get_namespace(),
+                            context=node.context, use_global_arguments=False,
+                            start_parameter_services=False, enable_rosout=False)
+        self._subs: list[tuple[Any, Any, bool, Callable[..., None], bool]] = []
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name='intake', daemon=True)
+        self._thread.start()
+
+    def subscribe(self, msg_type: Any, topic: str, callback: Callable[..., None], qos: Any, *,
+                  raw: bool = False, with_info: bool = False) -> Any:
+        """Subscribe ``topic`` (resolved with the owning node's remappings); returns the
+        rclpy Subscription (for its matched-publisher count)."""
+        sub = self._helper.create_subscription(msg_type, self._resolve(topic),
+                                               lambda _msg: None, qos, raw=raw)
+        with self._lock:
+            self._subs.append((sub, msg_type, raw, callback, with_info))
+        return sub
+
+    def _run(self) -> None:
+        from rclpy.exceptions import InvalidHandle
+
+        full = False
+        while full or not self._stop.wait(self.period):
+            if self._stop.is_set():
+                return
+            with self._lock:
+                subs = list(self._subs)
+            full = False
+            for sub, msg_type, raw, callback, with_info in subs:
+                for n in range(self.limit):
+                    try:
+                        with sub.handle:
+                            taken = sub.handle.take_message(msg_type, raw)
+                    except InvalidHandle:  # destroyed meanwhile (shutting down)
+                        return
+                    if taken is None:
+                        break
+                    try:
+                        callback(*taken) if with_info else callback(taken[0])
+                    except Exception as exc:  # noqa: BLE001 - the intake must go on
+                        self._logger.error(f'intake callback on {sub.topic_name} raised '
+                                           f'{exc!r}')
+                        if self._diag is not None:
+                            self._diag.count('intake_errors')
+                    full = n == self.limit - 1 or full
+
+    def close(self) -> None:
+        """Stop the thread (after the round in progress) and destroy the helper node."""
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+        self._helper.destroy_node()
+
+
 #: how rmw_fastrtps reports a RELIABLE KEEP_ALL writer whose history stayed full (a reader
 #: not acknowledging) for the writer's max_blocking_time
 PUBLISH_TIMEOUT_TEXT = 'cannot publish data'

@@ -149,6 +149,14 @@ def load_params_file(path: str, node_name: str) -> dict[str, Any]:
     return out
 
 
+def intake_period(default: float) -> ParamSpec:
+    """The ``intake_period`` parameter of a node whose per-pulse inputs are taken by a
+    :class:`dmdsm_common.node.PolledIntake`: one definition, the default per node."""
+    return ParamSpec(default, 'period of taking what waits on the per-pulse input topics [s] '
+                     '(a polling thread, not the executor: ~4x less CPU per message; adds at '
+                     'most this much latency)', 0.0005, 1.0, read_only=True)
+
+
 #: The bounded worker queue of a processing node (fusion_node, msm_node): one definition.
 QUEUE_LIMIT = ParamSpec(1_000_000, 'most messages waiting for the worker; beyond it a message '
                         'is rejected and counted, never silently dropped', 1, 100_000_000,
