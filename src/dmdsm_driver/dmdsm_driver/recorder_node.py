@@ -26,7 +26,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import importlib
 import queue
 import signal
@@ -50,7 +49,7 @@ from rosbags.interfaces import (
 )
 
 from dmdsm_common.diagnostics import ERROR, OK, Diagnostics
-from dmdsm_common.node import create_draining_subscription
+from dmdsm_common.node import PolledIntake
 from dmdsm_common.params import declare
 from dmdsm_driver.bag import BagError, BagWriter
 
@@ -160,6 +159,10 @@ class RecorderNode(Node):
                                      lo=0.05, hi=10.0, read_only=True)
         compress = declare(self, 'compress', True, 'zstd-compress the MCAP chunks',
                            read_only=True)
+        intake_period_s = declare(self, 'intake_period_s', 0.02,
+                                  'period of taking what waits on the recorded topics [s] '
+                                  '(one thread, not the executor: see PolledIntake)',
+                                  lo=0.001, hi=1.0, read_only=True)
         if not self.output:
             raise RecorderError('parameter output (the bag directory to create) is required')
         self.topics = [t if t.startswith('/') else '/' + t for t in (topics or []) if t]
@@ -170,6 +173,7 @@ class RecorderNode(Node):
         self.diag = Diagnostics(self)
         self._queue: queue.Queue = queue.Queue()
         self._subs: dict[str, Any] = {}
+        self._intake = PolledIntake(self, intake_period_s, self.diag)
         self._failed: set[str] = set()
         self._worker = threading.Thread(target=self._work, name='recorder_writer',
                                         daemon=True)
@@ -210,8 +214,8 @@ class RecorderNode(Node):
             offered = [i.qos_profile for i in infos]
             self._queue.put(('add', topic, msgtype, [qos_from_rclpy(q) for q in offered]))
             qos = subscription_qos(offered)
-            self._subs[topic] = create_draining_subscription(
-                self, cls, topic, self._callback(topic), qos, raw=True, with_info=True)
+            self._subs[topic] = self._intake.subscribe(cls, topic, self._callback(topic), qos,
+                                                       raw=True, with_info=True)
             self.diag.set('topics', len(self._subs))
             self.diag.status(OK, f'recording {len(self._subs)} topics')
             self.get_logger().info(
@@ -260,9 +264,7 @@ class RecorderNode(Node):
         if self._closed:
             return
         self._closed = True
-        for sub in self._subs.values():
-            with contextlib.suppress(Exception):
-                self.destroy_subscription(sub)
+        self._intake.close()  # no message is taken after this
         self._queue.put(_STOP)
         self._worker.join()
         assert self._bag is not None

@@ -32,3 +32,5 @@ fusion_node:
     contour_rate: 2.0
     # most messages waiting for the worker; beyond it a message is rejected and counted, never silently dropped [1, 100000000] (read-only)
     queue_limit: 1000000
+    # period of taking what waits on the per-pulse input topics [s] (a polling thread, not the executor: ~4x less CPU per message; adds at most this much latency) [0.0005, 1.0] (read-only)
+    intake_period: 0.002

@@ -38,8 +38,8 @@ from sensor_msgs.msg import PointCloud2
 from std_srvs.srv import Trigger
 
 from dmdsm_common.diagnostics import Diagnostics
-from dmdsm_common.node import create_draining_subscription, publish_retrying, run_node
-from dmdsm_common.params import QUEUE_LIMIT, ParamSpec, declare_table
+from dmdsm_common.node import PolledIntake, publish_retrying, run_node
+from dmdsm_common.params import QUEUE_LIMIT, ParamSpec, declare_table, intake_period
 from dmdsm_common.pointcloud import PointCloudError, concat_rows, from_cdr, to_array, to_cdr
 from dmdsm_common.qos import QOS_CHOICES, stream_profile, throttled
 from dmdsm_fusion.contour import ContourModel
@@ -60,6 +60,7 @@ NODE_TABLE = {
     'contour_rate': ParamSpec(2.0, 'most contour recomputations per second [Hz]; 0 disables '
                               'the contour', 0.0, 100.0),
     'queue_limit': QUEUE_LIMIT,
+    'intake_period': intake_period(0.002),
 }
 #: Most queued messages the worker fuses in one call (bounds the latency a batch adds).
 BATCH_MAX = 64
@@ -99,8 +100,9 @@ class FusionNode(Node):
         self._contour_pub = self.create_publisher(PointCloud2, '/dmdsm/fusion/contour',
                                                   throttled())
         # raw: the clouds are decoded by from_cdr (no rclpy message with a PointField each)
-        self._sub = create_draining_subscription(self, PointCloud2, '/dmdsm/tof/points',
-                                                 self._on_points, qos, raw=True)
+        self._intake = PolledIntake(self, self.values['intake_period'], self.diag)
+        self._sub = self._intake.subscribe(PointCloud2, '/dmdsm/tof/points', self._on_points,
+                                           qos, raw=True)
         self._srv = self.create_service(Trigger, '/dmdsm/fusion/reset', self._on_reset)
         self._stop = threading.Event()
         self._worker = threading.Thread(target=self._work, name='fusion_worker', daemon=True)
@@ -248,6 +250,7 @@ class FusionNode(Node):
             self.diag.set('contour_points', len(rows))
 
     def destroy_node(self) -> None:
+        self._intake.close()
         self._stop.set()
         self._worker.join(timeout=2.0)
         self._contour_thread.join(timeout=5.0)

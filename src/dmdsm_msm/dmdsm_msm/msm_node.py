@@ -37,8 +37,8 @@ from visualization_msgs.msg import MarkerArray
 
 from dmdsm_common.diagnostics import ERROR, OK, Diagnostics
 from dmdsm_common.messages import raw_to_arrays
-from dmdsm_common.node import create_draining_subscription, run_node
-from dmdsm_common.params import QUEUE_LIMIT, ParamSpec, declare_table
+from dmdsm_common.node import PolledIntake, run_node
+from dmdsm_common.params import QUEUE_LIMIT, ParamSpec, declare_table, intake_period
 from dmdsm_common.pointcloud import PointCloudError, from_cdr, to_array, to_cdr
 from dmdsm_common.qos import QOS_CHOICES, latched, stream_profile, throttled
 from dmdsm_msgs.msg import ClassSet, RawScan
@@ -58,6 +58,7 @@ NODE_TABLE = {
     'qos': ParamSpec('reliable', 'QoS of the per-pulse input topics', choices=QOS_CHOICES,
                      read_only=True),
     'map_rate': ParamSpec(2.0, 'most map rebuilds per second [Hz]', 0.01, 100.0),
+    'intake_period': intake_period(0.02),
     'classify_wait': ParamSpec(0.05, 'longest wait [s] after a RawScan for more to classify in '
                                'the same BOSS call (up to 64); 0 classifies what is queued',
                                0.0, 1.0),
@@ -105,9 +106,12 @@ class MSMNode(Node):
             msg = ClassSet(names=self.stage.class_names)
             msg.header.stamp = self.get_clock().now().to_msg()
             self._cls_pub.publish(msg)
-        create_draining_subscription(self, RawScan, '/dmdsm/raw', self._on_raw, qos)
-        create_draining_subscription(self, PointCloud2, '/dmdsm/fusion/points', self._on_fused,
-                                     qos, raw=True)  # decoded by from_cdr
+        # not latency-critical inputs (the map is rebuilt at map_rate): taken by a polling
+        # thread, ~4x less CPU per message than executor wake-ups (see PolledIntake)
+        self._intake = PolledIntake(self, self.values['intake_period'], self.diag)
+        self._intake.subscribe(RawScan, '/dmdsm/raw', self._on_raw, qos)
+        self._intake.subscribe(PointCloud2, '/dmdsm/fusion/points', self._on_fused, qos,
+                               raw=True)  # decoded by from_cdr
         self.create_subscription(PointCloud2, '/dmdsm/fusion/contour', self._on_contour,
                                  throttled())
         self.create_service(Trigger, '/dmdsm/msm/reset', self._on_reset)
@@ -322,6 +326,7 @@ class MSMNode(Node):
             self.diag.set('boundaries', len(result.hyperplanes))
 
     def destroy_node(self) -> None:
+        self._intake.close()
         self._stop.set()
         for t in self._threads:
             t.join(timeout=5.0)

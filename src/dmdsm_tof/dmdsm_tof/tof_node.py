@@ -29,8 +29,8 @@ from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 
 from dmdsm_common.diagnostics import Diagnostics
-from dmdsm_common.node import create_draining_subscription, publish_retrying, run_node
-from dmdsm_common.params import ParamSpec, declare_table
+from dmdsm_common.node import PolledIntake, publish_retrying, run_node
+from dmdsm_common.params import ParamSpec, declare_table, intake_period
 from dmdsm_common.pointcloud import to_cdr
 from dmdsm_common.qos import QOS_CHOICES, stream_profile
 from dmdsm_msgs.msg import RawScan
@@ -42,6 +42,7 @@ NODE_TABLE = {
     'qos': ParamSpec('reliable', 'QoS of the per-pulse topics', choices=QOS_CHOICES,
                      read_only=True),
     'debug_echo': ParamSpec(False, 'republish every received RawScan on /dmdsm/tof/debug/raw'),
+    'intake_period': intake_period(0.002),
     'batch_max': ParamSpec(256, 'most pulses the worker processes in one vectorised batch',
                            1, 100_000),
     'queue_limit': ParamSpec(1_000_000, 'most pulses waiting for the worker; beyond it a '
@@ -79,7 +80,8 @@ class ToFNode(Node):
         self._queue: queue.Queue = queue.Queue()
         self._pub = self.create_publisher(PointCloud2, '/dmdsm/tof/points', qos)
         self._echo_pub = self.create_publisher(RawScan, '/dmdsm/tof/debug/raw', qos)
-        self._sub = create_draining_subscription(self, RawScan, '/dmdsm/raw', self._on_raw, qos)
+        self._intake = PolledIntake(self, self.values['intake_period'], self.diag)
+        self._sub = self._intake.subscribe(RawScan, '/dmdsm/raw', self._on_raw, qos)
         self._stop = threading.Event()
         self._worker = threading.Thread(target=self._work, name='tof_worker', daemon=True)
         self._worker.start()
@@ -157,6 +159,7 @@ class ToFNode(Node):
             self.diag.count('echo.us', int((rows['modality'] == 2).sum()))
 
     def destroy_node(self) -> None:
+        self._intake.close()
         self._stop.set()
         self._worker.join(timeout=2.0)
         super().destroy_node()
