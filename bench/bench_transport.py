@@ -7,7 +7,9 @@ publisher sending evenly or in bursts.
 Two processes over loopback DDS (RELIABLE, KEEP_ALL): a publisher of 16 KB RawScans
 (M = 4096) at ``--rate`` (default 1000/s), either one message every 1/rate s ("even") or ten
 back to back every 10/rate s ("burst 10"), and a subscriber taking them with a plain rclpy
-subscription ("executor": one wait-set round per message) or a draining one ("drained").
+subscription ("executor": one wait-set round per message), a draining one ("drained"), or a
+``PolledIntake`` thread taking what waits every 2 or 20 ms ("polled2", "polled20"; what the
+nodes use).
 The figure is the subscriber's CPU (all threads, DDS included) per message, from its first
 message to its last; the publisher's CPU per publish beside it. This is the transport floor
 under every node of the live graph (docs/performance.md).
@@ -28,7 +30,7 @@ CHILD = r'''
 import json, sys, time
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
-from dmdsm_common.node import create_draining_subscription
+from dmdsm_common.node import PolledIntake, create_draining_subscription
 from dmdsm_common.qos import reliable_keep_all
 from dmdsm_msgs.msg import RawScan
 
@@ -64,8 +66,12 @@ with rclpy.init():
             if first[0] is None:
                 first[0] = time.process_time()
         qos = reliable_keep_all()
+        intake = None
         if mode == 'drained':
             create_draining_subscription(node, RawScan, topic, on_msg, qos, raw=True)
+        elif mode.startswith('polled'):  # polled<period in ms>
+            intake = PolledIntake(node, float(mode[6:]) / 1000.0)
+            intake.subscribe(RawScan, topic, on_msg, qos, raw=True)
         else:
             node.create_subscription(RawScan, topic, on_msg, qos, raw=True)
         executor = SingleThreadedExecutor()
@@ -75,6 +81,8 @@ with rclpy.init():
         while got[0] < total and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.2)
         cpu = time.process_time() - (first[0] or time.process_time())
+        if intake is not None:
+            intake.close()
         print(json.dumps({'got': got[0], 'cpu_ms_per_msg': 1000 * cpu / max(1, got[0] - 1)}),
               flush=True)
 '''
@@ -107,7 +115,7 @@ def main() -> int:
     seconds = args.seconds or (3.0 if args.quick else 8.0)
     cases = []
     for burst in (1, 10):
-        for mode in ('executor', 'drained'):
+        for mode in ('executor', 'drained', 'polled2', 'polled20'):
             say(f'transport: {mode}, bursts of {burst}, {args.rate:.0f}/s for {seconds:.0f} s')
             r = one_case(mode, burst, args.rate, seconds)
             say(f"  got {r['got']} of {r['sent']}: subscriber {r['sub_cpu_ms_per_msg']:.3f} ms, "
@@ -116,7 +124,8 @@ def main() -> int:
     by = {(c['mode'], c['burst']): c['sub_cpu_ms_per_msg'] for c in cases}
     res = {'rate': args.rate, 'seconds': seconds, 'cases': cases,
            'transport_take_ms': {f'{m}_burst{b}': v for (m, b), v in by.items()},
-           'drained_over_executor_burst10': by[('drained', 10)] / by[('executor', 10)]}
+           'drained_over_executor_burst10': by[('drained', 10)] / by[('executor', 10)],
+           'polled20_over_drained_burst10': by[('polled20', 10)] / by[('drained', 10)]}
     write_fragment(args.json, res)
     return 0
 

@@ -129,11 +129,11 @@ def create_draining_subscription(node: Any, msg_type: Any, topic: str,
 class PolledIntake:
     """Subscriptions taken by one thread every ``period`` seconds instead of by the executor.
 
-    Why: an executor wake-up costs ~0.2 ms of CPU per burst of messages even with a draining
-    subscription (rclpy rebuilds and waits on its wait set in Python), a thread that sleeps
-    ``period`` and takes what waits costs ~0.05 ms per 16 KB message (``bench/
-    bench_transport.py``, mode ``polled``). For inputs that may wait a few milliseconds (the
-    recorder, the map) that is most of their transport cost.
+    Why: rclpy's executor rebuilds and waits on its wait set in Python at every wake-up. For
+    16 KB RawScans at 1000/s (``bench/bench_transport.py``) a plain subscription took 0.53 ms
+    of CPU per message arriving alone and 0.24 ms in bursts of 10, a draining one 0.50 / 0.11
+    ms; a thread that sleeps ``period`` and takes what waits took 0.10 / 0.08 ms (2 ms) and
+    0.06 / 0.04 ms (20 ms). The price is up to ``period`` of latency per hop.
 
     The subscriptions live on a hidden helper node (``_<node>_intake``, no parameter services,
     no rosout) that no executor spins, so nothing else takes from them: each is taken in
