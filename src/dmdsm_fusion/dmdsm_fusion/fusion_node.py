@@ -40,7 +40,14 @@ from std_srvs.srv import Trigger
 from dmdsm_common.diagnostics import Diagnostics
 from dmdsm_common.node import PolledIntake, publish_retrying, run_node
 from dmdsm_common.params import QUEUE_LIMIT, ParamSpec, declare_table, intake_period
-from dmdsm_common.pointcloud import PointCloudError, concat_rows, from_cdr, to_array, to_cdr
+from dmdsm_common.pointcloud import (
+    PointCloudError,
+    concat_rows,
+    dense_flags,
+    from_cdr,
+    to_array,
+    to_cdr,
+)
 from dmdsm_common.qos import QOS_CHOICES, stream_profile, throttled
 from dmdsm_fusion.contour import ContourModel
 from dmdsm_fusion.params import TABLE, contour_config
@@ -209,10 +216,12 @@ class FusionNode(Node):
             self.diag.count('gated', stats['gated'])  # OA and US inconsistent: a mixture
         for i, why in stats['errors'].items():
             self.diag.reject('fusion_failed', f'seq {_seqs(sets[i])}: {why}')
-        done = [(o, m, f) for (o, m), f in zip(good, fused_sets) if f is not None]
-        for _, msg, fused in done:
-            if publish_retrying(self._points_pub, to_cdr(fused.astype(FUSED_DTYPE, copy=False),
-                                                         msg.header.frame_id, msg.header.stamp),
+        done = [(o, m, f.astype(FUSED_DTYPE, copy=False))
+                for (o, m), f in zip(good, fused_sets) if f is not None]
+        dense = dense_flags([f for _, _, f in done], FUSED_DTYPE)  # is_dense of all at once
+        for (_, msg, fused), is_dense in zip(done, dense):
+            if publish_retrying(self._points_pub, to_cdr(fused, msg.header.frame_id,
+                                                         msg.header.stamp, is_dense=is_dense),
                                 self._stop, self.diag):
                 self.diag.count('published')
         with self._lock:  # the object is compared under the lock a reset takes

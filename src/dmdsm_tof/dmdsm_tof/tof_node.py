@@ -31,7 +31,7 @@ from sensor_msgs.msg import PointCloud2
 from dmdsm_common.diagnostics import Diagnostics
 from dmdsm_common.node import PolledIntake, publish_retrying, run_node
 from dmdsm_common.params import ParamSpec, declare_table, intake_period
-from dmdsm_common.pointcloud import to_cdr
+from dmdsm_common.pointcloud import dense_flags, to_cdr
 from dmdsm_common.qos import QOS_CHOICES, stream_profile
 from dmdsm_msgs.msg import RawScan
 from dmdsm_tof.params import TABLE, estimator_config
@@ -145,13 +145,17 @@ class ToFNode(Node):
             for msg in batch:
                 self._echo_pub.publish(msg)
         stage = self.stage  # one configuration per batch, even if parameters change meanwhile
-        for msg, (rows, reason) in zip(batch, stage.process_messages(batch)):
+        results = stage.process_messages(batch)
+        clouds = [r.astype(TOF_DTYPE, copy=False) for r, _ in results if r is not None]
+        dense = iter(dense_flags(clouds, TOF_DTYPE))  # is_dense of all in one pass
+        clouds_it = iter(clouds)
+        for msg, (rows, reason) in zip(batch, results):
             if rows is None:
                 self.diag.reject(reason_key(reason), f'seq {msg.seq}: {reason}')
                 continue
+            rows = next(clouds_it)
             # serialised by to_cdr: the bytes rclpy would send, without building the message
-            data = to_cdr(rows.astype(TOF_DTYPE, copy=False), msg.header.frame_id,
-                          msg.header.stamp)
+            data = to_cdr(rows, msg.header.frame_id, msg.header.stamp, is_dense=next(dense))
             if not publish_retrying(self._pub, data, self._stop, self.diag):
                 continue  # stopping
             self.diag.count('published')
