@@ -117,8 +117,10 @@ def peers(key: str, d: dict[str, Any]) -> str:
         if tr:
             txt += (f"; rclpy CPU per message taken: alone {tr['executor_burst1']:.2f} ms, "
                     f"bursts of 10 {tr['executor_burst10']:.2f} ms (executor) / "
-                    f"{tr['drained_burst10']:.2f} ms (drained) / "
-                    f"{tr['polled20_burst10']:.2f} ms (polled every 20 ms, the nodes' intake)")
+                    f"{tr['drained_burst10']:.2f} ms (drained)")
+            if 'polled20_burst10' in tr:  # fragments written before the intake lack it
+                txt += (f" / {tr['polled20_burst10']:.2f} ms (polled every 20 ms, the "
+                        f"nodes' intake)")
         return txt
     if key == 'live_p99_ms' and 'live' in d:
         lv = d['live']
