@@ -11,6 +11,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import signal
 import sys
 import time
@@ -20,6 +21,28 @@ from typing import Any
 
 def _interrupt(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt
+
+
+def _construct(factory: Callable[[], Any]) -> Any:
+    """``factory()``; for a node class, a node whose constructor raises is destroyed before
+    the exception propagates. Left to the garbage collector, its handles outlived the rclpy
+    context and the process sometimes ended with SIGSEGV instead of exit code 2 (seen in a
+    loaded test run of a refused driver_node)."""
+    if not isinstance(factory, type):
+        return factory()
+    from rclpy.node import Node
+
+    node = factory.__new__(factory)
+    try:
+        node.__init__()
+    except BaseException:
+        try:
+            node.destroy_node()
+        except Exception:  # noqa: BLE001 - the subclass's cleanup met a half-built node
+            with contextlib.suppress(Exception):  # rclpy's own init may not have completed
+                Node.destroy_node(node)
+        raise
+    return node
 
 
 def run_node(factory: Callable[[], Any], name: str, args: list[str] | None = None,
@@ -52,7 +75,7 @@ def run_nodes(factories: Sequence[Callable[[], Any]], name: str,
             nodes: list[Any] = []
             try:
                 for factory in factories:
-                    nodes.append(factory())
+                    nodes.append(_construct(factory))
             except (ValueError, TypeError, ParameterException) as exc:
                 print(f'[{name}] refusing to start: bad parameter: {exc}', file=sys.stderr,
                       flush=True)
