@@ -9,6 +9,7 @@ decodes any object with the RawScan attributes (rclpy or rosbags). No rclpy node
 from __future__ import annotations
 
 import array
+import struct
 from dataclasses import dataclass
 from typing import Any
 
@@ -101,6 +102,30 @@ def make_raw(frame_id: str, stamp_ns: int, seq: int, scan_id: int, sample_rate: 
     msg.direction.x, msg.direction.y, msg.direction.z = (float(v) for v in direction)
     msg.direction_covariance = np.asarray(direction_cov, dtype=np.float64).reshape(9)
     return msg
+
+
+def raw_cdr(frame_id: str, stamp_ns: int, seq: int, scan_id: int, sample_rate: float,
+            voltage: np.ndarray, position: np.ndarray, position_cov: np.ndarray,
+            direction: np.ndarray, direction_cov: np.ndarray) -> bytes:
+    """The serialised ``dmdsm_msgs/RawScan`` of :func:`make_raw`'s arguments, as
+    ``rclpy.serialization.serialize_message(make_raw(...))`` writes it (CDR little endian,
+    XCDR1 alignment counted after the 4-byte encapsulation header), without building the
+    message: what the driver publishes (a RawScan object plus its serialisation took ~0.13 ms
+    per pulse, this ~0.02 ms)."""
+    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+    name = frame_id.encode() + b'\0'
+    head = struct.pack('<iII', sec, nsec, len(name)) + name
+    at = len(head)
+    head += b'\0' * (-at % 8)  # seq is 8-aligned
+    v = np.ascontiguousarray(voltage, dtype='<f4')
+    mid = struct.pack('<QI4xdI', int(seq), int(scan_id), float(sample_rate), v.size)
+    at = len(head) + len(mid) + 4 * v.size
+    tail = (b'\0' * (-at % 8)
+            + np.concatenate([np.asarray(position, '<f8').reshape(3),
+                              np.asarray(position_cov, '<f8').reshape(9),
+                              np.asarray(direction, '<f8').reshape(3),
+                              np.asarray(direction_cov, '<f8').reshape(9)]).tobytes())
+    return b''.join((b'\0\1\0\0', head, mid, v.tobytes(), tail))
 
 
 def batch_to_raw(batch: Any) -> list[Any]:

@@ -22,7 +22,9 @@ to back by a flusher thread, in seq order, instead of one at a time as they are 
 costs ~0.5 ms of CPU per wake-up of a subscriber and ~0.1 ms per message it takes in a burst
 (``bench/bench_transport.py``); every node downstream takes a burst in one callback and works
 on it as one batch. The price is at most ``publish_period_s`` of latency; 0 publishes each
-pulse as it is read.
+pulse as it is read. The flusher also computes the encoder poses of its batch in one
+``rig.forward`` call and serialises each RawScan straight from the arrays
+(``messages.raw_cdr``), outside the lock the reader thread takes.
 
 Stamps: ``header.stamp`` is the trigger time from the frame (device clock, ns) with
 ``stamp_source: device`` (default), or the ROS clock at reception with ``ros``. In topic mode
@@ -47,7 +49,7 @@ from geometry_msgs.msg import PoseWithCovarianceStamped
 from rclpy.node import Node
 
 from dmdsm_common.diagnostics import ERROR, OK, WARN, Diagnostics
-from dmdsm_common.messages import make_raw
+from dmdsm_common.messages import raw_cdr
 from dmdsm_common.node import publish_retrying, run_node
 from dmdsm_common.params import ParamSpec, declare_table
 from dmdsm_common.qos import QOS_CHOICES, stream_profile
@@ -198,7 +200,8 @@ class DriverNode(Node):
                 stream_profile('reliable'))
             self._release_timer = self.create_timer(0.01, self._release)
         self._matched = self.values['wait_for_subscribers'] == 0
-        self._outbox: list[RawScan] = []  # made, not yet published (publish_period_s)
+        # (stamp_ns, frame, pose or None) read, not yet published (publish_period_s)
+        self._outbox: list[tuple[int, Frame, tuple[np.ndarray, ...] | None]] = []
         self._outbox_since = 0.0
         self._out_cv = threading.Condition(self._lock)
         self._closing = False
@@ -266,6 +269,9 @@ class DriverNode(Node):
             else:
                 stamp_ns = self.get_clock().now().nanoseconds
             if self._poses is None:
+                if self._flusher is not None:  # the flusher computes the poses of its batch
+                    self._enqueue(stamp_ns, frame, None)
+                    return
                 p, cov_p, v, cov_v = (a[0] for a in forward(frame.encoders[None, :], self.rig))
                 self._publish(frame, stamp_ns, p, cov_p, v, cov_v)
                 return
@@ -309,17 +315,27 @@ class DriverNode(Node):
 
     def _publish(self, frame: Frame, stamp_ns: int, p: np.ndarray, cov_p: np.ndarray,
                  v: np.ndarray, cov_v: np.ndarray) -> None:
-        msg = make_raw(self.values['frame_id'], stamp_ns, frame.seq, frame.scan_id,
-                       frame.sample_rate, frame.voltage(), p, cov_p, v, cov_v)
-        if self._flusher is None:
-            publish_retrying(self._pub, msg, diag=self.diag)
-            self.diag.count('published')
+        if self._flusher is not None:
+            self._enqueue(stamp_ns, frame, (p, cov_p, v, cov_v))
             return
+        publish_retrying(self._pub, self._cdr(frame, stamp_ns, (p, cov_p, v, cov_v)),
+                         diag=self.diag)
+        self.diag.count('published')
+
+    def _cdr(self, frame: Frame, stamp_ns: int, pose: tuple[np.ndarray, ...]) -> bytes:
+        """The RawScan of a frame and its pose, serialised (published as bytes)."""
+        return raw_cdr(self.values['frame_id'], stamp_ns, frame.seq, frame.scan_id,
+                       frame.sample_rate, frame.voltage(), *pose)
+
+    def _enqueue(self, stamp_ns: int, frame: Frame, pose: tuple[np.ndarray, ...] | None
+                 ) -> None:
+        """Hand a pulse to the flusher; ``pose`` None: from the frame's encoders, computed
+        by the flusher for its whole batch (``rig.forward`` costs ~0.1 ms per call)."""
         with self._out_cv:
             if not self._outbox:
                 self._outbox_since = time.monotonic()
                 self._out_cv.notify()
-            self._outbox.append(msg)
+            self._outbox.append((stamp_ns, frame, pose))
 
     def _flush_loop(self) -> None:
         """Flusher thread: publish the outbox ``publish_period_s`` after its first pulse."""
@@ -336,18 +352,30 @@ class DriverNode(Node):
             self._flush_outbox()
 
     def _flush_outbox(self) -> None:
-        """Publish what the outbox holds, oldest first (under the lock: seq order)."""
+        """Publish what the outbox holds, oldest first. Only the flusher publishes, so the
+        order is the outbox's without holding the lock (the reader keeps reading)."""
         with self._lock:
-            msgs, self._outbox = self._outbox, []
-            for msg in msgs:
-                try:
-                    publish_retrying(self._pub, msg, diag=self.diag)
-                except Exception as exc:  # noqa: BLE001 - one bad pulse must not stop the rest
-                    self.diag.count('dropped.error')
-                    self.get_logger().error(f'seq {msg.seq}: pulse dropped: {exc!r}',
-                                            throttle_duration_sec=1.0)
-                else:
-                    self.diag.count('published')
+            items, self._outbox = self._outbox, []
+        need = [i for i, (_, _, pose) in enumerate(items) if pose is None]
+        poses: dict[int, tuple[np.ndarray, ...]] = {}
+        if need:
+            try:
+                p, cov_p, v, cov_v = forward(np.stack([items[i][1].encoders for i in need]),
+                                             self.rig)
+                poses = {i: (p[k], cov_p[k], v[k], cov_v[k]) for k, i in enumerate(need)}
+            except Exception as exc:  # noqa: BLE001 - reported per pulse below
+                self.get_logger().error(f'rig.forward failed: {exc!r}',
+                                        throttle_duration_sec=1.0)
+        for i, (stamp_ns, frame, pose) in enumerate(items):
+            try:
+                pose = pose if pose is not None else poses[i]
+                publish_retrying(self._pub, self._cdr(frame, stamp_ns, pose), diag=self.diag)
+            except Exception as exc:  # noqa: BLE001 - one bad pulse must not stop the rest
+                self.diag.count('dropped.error')
+                self.get_logger().error(f'seq {frame.seq}: pulse dropped: {exc!r}',
+                                        throttle_duration_sec=1.0)
+            else:
+                self.diag.count('published')
 
     def _update_diagnostics(self) -> None:
         if self.reader is None:
