@@ -188,14 +188,24 @@ class PolledIntake:
         self._thread.start()
 
     def subscribe(self, msg_type: Any, topic: str, callback: Callable[..., None], qos: Any, *,
-                  raw: bool = False, with_info: bool = False) -> Any:
+                  raw: bool = False, with_info: bool = False, batch: bool = False) -> Any:
         """Subscribe ``topic`` (resolved with the owning node's remappings); returns the
-        rclpy Subscription (for its matched-publisher count)."""
+        rclpy Subscription (for its matched-publisher count). ``batch``: the callback gets
+        the list of what one round took (``msg`` or ``(msg, info)`` items), never empty, so a
+        worker downstream can process a burst as one vectorised batch."""
         sub = self._helper.create_subscription(msg_type, self._resolve(topic),
                                                lambda _msg: None, qos, raw=raw)
         with self._lock:
-            self._subs.append((sub, msg_type, raw, callback, with_info))
+            self._subs.append((sub, msg_type, raw, callback, with_info, batch))
         return sub
+
+    def _call(self, sub: Any, callback: Callable[..., None], *args: Any) -> None:
+        try:
+            callback(*args)
+        except Exception as exc:  # noqa: BLE001 - the intake must go on
+            self._logger.error(f'intake callback on {sub.topic_name} raised {exc!r}')
+            if self._diag is not None:
+                self._diag.count('intake_errors')
 
     def _run(self) -> None:
         from rclpy.exceptions import InvalidHandle
@@ -207,8 +217,9 @@ class PolledIntake:
             with self._lock:
                 subs = list(self._subs)
             full = False
-            for sub, msg_type, raw, callback, with_info in subs:
-                for n in range(self.limit):
+            for sub, msg_type, raw, callback, with_info, batch in subs:
+                got = []
+                for _ in range(self.limit):
                     try:
                         with sub.handle:
                             taken = sub.handle.take_message(msg_type, raw)
@@ -216,14 +227,17 @@ class PolledIntake:
                         return
                     if taken is None:
                         break
-                    try:
-                        callback(*taken) if with_info else callback(taken[0])
-                    except Exception as exc:  # noqa: BLE001 - the intake must go on
-                        self._logger.error(f'intake callback on {sub.topic_name} raised '
-                                           f'{exc!r}')
-                        if self._diag is not None:
-                            self._diag.count('intake_errors')
-                    full = n == self.limit - 1 or full
+                    item = taken if with_info else taken[0]
+                    if batch:
+                        got.append(item)
+                    elif with_info:
+                        self._call(sub, callback, *item)
+                    else:
+                        self._call(sub, callback, item)
+                else:
+                    full = True  # the limit was reached: the next round follows at once
+                if got:
+                    self._call(sub, callback, got)
 
     def close(self) -> None:
         """Stop the thread (after the round in progress) and destroy the helper node."""

@@ -36,13 +36,13 @@ def _wait(pred, timeout: float = 10.0) -> bool:
 
 
 def _run(name: str, n: int, callback, cli_args=None, pub_topic=None, sub_topic=None,
-         limit: int = 256, with_info: bool = False):
+         limit: int = 256, with_info: bool = False, batch: bool = False):
     node = rclpy.create_node(f'intake_{name}', cli_args=cli_args)
     diag = _Counts()
     intake = PolledIntake(node, 0.01, diag, limit=limit)
     try:
         sub = intake.subscribe(UInt64, sub_topic or _topic(name), callback, reliable_keep_all(),
-                               with_info=with_info)
+                               with_info=with_info, batch=batch)
         pub = node.create_publisher(UInt64, pub_topic or _topic(name), reliable_keep_all())
         assert _wait(lambda: pub.get_subscription_count() >= 1 and sub.get_publisher_count() >= 1)
         for i in range(n):
@@ -72,6 +72,27 @@ def test_all_taken_in_order_on_the_intake_thread_with_info():
     assert [g[0] for g in got] == list(range(1500))
     assert all(g[1] > 0 for g in got)
     assert threads == {'intake'}
+
+
+def test_batch_mode_hands_each_round_as_one_list():
+    lists = []
+
+    def cb(items):
+        lists.append([(m.data, info['source_timestamp'] > 0) for m, info in items])
+
+    with rclpy.init():
+        node, intake, _, _ = _run('batch', 1500, cb, limit=100, with_info=True, batch=True)
+        try:
+            assert _wait(lambda: sum(map(len, lists)) >= 1500)
+            time.sleep(0.2)
+        finally:
+            intake.close()
+            node.destroy_node()
+    flat = [d for lst in lists for d, _ in lst]
+    assert flat == list(range(1500))
+    assert all(ok for lst in lists for _, ok in lst)
+    assert all(1 <= len(lst) <= 100 for lst in lists)
+    assert len(lists) < 1500  # rounds, not messages
 
 
 def test_owner_remapping_applies():

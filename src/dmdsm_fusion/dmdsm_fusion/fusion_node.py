@@ -108,8 +108,8 @@ class FusionNode(Node):
                                                   throttled())
         # raw: the clouds are decoded by from_cdr (no rclpy message with a PointField each)
         self._intake = PolledIntake(self, self.values['intake_period'], self.diag)
-        self._sub = self._intake.subscribe(PointCloud2, '/dmdsm/tof/points', self._on_points,
-                                           qos, raw=True)
+        self._sub = self._intake.subscribe(PointCloud2, '/dmdsm/tof/points',
+                                           self._on_points_batch, qos, raw=True, batch=True)
         self._srv = self.create_service(Trigger, '/dmdsm/fusion/reset', self._on_reset)
         self._stop = threading.Event()
         self._worker = threading.Thread(target=self._work, name='fusion_worker', daemon=True)
@@ -144,6 +144,10 @@ class FusionNode(Node):
             self._dirty = True
         self.get_logger().info('parameters changed: ' + ', '.join(
             f'{p.name}={p.value!r}' for p in params))
+
+    def _on_points_batch(self, datas: list[bytes]) -> None:
+        for data in datas:  # queued together: the worker fuses them as one batch
+            self._on_points(data)
 
     def _on_points(self, data: bytes) -> None:
         self.diag.count('received')
