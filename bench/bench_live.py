@@ -19,7 +19,9 @@ no new fused message for 20 s, or 30 s after the device finished): pulses still 
 the KEEP_ALL queues then count as lost. A rate whose backlog exceeds 10 s of pulses after
 15 s of streaming is aborted (the device is stopped) and counts as lossy. Latency: probe
 receive time (wall clock) - header stamp (the device's trigger time on the wall clock) of
-every fused message. CPU per node:
+every fused message; per stage (``stage_latency_ms``), from the recorded bag, whose log
+times are the writers' publication times: device trigger -> driver publication -> tof
+publication -> fusion publication. CPU per node:
 utime + stime from /proc/<pid>/stat between the first fused message and the end of the drain,
 in cores (1.0 = one core busy; the device: its last reading before it exited, over the
 same window). Before the recorder is stopped (last), the bench waits until its per-pulse
@@ -43,6 +45,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import struct
 import sys
 import threading
 import time
@@ -82,27 +85,32 @@ NODES = ('driver_node', 'tof_node', 'fusion_node', 'msm_node', 'recorder_node',
 
 
 class FusedProbe:
-    """Receive times and header stamps of every fused-point message."""
+    """Receive times, publication times (the writer's source timestamp) and header stamps of
+    every fused-point message, taken as serialised bytes (the stamp read from the CDR)."""
 
     def __init__(self) -> None:
         self.lock = threading.Lock()
         self.recv_ns: list[int] = []
+        self.pub_ns: list[int] = []
         self.stamp_ns: list[int] = []
 
-    def __call__(self, msg: Any) -> None:
+    def __call__(self, data: bytes, info: dict[str, Any]) -> None:
         t = time.time_ns()
-        s = msg.header.stamp
+        sec, nsec = struct.unpack_from('<iI', data, 4)  # header.stamp after the CDR head
         with self.lock:
             self.recv_ns.append(t)
-            self.stamp_ns.append(s.sec * 1_000_000_000 + s.nanosec)
+            self.pub_ns.append(int(info.get('source_timestamp') or 0))
+            self.stamp_ns.append(sec * 1_000_000_000 + nsec)
 
     def __len__(self) -> int:
         with self.lock:
             return len(self.recv_ns)
 
-    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(receive, publication, stamp) times [ns]."""
         with self.lock:
-            return np.array(self.recv_ns, np.int64), np.array(self.stamp_ns, np.int64)
+            return (np.array(self.recv_ns, np.int64), np.array(self.pub_ns, np.int64),
+                    np.array(self.stamp_ns, np.int64))
 
 
 class DiagProbe:
@@ -147,6 +155,35 @@ def bag_counts(bag: Path) -> dict[str, int]:
         return {}
 
 
+#: stages of the per-stage latency: (name, topic whose publication ends it)
+STAGES = (('device_to_driver', RAW), ('tof', '/dmdsm/tof/points'), ('fusion', FUSED))
+
+
+def stage_latency(bag: Path) -> dict[str, Any]:
+    """Per-stage latency percentiles [ms] from the recorded bag: a message's log time there
+    is its writer's source timestamp (publication time), and every stage copies the pulse's
+    header stamp (the device's trigger time), so for each pulse: driver publication - trigger,
+    tof publication - driver publication, fusion publication - tof publication."""
+    from dmdsm_driver.bag import BagReader
+
+    pub: dict[str, dict[int, int]] = {t: {} for _, t in STAGES}
+    try:
+        with BagReader(bag) as r:
+            for rec in r.records(list(pub)):
+                sec, nsec = struct.unpack_from('<iI', rec.data, 4)  # header.stamp after CDR head
+                pub[rec.topic].setdefault(sec * 1_000_000_000 + nsec, rec.t_ns)
+    except Exception as exc:  # noqa: BLE001 - report, do not crash the bench
+        say(f'  cannot read the recorded bag {bag}: {exc}')
+        return {}
+    stamps = sorted(set.intersection(*(set(v) for v in pub.values())))
+    if not stamps:
+        return {}
+    st = np.array(stamps, np.int64)
+    times = [st] + [np.array([pub[t][s] for s in stamps], np.int64) for _, t in STAGES]
+    return {name: _percentiles((times[i + 1] - times[i]) / 1e6)
+            for i, (name, _) in enumerate(STAGES)}
+
+
 def run_rate(rate: float, duration: float, scene_path: Path, reset_every: int | None,
              work: Path, fusion_params: dict[str, Any] | None = None,
              driver_params: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -157,7 +194,7 @@ def run_rate(rate: float, duration: float, scene_path: Path, reset_every: int | 
     from sensor_msgs.msg import PointCloud2
     from std_srvs.srv import Trigger
 
-    from dmdsm_common.node import create_draining_subscription
+    from dmdsm_common.node import PolledIntake
     from dmdsm_common.qos import reliable_keep_all
     from dmdsm_common.testing import Graph, executable
     from dmdsm_driver.driver_node import rig_parameters
@@ -179,7 +216,11 @@ def run_rate(rate: float, duration: float, scene_path: Path, reset_every: int | 
                            'fusion_params': fusion_params or {}}
     probe, diag = FusedProbe(), DiagProbe()
     with Graph(name='bench_live_probe', log_dir=log_dir) as g:
-        create_draining_subscription(g.node, PointCloud2, FUSED, probe, reliable_keep_all())
+        # taken every millisecond by a thread, not the executor (cheaper, and the probe's
+        # own scheduling delay is what the receive latency adds to the publication latency)
+        intake = PolledIntake(g.node, 0.001)
+        intake.subscribe(PointCloud2, FUSED, probe, reliable_keep_all(), raw=True,
+                         with_info=True)
         g.node.create_subscription(DiagnosticArray, '/diagnostics', diag, 100)
         resets = [g.node.create_client(Trigger, s) for s in ('/dmdsm/fusion/reset',
                                                               '/dmdsm/msm/reset')]
@@ -301,7 +342,8 @@ def run_rate(rate: float, duration: float, scene_path: Path, reset_every: int | 
         for name in ('virtual_device', 'driver_node', 'tof_node', 'fusion_node', 'msm_node',
                      'recorder_node'):
             procs[name].stop(timeout=20.0)
-    recv, stamp = probe.arrays()
+        intake.close()
+    recv, pub, stamp = probe.arrays()
     lat_ms = (recv - stamp) / 1e6
     out['fused_received'] = int(recv.size)
     try:
@@ -314,7 +356,9 @@ def run_rate(rate: float, duration: float, scene_path: Path, reset_every: int | 
     counts = bag_counts(record)
     out['recorded'] = {t: counts.get(t) for t in (RAW, '/dmdsm/tof/points', FUSED)}
     out['recorded_all_topics'] = counts
+    out['stage_latency_ms'] = stage_latency(record)
     out['latency_ms'] = _percentiles(lat_ms)
+    out['publish_latency_ms'] = _percentiles((pub - stamp) / 1e6)  # fusion_node's publication
     k = max(1, lat_ms.size // 20)
     out['latency_ms_last_5pct_median'] = float(np.median(lat_ms[-k:])) if lat_ms.size else None
     if recv.size > 1:
@@ -362,6 +406,10 @@ def main() -> int:
             f"{r['tof_published']}  fused {r['fused_received']}  recorded {r['recorded']}  "
             f"lost {r['lost']}  p50 {lat['p50']} p99 {lat['p99']} ms  last "
             f"{r['latency_ms_last_5pct_median']} ms  cpu {r['cpu_cores']}")
+        pl = r['publish_latency_ms']
+        say(f"  at fusion_node's publication: p50 {pl['p50']} p99 {pl['p99']} ms; "
+            'per stage (p50 / p99 ms): ' + ', '.join(
+            f"{k} {v['p50']:.1f} / {v['p99']:.1f}" for k, v in r['stage_latency_ms'].items()))
         runs.append(r)
         if not r['zero_loss'] and not args.all_rates and rate >= TARGET_RATE:
             say('  pulses lost: stopping the escalation')
