@@ -126,6 +126,10 @@ def peers(key: str, d: dict[str, Any]) -> str:
         lv = d['live']
         r1 = next((r for r in lv['runs'] if r['rate'] == 1000), None)
         txt = f"p50 {_fmt(r1['latency_ms']['p50'], ' ms', 1)}" if r1 else 'no 1000/s run'
+        if r1 and r1.get('publish_latency_ms'):
+            pl = r1['publish_latency_ms']
+            txt += (f"; at fusion_node's publication p50 {_fmt(pl['p50'], ' ms', 1)} p99 "
+                    f"{_fmt(pl['p99'], ' ms', 1)}")
         pr = lv.get('peer_contour_off_1k')
         if pr:
             txt += (f"; contour off: p50 {_fmt(pr['latency_ms']['p50'], ' ms', 1)} p99 "
