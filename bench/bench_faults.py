@@ -11,7 +11,7 @@ same parameters, then wait (at most 60 s) for the stream to come back. Reported 
 
 * ``others_alive``: every other process still running during and after the outage;
 * ``recovery_s``: restart -> the stream flows again: more fused points (msm_node: a map from
-  the new process; recorder_node: its new bag exists and fused points flow);
+  the new process; recorder_node: its new bag records /dmdsm/raw and fused points flow);
   ``restarted_bag_raw``: RawScans in the restarted recorder's bag;
 * ``missing_seqs``: seqs the probe never received on /dmdsm/fusion/points between the last
   one fused before the kill and the newest one 1 s after recovery (the device numbers its
@@ -117,8 +117,10 @@ def main() -> int:
             while time.monotonic() < deadline:
                 if victim == 'msm_node':  # a map from the new process
                     ok = len(maps) > n_maps
-                elif victim == 'recorder_node':  # it records again (its bag's topics)
-                    ok = (work / f'bag_{k}' / 'metadata.yaml').exists() and len(fused) > n_at_start
+                elif victim == 'recorder_node':  # it records /dmdsm/raw again
+                    meta = work / f'bag_{k}' / 'metadata.yaml'
+                    ok = (meta.exists() and '/dmdsm/raw' in meta.read_text()
+                          and len(fused) > n_at_start)
                 else:
                     ok = len(fused) > n_at_start + 5
                 if ok:
@@ -148,7 +150,8 @@ def main() -> int:
 
         k = victims.index('recorder_node')
         with BagReader(work / f'bag_{k}') as r:
-            results['recorder_node']['restarted_bag_raw'] = r.topics['/dmdsm/raw'].count
+            raw = r.topics.get('/dmdsm/raw')
+            results['recorder_node']['restarted_bag_raw'] = raw.count if raw else 0
     all_ok = all(r['others_alive'] and r['recovery_s'] is not None and r['restarted_alive']
                  for r in results.values())
     write_fragment(args.json, {'faults': results, 'faults_all_recovered': all_ok,
