@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
+from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_live import SCENE_POINTS, run_rate  # noqa: E402
@@ -65,12 +66,27 @@ def main() -> int:
                 growth[key.split(':', 1)[1]] = {'peak_after_warmup_mb': a, 'peak_at_end_mb': b,
                                                 'growth_pct': 100.0 * (b - a) / a}
     worst = max((g['growth_pct'] for g in growth.values()), default=None)
+    # to tell a leak (grows steadily) from queued pulses (grows with the backlog): per 30 s,
+    # the peak RSS of each node and the peak backlog (RawScans published by the driver, not
+    # yet fused at the probe)
+    buckets: dict[int, dict[str, Any]] = {}
+    for t, rec in series:
+        b = buckets.setdefault(int(t // 30) * 30, {'t_s': int(t // 30) * 30, 'backlog': 0,
+                                                   'rss_mb': {}})
+        pub, fused = rec.get('driver_node:published'), rec.get('probe:fused')
+        if pub is not None and fused is not None:
+            b['backlog'] = max(b['backlog'], int(pub) - int(fused))
+        for key, v in rec.items():
+            if key.startswith('rss_mb:') and v:
+                name = key.split(':', 1)[1]
+                b['rss_mb'][name] = max(b['rss_mb'].get(name, 0.0), float(v))
     out = {'soak_rate': rate, 'soak_target_rate_run': target,
            'soak_duration_s': duration, 'soak_warmup_s': warmup,
            'soak_sent': r.get('device_sent'), 'soak_fused': r.get('fused_received'),
            'soak_lost': r.get('lost'), 'soak_zero_loss': r.get('zero_loss'),
            'soak_aborted': r.get('aborted'), 'soak_rss': growth,
            'soak_worst_growth_pct': worst,
+           'soak_rss_series': [buckets[k] for k in sorted(buckets)],
            'soak_latency_ms': r.get('latency_ms'),
            'command': f'python bench/bench_soak.py --rate {args.rate:g} --duration {duration:g}'}
     say(f'soak: sent {out["soak_sent"]} fused {out["soak_fused"]} lost {out["soak_lost"]}; '
