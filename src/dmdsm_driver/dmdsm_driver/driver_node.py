@@ -358,17 +358,20 @@ class DriverNode(Node):
             items, self._outbox = self._outbox, []
         need = [i for i, (_, _, pose) in enumerate(items) if pose is None]
         poses: dict[int, tuple[np.ndarray, ...]] = {}
+        forward_error: Exception | None = None
         if need:
             try:
                 p, cov_p, v, cov_v = forward(np.stack([items[i][1].encoders for i in need]),
                                              self.rig)
                 poses = {i: (p[k], cov_p[k], v[k], cov_v[k]) for k, i in enumerate(need)}
             except Exception as exc:  # noqa: BLE001 - reported per pulse below
-                self.get_logger().error(f'rig.forward failed: {exc!r}',
-                                        throttle_duration_sec=1.0)
+                forward_error = exc
         for i, (stamp_ns, frame, pose) in enumerate(items):
             try:
-                pose = pose if pose is not None else poses[i]
+                if pose is None:
+                    if forward_error is not None:
+                        raise forward_error
+                    pose = poses[i]
                 publish_retrying(self._pub, self._cdr(frame, stamp_ns, pose), diag=self.diag)
             except Exception as exc:  # noqa: BLE001 - one bad pulse must not stop the rest
                 self.diag.count('dropped.error')

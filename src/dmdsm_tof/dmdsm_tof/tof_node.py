@@ -1,6 +1,7 @@
 """tof_node: RawScan -> /dmdsm/tof/points (thin adapter around :mod:`dmdsm_tof.stage`).
 
-The subscription callback only enqueues; a worker thread drains the queue in order, in
+RawScans are taken every ``intake_period`` by a polling thread (``PolledIntake``, not the
+executor) that only enqueues them; a worker thread drains the queue in order, in
 batches of up to ``batch_max`` pulses (vectorised; results do not depend on the batching),
 and publishes one PointCloud2 per accepted pulse with 0, 1 or 2 points (OA, US) and the
 pulse's header (trigger stamp, frame {B}). A bad RawScan is rejected: no output, a warning
