@@ -153,10 +153,10 @@ class PolledIntake:
     """Subscriptions taken by one thread every ``period`` seconds instead of by the executor.
 
     Why: rclpy's executor rebuilds and waits on its wait set in Python at every wake-up. For
-    16 KB RawScans at 1000/s (``bench/bench_transport.py``) a plain subscription took 0.53 ms
-    of CPU per message arriving alone and 0.24 ms in bursts of 10, a draining one 0.50 / 0.11
-    ms; a thread that sleeps ``period`` and takes what waits took 0.10 / 0.08 ms (2 ms) and
-    0.06 / 0.04 ms (20 ms). The price is up to ``period`` of latency per hop.
+    16 KB RawScans at 1000/s (``bench/bench_transport.py``, one run) a plain subscription took
+    0.53 ms of CPU per message arriving alone and 0.24 ms in bursts of 10, a draining one 0.50
+    / 0.11 ms; a thread that sleeps ``period`` and takes what waits took 0.10 / 0.08 ms (2 ms)
+    and 0.06 / 0.04 ms (20 ms). The price is up to ``period`` of latency per hop.
 
     The subscriptions live on a hidden helper node (``_<node>_intake``, no parameter services,
     no rosout) that no executor spins, so nothing else takes from them: each is taken in
@@ -181,7 +181,8 @@ class PolledIntake:
         self._helper = Node(f'_{node.get_name()}_intake', namespace=node.get_namespace(),
                             context=node.context, use_global_arguments=False,
                             start_parameter_services=False, enable_rosout=False)
-        self._subs: list[tuple[Any, Any, bool, Callable[..., None], bool]] = []
+        # (subscription, type, raw, callback, with_info, batch)
+        self._subs: list[tuple[Any, Any, bool, Callable[..., None], bool, bool]] = []
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name='intake', daemon=True)
