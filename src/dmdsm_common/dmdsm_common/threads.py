@@ -19,6 +19,7 @@ for the whole graph and the offline path alike to keep their results identical.
 from __future__ import annotations
 
 import os
+from typing import Any
 
 #: the variables BLAS / OpenMP runtimes read at load time
 BLAS_THREAD_VARS = ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS',
@@ -31,3 +32,39 @@ def default_one_blas_thread() -> None:
     Has an effect only on libraries loaded afterwards (and on child processes)."""
     for name in BLAS_THREAD_VARS:
         os.environ.setdefault(name, '1')
+
+
+class PacedExecutor:
+    """A ``concurrent.futures``-style executor that runs each task at once in the calling
+    thread and then sleeps so that the thread is busy at most ``duty`` of the time.
+
+    For background work split into chunks (the GP contour): the results and their order are
+    those of running the chunks in a loop, but the work never holds a whole core for long, so
+    the per-pulse threads of the graph keep their share of the two cores while it runs.
+    """
+
+    _max_workers = 1  # what dmdsm_fusion.contour._each reads to bound its look-ahead
+
+    def __init__(self, duty: float, stop: Any = None) -> None:
+        if not 0.0 < duty <= 1.0:
+            raise ValueError(f'duty must be in (0, 1], got {duty!r}')
+        self.duty, self._stop = float(duty), stop
+
+    def submit(self, fn: Any, *args: Any, **kwargs: Any) -> Any:
+        """Run ``fn(*args, **kwargs)`` now; returns a done Future with its result or error."""
+        import time
+        from concurrent.futures import Future
+
+        future: Future = Future()
+        t0 = time.monotonic()
+        try:
+            future.set_result(fn(*args, **kwargs))
+        except BaseException as exc:  # noqa: BLE001 - handed to the caller by result()
+            future.set_exception(exc)
+        rest = (time.monotonic() - t0) * (1.0 / self.duty - 1.0)
+        if rest > 0:
+            if self._stop is not None:
+                self._stop.wait(rest)
+            else:
+                time.sleep(rest)
+        return future

@@ -49,6 +49,7 @@ from dmdsm_common.pointcloud import (
     to_cdr,
 )
 from dmdsm_common.qos import QOS_CHOICES, stream_profile, throttled
+from dmdsm_common.threads import PacedExecutor
 from dmdsm_fusion.contour import ContourModel
 from dmdsm_fusion.params import TABLE, contour_config
 from dmdsm_fusion.stage import (
@@ -66,6 +67,9 @@ NODE_TABLE = {
                      read_only=True),
     'contour_rate': ParamSpec(2.0, 'most contour recomputations per second [Hz]; 0 disables '
                               'the contour', 0.0, 100.0),
+    'contour_duty': ParamSpec(0.5, 'most of a core the contour thread keeps busy while it '
+                              'recomputes (it sleeps between GP chunks; same contour)',
+                              0.05, 1.0),
     'queue_limit': QUEUE_LIMIT,
     'intake_period': intake_period(0.002),
 }
@@ -249,7 +253,8 @@ class FusionNode(Node):
                 self._dirty = False
                 snapshot, generation = self.model.snapshot(), self._generation
             try:
-                rows = contour_rows(snapshot) if len(snapshot) else None
+                pace = PacedExecutor(self.values['contour_duty'], self._stop)
+                rows = contour_rows(snapshot, pace) if len(snapshot) else None
             except Exception as exc:  # noqa: BLE001
                 self.diag.reject('contour_failed', repr(exc))
                 continue

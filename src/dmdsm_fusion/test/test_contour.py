@@ -5,6 +5,7 @@ import tracemalloc
 import numpy as np
 import pytest
 
+from dmdsm_common.threads import PacedExecutor
 from dmdsm_fusion.contour import (
     ContourConfig,
     ContourModel,
@@ -226,8 +227,10 @@ def test_threads_give_the_same_contour_bit_for_bit(max_exact):
     ref = m.compute()
     with ThreadPoolExecutor(max_workers=3) as pool:
         got = m.compute(pool)
+    paced = m.compute(PacedExecutor(0.5))  # fusion_node's contour thread, sleeping between
     for name in ('positions', 'cov', 'sigma', 'variance', 'band', 'normal', 'seq'):
         assert getattr(got, name).tobytes() == getattr(ref, name).tobytes(), name
+        assert getattr(paced, name).tobytes() == getattr(ref, name).tobytes(), name
 
 
 def test_a_worker_error_reaches_the_caller(monkeypatch):
@@ -247,3 +250,43 @@ def test_a_worker_error_reaches_the_caller(monkeypatch):
     with ThreadPoolExecutor(max_workers=2) as pool, \
             pytest.raises(FloatingPointError, match='simulated'):
         m.compute(pool)
+    with pytest.raises(FloatingPointError, match='simulated'):
+        m.compute(PacedExecutor(0.5))
+
+
+class _Waits:
+    """A stop event that records the pauses asked of it (and never waits)."""
+
+    def __init__(self) -> None:
+        self.asked: list[float] = []
+
+    def wait(self, seconds: float) -> bool:
+        self.asked.append(seconds)
+        return False
+
+
+def test_paced_executor_pauses_in_proportion_to_the_work():
+    """duty d: after a task of t seconds it pauses t (1/d - 1): at most d of the thread's
+    time is work. duty 1 never pauses; a bad duty is refused."""
+    import time
+
+    stop = _Waits()
+    pace = PacedExecutor(0.25, stop)
+    spent = []
+
+    def work(n):
+        t0 = time.monotonic()
+        s = sum(range(n))
+        spent.append(time.monotonic() - t0)
+        return s
+
+    futures = [pace.submit(work, n) for n in (10_000, 200_000)]
+    assert [f.result() for f in futures] == [sum(range(10_000)), sum(range(200_000))]
+    assert len(stop.asked) == 2
+    for asked, t in zip(stop.asked, spent):
+        assert asked >= 3.0 * t  # 1/0.25 - 1 = 3 times the task's own time
+    never = _Waits()
+    PacedExecutor(1.0, never).submit(work, 1000)
+    assert never.asked == []
+    with pytest.raises(ValueError, match='duty'):
+        PacedExecutor(0.0)
