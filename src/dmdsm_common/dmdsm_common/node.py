@@ -116,6 +116,10 @@ def create_draining_subscription(node: Any, msg_type: Any, topic: str,
 
     ``callback(msg)``, or ``callback(msg, info)`` with ``with_info`` (``info`` is the
     message-info dict rclpy gives: ``source_timestamp``, ``received_timestamp``, ...).
+
+    The dmdsm nodes take their per-pulse inputs with :class:`PolledIntake` instead (cheaper
+    still); this stays for subscriptions that must run in the executor, and as the
+    ``drained`` peer of ``bench/bench_transport.py``.
     """
     from rclpy.exceptions import InvalidHandle
 
