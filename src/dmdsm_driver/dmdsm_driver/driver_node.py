@@ -18,11 +18,11 @@ blocks in ``main``. Each good frame becomes one RawScan:
   within the tolerance, else it is dropped).
 
 Publication: the RawScans made within ``publish_period_s`` (default 5 ms) are published back
-to back by a flusher thread, in seq order, instead of one at a time as they are read. rclpy
-costs ~0.5 ms of CPU per wake-up of a subscriber and ~0.1 ms per message it takes in a burst
-(``bench/bench_transport.py``); every node downstream takes a burst in one callback and works
-on it as one batch. The price is at most ``publish_period_s`` of latency; 0 publishes each
-pulse as it is read. The flusher also computes the encoder poses of its batch in one
+to back by a flusher thread, in seq order, instead of one at a time as they are read: the
+nodes downstream take what waits every ``intake_period`` (``PolledIntake``) and work on a
+burst as one batch, and a publisher costs less per message in a burst
+(``bench/bench_transport.py``). The price is at most ``publish_period_s`` of latency; 0
+publishes each pulse as it is read. The flusher also computes the encoder poses of its batch in one
 ``rig.forward`` call and serialises each RawScan straight from the arrays
 (``messages.raw_cdr``), outside the lock the reader thread takes.
 

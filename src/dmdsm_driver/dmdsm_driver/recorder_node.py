@@ -50,7 +50,7 @@ from rosbags.interfaces import (
 
 from dmdsm_common.diagnostics import ERROR, OK, Diagnostics
 from dmdsm_common.node import PolledIntake
-from dmdsm_common.params import declare
+from dmdsm_common.params import declare, intake_period
 from dmdsm_driver.bag import BagError, BagWriter
 
 KNOWN_TYPES: dict[str, str] = {
@@ -159,10 +159,9 @@ class RecorderNode(Node):
                                      lo=0.05, hi=10.0, read_only=True)
         compress = declare(self, 'compress', True, 'zstd-compress the MCAP chunks',
                            read_only=True)
-        intake_period_s = declare(self, 'intake_period_s', 0.02,
-                                  'period of taking what waits on the recorded topics [s] '
-                                  '(one thread, not the executor: see PolledIntake)',
-                                  lo=0.001, hi=1.0, read_only=True)
+        spec = intake_period(0.02)  # the nodes' definition (recorder periods end in _s)
+        intake_period_s = declare(self, 'intake_period_s', spec.default, spec.description,
+                                  lo=spec.lo, hi=spec.hi, read_only=True)
         if not self.output:
             raise RecorderError('parameter output (the bag directory to create) is required')
         self.topics = [t if t.startswith('/') else '/' + t for t in (topics or []) if t]
