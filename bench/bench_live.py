@@ -27,7 +27,9 @@ in cores (1.0 = one core busy; the device: its last reading before it exited, ov
 same window). Before the recorder is stopped (last), the bench waits until its per-pulse
 ``recorded/<topic>`` counters have not grown for 3 s (at most 30 s), so that a recorder
 backlog still in DDS is not cut off by the stop. Memory: RSS at the first fused message
-and at the end.
+and at the end. OS wake-up latency (``wakeup_probe.py``, a process that sleeps 1 ms in a
+loop and records how late it woke): 5 s on the idle machine before the graph starts, and
+while the graph streams, side by side; no hop of the graph can be faster than that.
 
 Each repetition of the scene is one object scan: unless ``--no-reset``, the probe calls
 ``/dmdsm/fusion/reset`` and ``/dmdsm/msm/reset`` every 2 000 fused pulses, as a robot does
@@ -46,6 +48,7 @@ from __future__ import annotations
 import json
 import shutil
 import struct
+import subprocess
 import sys
 import threading
 import time
@@ -155,6 +158,26 @@ def bag_counts(bag: Path) -> dict[str, int]:
         return {}
 
 
+WAKEUP_PROBE = Path(__file__).resolve().parent / 'wakeup_probe.py'
+
+
+def start_wakeup_probe(duration: float) -> subprocess.Popen:
+    """``wakeup_probe.py`` in a process of its own for ``duration`` s (JSON on stdout)."""
+    return subprocess.Popen([sys.executable, str(WAKEUP_PROBE), '--duration', f'{duration:.1f}'],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+
+
+def wakeup_result(proc: subprocess.Popen) -> dict[str, Any]:
+    """The probe's percentiles, or {} if it failed (the bench goes on)."""
+    try:
+        out, _ = proc.communicate(timeout=60.0)
+        return json.loads(out)
+    except Exception as exc:  # noqa: BLE001 - a diagnostic, not a result
+        proc.kill()
+        say(f'  wake-up probe failed: {exc!r}')
+        return {}
+
+
 #: stages of the per-stage latency: (name, topic whose publication ends it)
 STAGES = (('device_to_driver', RAW), ('tof', '/dmdsm/tof/points'), ('fusion', FUSED))
 
@@ -186,10 +209,12 @@ def stage_latency(bag: Path) -> dict[str, Any]:
 
 def run_rate(rate: float, duration: float, scene_path: Path, reset_every: int | None,
              work: Path, fusion_params: dict[str, Any] | None = None,
-             driver_params: dict[str, Any] | None = None) -> dict[str, Any]:
+             driver_params: dict[str, Any] | None = None,
+             keep_bag: bool = False) -> dict[str, Any]:
     """One run of the graph at ``rate`` pulses/s for ``duration`` s; see module doc.
     ``fusion_params`` / ``driver_params``: parameter overrides of fusion_node (the peer run)
-    and driver_node (``--publish-period``)."""
+    and driver_node (``--publish-period``). ``keep_bag``: leave the recorded bag in ``work``
+    (``rec_<rate>``) for a look at single pulses; otherwise it is removed."""
     from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import PointCloud2
     from std_srvs.srv import Trigger
@@ -215,6 +240,9 @@ def run_rate(rate: float, duration: float, scene_path: Path, reset_every: int | 
     out: dict[str, Any] = {'rate': rate, 'duration_s': duration, 'count': count,
                            'fusion_params': fusion_params or {}}
     probe, diag = FusedProbe(), DiagProbe()
+    # the OS wake-up latency on the idle machine, before any node runs (the peer of the one
+    # measured while the graph streams)
+    out['wakeup_idle_ms'] = wakeup_result(start_wakeup_probe(min(5.0, duration)))
     with Graph(name='bench_live_probe', log_dir=log_dir) as g:
         # taken every millisecond by a thread, not the executor (cheaper, and the probe's
         # own scheduling delay is what the receive latency adds to the publication latency)
@@ -259,6 +287,7 @@ def run_rate(rate: float, duration: float, scene_path: Path, reset_every: int | 
         dev = procs['virtual_device']
         t_dev_end = None
         rss_peak = dict(rss0)
+        wakeup = start_wakeup_probe(max(1.0, min(count / rate, duration) - 2.0))
         cpu_dev_last = cpu0['virtual_device']
         series: list[tuple[float, dict[str, int | None]]] = []
         next_sample = time.monotonic()
@@ -305,6 +334,7 @@ def run_rate(rate: float, duration: float, scene_path: Path, reset_every: int | 
                 break
             time.sleep(0.05)
         t1 = time.monotonic()
+        out['wakeup_streaming_ms'] = wakeup_result(wakeup)
         cpu1 = {k: cpu_seconds(pid) for k, pid in pids.items()}
         cpu1['virtual_device'] = cpu_dev_last  # it has exited: its last reading
         rss1 = {k: rss_mb(pid) for k, pid in pids.items()}
@@ -367,8 +397,15 @@ def run_rate(rate: float, duration: float, scene_path: Path, reset_every: int | 
     out['zero_loss'] = bool(out['lost'] == 0 and rec_ok and 'died' not in out)
     out['keeps_up'] = bool(out['zero_loss'] and (out['latency_ms_last_5pct_median'] or 1e9)
                            < 500.0)
-    shutil.rmtree(record, ignore_errors=True)
+    if not keep_bag:
+        shutil.rmtree(record, ignore_errors=True)
     return out
+
+
+def _wakeup_text(w: dict[str, Any]) -> str:
+    if not w.get('n'):
+        return 'n/a'
+    return f"{w['p99']:.2f} / {w['p999']:.2f} / {w['max']:.1f}"
 
 
 def main() -> int:
@@ -388,6 +425,8 @@ def main() -> int:
                     help="driver_node's publish_period_s (default: the driver's own)")
     ap.add_argument('--no-reset', action='store_true',
                     help='never reset fusion / msm (contour and map keep growing)')
+    ap.add_argument('--keep-bags', action='store_true',
+                    help='keep the recorded bags (out/bench/live/rec_<rate>)')
     args = ap.parse_args()
     duration = args.duration or (10.0 if args.quick else 60.0)
     rates = [float(r) for r in args.rates.split(',') if r.strip()]
@@ -400,7 +439,7 @@ def main() -> int:
         say(f'live: {rate:.0f} pulses/s for {duration:.0f} s ...')
         r = run_rate(rate, duration, scene_path, None if args.no_reset else SCENE_POINTS, work,
                      fusion_params={'contour_rate': 0.0} if args.contour_off else None,
-                     driver_params=driver)
+                     driver_params=driver, keep_bag=args.keep_bags)
         lat = r['latency_ms']
         say(f"  sent {r['device_sent']}  driver {r['driver_published']}  tof "
             f"{r['tof_published']}  fused {r['fused_received']}  recorded {r['recorded']}  "
@@ -410,6 +449,9 @@ def main() -> int:
         say(f"  at fusion_node's publication: p50 {pl['p50']} p99 {pl['p99']} ms; "
             'per stage (p50 / p99 ms): ' + ', '.join(
             f"{k} {v['p50']:.1f} / {v['p99']:.1f}" for k, v in r['stage_latency_ms'].items()))
+        say(f"  OS wake-up latency of a 1 ms sleeper (p99 / p99.9 / max ms): idle "
+            f"{_wakeup_text(r['wakeup_idle_ms'])}, while streaming "
+            f"{_wakeup_text(r['wakeup_streaming_ms'])}")
         runs.append(r)
         if not r['zero_loss'] and not args.all_rates and rate >= TARGET_RATE:
             say('  pulses lost: stopping the escalation')
