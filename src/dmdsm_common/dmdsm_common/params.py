@@ -157,6 +157,28 @@ def intake_period(default: float) -> ParamSpec:
                      'most this much latency)', 0.0005, 1.0, read_only=True)
 
 
+def cpu_priority(default: str) -> ParamSpec:
+    """The ``cpu_priority`` parameter of a node whose work is off the per-pulse path
+    (:func:`dmdsm_common.threads.set_process_priority`, applied at start-up)."""
+    from dmdsm_common.threads import CPU_PRIORITIES
+
+    return ParamSpec(default, "CPU scheduling of this node's threads: 'idle' (Linux "
+                     'SCHED_IDLE: runs when the per-pulse stages leave a core free, so it never '
+                     "delays them) or 'normal'", choices=CPU_PRIORITIES, read_only=True)
+
+
+def apply_cpu_priority(node: Any, priority: str) -> None:
+    """:func:`dmdsm_common.threads.set_process_priority` for ``node``'s process; a platform
+    that refuses it is logged and the node goes on at normal priority."""
+    from dmdsm_common.threads import set_process_priority
+
+    try:
+        set_process_priority(priority)
+    except OSError as exc:
+        node.get_logger().warning(f'cpu_priority {priority!r} not applied ({exc}); running '
+                                  'at normal priority')
+
+
 #: The bounded worker queue of a processing node (fusion_node, msm_node): one definition.
 QUEUE_LIMIT = ParamSpec(1_000_000, 'most messages waiting for the worker; beyond it a message '
                         'is rejected and counted, never silently dropped', 1, 100_000_000,

@@ -375,6 +375,17 @@ def assert_refuses_parameter(package: str, exe: str, override: str, name: str,
     assert 'Traceback' not in res.stderr
 
 
+def thread_policies(pid: int) -> set[int]:
+    """The scheduling policies (``os.SCHED_*``) of every thread of process ``pid``."""
+    out = set()
+    for task in os.listdir(f'/proc/{pid}/task'):
+        try:
+            out.add(os.sched_getscheduler(int(task)))
+        except ProcessLookupError:  # the thread ended meanwhile
+            continue
+    return out
+
+
 def assert_sigterm_exits_0(proc: NodeProcess, timeout: float = 30.0) -> None:
     """SIGTERM (what a process manager sends) must end the node with exit code 0 (its
     destroy_node ran), not 143."""

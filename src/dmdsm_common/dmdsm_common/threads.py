@@ -68,3 +68,152 @@ class PacedExecutor:
             else:
                 time.sleep(rest)
         return future
+
+
+#: values of the ``cpu_priority`` parameter (:func:`set_process_priority`)
+CPU_PRIORITIES = ('normal', 'idle')
+
+
+def set_process_priority(priority: str) -> int:
+    """Put every thread of this process (and the threads it starts later, which inherit the
+    policy) under the scheduling policy of ``priority``; returns how many threads changed.
+
+    ``'idle'``: Linux ``SCHED_IDLE``, a thread that runs only when no normal thread wants the
+    core, and gives it up as soon as one wakes. For work off the per-pulse path (the map,
+    the recorder, the contour): on two cores shared by six processes the per-pulse stages'
+    wake-ups waited behind such work (an independent 1 ms sleeper woke up to 180 ms late
+    at 1000 pulses/s; docs/performance.md). Any user may lower a thread's priority; raising
+    it back needs privileges, so this is meant for start-up. ``'normal'``: no change.
+
+    Raises:
+        ValueError: ``priority`` is not one of :data:`CPU_PRIORITIES`.
+        OSError: the platform has no ``SCHED_IDLE`` or refused it.
+    """
+    if priority not in CPU_PRIORITIES:
+        raise ValueError(f'cpu priority must be one of {CPU_PRIORITIES}, got {priority!r}')
+    if priority == 'normal':
+        return 0
+    if not hasattr(os, 'SCHED_IDLE'):
+        raise OSError('SCHED_IDLE is not available on this platform')
+    changed = 0
+    for tid in _thread_ids():
+        try:
+            if os.sched_getscheduler(tid) != os.SCHED_IDLE:
+                os.sched_setscheduler(tid, os.SCHED_IDLE, os.sched_param(0))
+                changed += 1
+        except ProcessLookupError:  # the thread ended meanwhile
+            continue
+    return changed
+
+
+def _thread_ids() -> list[int]:
+    try:
+        return [int(t) for t in os.listdir('/proc/self/task')]
+    except OSError:  # no procfs: the calling thread only
+        return [0]
+
+
+class BackgroundProcess:
+    """Runs ``fn(*args)`` in a child process of its own (spawned, ``cpu_priority`` applied
+    there) and waits for the result: background work that must share neither this process's
+    GIL nor, with ``'idle'``, the cores the per-pulse threads need.
+
+    ``fn`` and its arguments and result travel by pickle between this process and its own
+    child (never across a trust boundary). The child is started at the first :meth:`run`
+    and kept; one that died is replaced at the next call (the call that saw it die raises
+    :class:`ChildProcessError`). Not thread-safe: one caller thread.
+    """
+
+    def __init__(self, priority: str = 'idle', name: str = 'background') -> None:
+        if priority not in CPU_PRIORITIES:
+            raise ValueError(f'cpu priority must be one of {CPU_PRIORITIES}, got {priority!r}')
+        self.priority, self.name = priority, name
+        self._proc: Any = None
+        self._conn: Any = None
+
+    @property
+    def pid(self) -> int | None:
+        """The child's pid, or None before the first call / after :meth:`close`."""
+        return self._proc.pid if self._proc is not None else None
+
+    def _start(self) -> None:
+        import multiprocessing
+
+        ctx = multiprocessing.get_context('spawn')  # never fork a process with DDS threads
+        parent, child = ctx.Pipe()
+        self._proc = ctx.Process(target=_serve, args=(child, self.priority), daemon=True,
+                                 name=self.name)
+        self._proc.start()
+        child.close()
+        self._conn = parent
+
+    def run(self, fn: Any, *args: Any, stop: Any = None, poll: float = 0.1) -> Any:
+        """``fn(*args)`` in the child; its result, or its exception re-raised here.
+
+        ``stop``: a ``threading.Event``; when it is set while waiting, the child is stopped
+        and :class:`InterruptedError` raised.
+
+        Raises:
+            ChildProcessError: the child died during the call.
+            InterruptedError: ``stop`` was set.
+        """
+        if self._proc is None or not self._proc.is_alive():
+            self._discard()
+            self._start()
+        try:
+            self._conn.send((fn, args))
+            while not self._conn.poll(poll):
+                if stop is not None and stop.is_set():
+                    self.close()
+                    raise InterruptedError(f'{self.name}: stopped while waiting')
+                if not self._proc.is_alive():
+                    raise ChildProcessError(
+                        f'{self.name} process died (exit code {self._proc.exitcode})')
+            ok, value = self._conn.recv()
+        except (EOFError, BrokenPipeError, ConnectionResetError) as exc:
+            code = self._proc.exitcode if self._proc is not None else None
+            self._discard()
+            raise ChildProcessError(f'{self.name} process died ({exc!r}, exit code {code})'
+                                    ) from None
+        if not ok:
+            raise value
+        return value
+
+    def _discard(self) -> None:
+        if self._conn is not None:
+            self._conn.close()
+        if self._proc is not None and self._proc.is_alive():
+            self._proc.terminate()
+            self._proc.join(timeout=2.0)
+        self._proc = self._conn = None
+
+    def close(self) -> None:
+        """Stop the child (at once: its work in progress is dropped)."""
+        self._discard()
+
+
+def _serve(conn: Any, priority: str) -> None:
+    """Child side of :class:`BackgroundProcess`: run what arrives until the pipe closes."""
+    import contextlib
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the group: the parent stops us
+    default_one_blas_thread()
+    with contextlib.suppress(OSError):  # no SCHED_IDLE: the work is done at normal priority
+        set_process_priority(priority)
+    while True:
+        try:
+            fn, args = conn.recv()
+        except (EOFError, OSError):
+            return
+        except Exception as exc:  # noqa: BLE001 - e.g. a function this child cannot import
+            conn.send((False, RuntimeError(f'cannot read the call: {exc!r}')))
+            continue
+        try:
+            reply = (True, fn(*args))
+        except Exception as exc:  # noqa: BLE001 - handed to the caller
+            reply = (False, exc)
+        try:
+            conn.send(reply)
+        except Exception as exc:  # noqa: BLE001 - an unpicklable result or exception
+            conn.send((False, RuntimeError(f'cannot return the result: {exc!r}')))
