@@ -32,6 +32,8 @@ fusion_node:
     contour_rate: 2.0
     # most of a core the contour thread keeps busy while it recomputes (it sleeps between GP chunks; same contour) [0.05, 1.0]
     contour_duty: 0.5
+    # compute the GP contour in a child process at idle CPU priority (SCHED_IDLE; shares no GIL or core with the per-pulse path); false: in a thread of this process (read-only)
+    contour_process: true
     # most messages waiting for the worker; beyond it a message is rejected and counted, never silently dropped [1, 100000000] (read-only)
     queue_limit: 1000000
     # period of taking what waits on the per-pulse input topics [s] (a polling thread, not the executor: ~4x less CPU per message; adds at most this much latency) [0.0005, 1.0] (read-only)

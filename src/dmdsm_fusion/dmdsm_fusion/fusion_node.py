@@ -6,7 +6,13 @@ call, :func:`dmdsm_fusion.stage.fuse_batch`, equal per message to fusing it alon
 and published as one PointCloud2 with the fused point (empty if the pulse had no echo, so
 every pulse yields exactly one message). The fused points accumulate in a contour model; a
 separate thread recomputes the GP contour at most ``contour_rate`` times a second when new
-points arrived and publishes the whole contour (scan + interpolated points). The service
+points arrived and publishes the whole contour (scan + interpolated points). With
+``contour_process`` (default) the GP solve itself runs in a child process of its own at idle
+CPU priority (:class:`dmdsm_common.threads.BackgroundProcess`, Linux ``SCHED_IDLE``): it
+shares neither this process's GIL nor a core the per-pulse path wants (at 1000 pulses/s the
+in-process contour raised the fused-point latency p99 several-fold, docs/performance.md); the
+contour is the same function on the same snapshot, bit for bit. A child that dies is
+counted (``rejected.contour_failed``) and replaced at the next contour. The service
 ``/dmdsm/fusion/reset`` (std_srvs/Trigger) clears the contour for a new object; the next
 contour published is empty, and no contour computed before the reset is published after it.
 
@@ -49,7 +55,7 @@ from dmdsm_common.pointcloud import (
     to_cdr,
 )
 from dmdsm_common.qos import QOS_CHOICES, stream_profile, throttled
-from dmdsm_common.threads import PacedExecutor
+from dmdsm_common.threads import BackgroundProcess, PacedExecutor
 from dmdsm_fusion.contour import ContourModel
 from dmdsm_fusion.params import TABLE, contour_config
 from dmdsm_fusion.stage import (
@@ -70,6 +76,10 @@ NODE_TABLE = {
     'contour_duty': ParamSpec(0.5, 'most of a core the contour thread keeps busy while it '
                               'recomputes (it sleeps between GP chunks; same contour)',
                               0.05, 1.0),
+    'contour_process': ParamSpec(True, 'compute the GP contour in a child process at idle CPU '
+                                 'priority (SCHED_IDLE; shares no GIL or core with the '
+                                 'per-pulse path); false: in a thread of this process',
+                                 read_only=True),
     'queue_limit': QUEUE_LIMIT,
     'intake_period': intake_period(0.002),
 }
@@ -116,6 +126,8 @@ class FusionNode(Node):
                                            self._on_points_batch, qos, raw=True, batch=True)
         self._srv = self.create_service(Trigger, '/dmdsm/fusion/reset', self._on_reset)
         self._stop = threading.Event()
+        self._background = (BackgroundProcess('idle', name='fusion_contour')
+                            if self.values['contour_process'] else None)
         self._worker = threading.Thread(target=self._work, name='fusion_worker', daemon=True)
         self._worker.start()
         self._contour_thread = threading.Thread(target=self._contour_loop, daemon=True,
@@ -253,8 +265,13 @@ class FusionNode(Node):
                 self._dirty = False
                 snapshot, generation = self.model.snapshot(), self._generation
             try:
-                pace = PacedExecutor(self.values['contour_duty'], self._stop)
-                rows = contour_rows(snapshot, pace) if len(snapshot) else None
+                if self._background is not None:
+                    rows = self._background.run(paced_contour_rows, snapshot,
+                                                self.values['contour_duty'], stop=self._stop)
+                else:
+                    rows = paced_contour_rows(snapshot, self.values['contour_duty'], self._stop)
+            except InterruptedError:  # shutting down
+                return
             except Exception as exc:  # noqa: BLE001
                 self.diag.reject('contour_failed', repr(exc))
                 continue
@@ -272,7 +289,17 @@ class FusionNode(Node):
         self._stop.set()
         self._worker.join(timeout=2.0)
         self._contour_thread.join(timeout=5.0)
+        if self._background is not None:
+            self._background.close()
         super().destroy_node()
+
+
+def paced_contour_rows(model: ContourModel, duty: float, stop: Any = None) -> np.ndarray | None:
+    """:func:`contour_rows` of ``model`` paced at ``duty`` of a core (None when it has no
+    points): the contour thread's job, in this process or in the background child."""
+    if not len(model):
+        return None
+    return contour_rows(model, PacedExecutor(duty, stop))
 
 
 def main(args: list[str] | None = None) -> int:

@@ -11,6 +11,8 @@ the whole module; the tests run in file order and each leaves the contour reset.
 
 from __future__ import annotations
 
+import os
+import signal
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -415,6 +417,62 @@ def test_contour_parameter_change_takes_effect(graph: FusionGraph,
     graph.do_reset()
 
 
+# -- the contour's background process ---------------------------------------------------------
+def _state(pid: int) -> str:
+    try:
+        return Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()[0]
+    except OSError:
+        return 'gone'
+
+
+def child_pids(pid: int) -> list[int]:
+    """Live child processes of ``pid`` (every thread's children, from /proc)."""
+    out: list[int] = []
+    for task in Path(f'/proc/{pid}/task').iterdir():
+        try:
+            out += [int(c) for c in (task / 'children').read_text().split()]
+        except OSError:
+            continue
+    return [c for c in out if Path(f'/proc/{c}').exists()]
+
+
+def contour_children(pid: int) -> list[int]:
+    """The multiprocessing children of fusion_node that run contours (not its resource
+    tracker)."""
+    return [c for c in child_pids(pid)
+            if 'spawn_main' in Path(f'/proc/{c}/cmdline').read_bytes().decode(errors='replace')]
+
+
+@pytest.mark.skipif(not hasattr(os, 'SCHED_IDLE'), reason='Linux scheduling only')
+def test_contour_runs_in_an_idle_child_that_is_replaced_when_killed(
+        graph: FusionGraph, raws: list[RawScan]) -> None:
+    """contour_process (default): the GP runs in a child process at SCHED_IDLE; killed
+    (SIGKILL), it is replaced and the next contour still equals the offline one."""
+    graph.do_reset()
+    rows = offline_tof([copy_raw(m, 9_000 + i) for i, m in enumerate(raws[:12])])
+    c0 = len(graph.contour)
+    for r in rows[:6]:
+        graph.tof_pub.publish(from_array(r, 'base'))
+    graph.wait_contour(c0, lambda c: scan_part(c).size == 6, 'a contour of 6 points')
+    children = contour_children(graph.fusion.pid)
+    assert len(children) == 1, children
+    child = children[0]
+    assert os.sched_getscheduler(child) == os.SCHED_IDLE
+    os.kill(child, signal.SIGKILL)
+    c1 = len(graph.contour)
+    for r in rows[6:]:
+        graph.tof_pub.publish(from_array(r, 'base'))
+    live = graph.wait_contour(c1, lambda c: scan_part(c).size == 12,
+                              'a contour of 12 points after the child was killed')
+    want = offline_contour([offline_fuse(r) for r in rows])
+    assert live.size == want.size
+    np.testing.assert_allclose(live['x'].astype(float), want['x'].astype(float), atol=1e-9)
+    again = contour_children(graph.fusion.pid)
+    assert len(again) == 1 and again[0] != child
+    assert os.sched_getscheduler(again[0]) == os.SCHED_IDLE
+    graph.do_reset()
+
+
 # -- start-up and shutdown --------------------------------------------------------------------
 @pytest.mark.parametrize('override, name', [('contour_rate:=1000.0', 'contour_rate'),
                                             ('contour.per_gap:=-1', 'contour.per_gap')])
@@ -426,5 +484,11 @@ def test_bad_start_parameter_exits_2_with_one_line(override: str, name: str) -> 
 def test_sigterm_ends_node_cleanly(graph: FusionGraph) -> None:
     """SIGTERM (what a process manager sends) ends the node with exit code 0 (its
     destroy_node ran), not 143. Runs last: it ends the module's node."""
+    children = child_pids(graph.fusion.pid)
+    assert children  # the contour child (and multiprocessing's resource tracker)
     assert_sigterm_exits_0(graph.fusion, TIMEOUT)
+    # the contour's child processes end with the node (none left running)
+    graph.g.wait_until(lambda: not any(Path(f'/proc/{c}').exists()
+                                       and 'Z' not in _state(c) for c in children),
+                       TIMEOUT, 'the contour child processes to end', [])
 
