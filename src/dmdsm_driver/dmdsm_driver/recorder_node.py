@@ -50,7 +50,7 @@ from rosbags.interfaces import (
 
 from dmdsm_common.diagnostics import ERROR, OK, Diagnostics
 from dmdsm_common.node import PolledIntake
-from dmdsm_common.params import declare, intake_period
+from dmdsm_common.params import apply_cpu_priority, cpu_priority, declare, intake_period
 from dmdsm_driver.bag import BagError, BagWriter
 
 KNOWN_TYPES: dict[str, str] = {
@@ -136,6 +136,10 @@ def subscription_qos(offered: list[QoSProfile]) -> QoSProfile:
                                   else DurabilityPolicy.VOLATILE))
 
 
+#: default ``cpu_priority``: the recorder is off the per-pulse path (docs/performance.md)
+RECORDER_CPU_PRIORITY = 'idle'
+
+
 class RecorderNode(Node):
     """Records listed topics (raw CDR) into a new rosbag2 MCAP bag."""
 
@@ -162,8 +166,12 @@ class RecorderNode(Node):
         spec = intake_period(0.02)  # the nodes' definition (recorder periods end in _s)
         intake_period_s = declare(self, 'intake_period_s', spec.default, spec.description,
                                   lo=spec.lo, hi=spec.hi, read_only=True)
+        spec = cpu_priority(RECORDER_CPU_PRIORITY)
+        priority = declare(self, 'cpu_priority', spec.default, spec.description,
+                           choices=spec.choices, read_only=True)
         if not self.output:
             raise RecorderError('parameter output (the bag directory to create) is required')
+        apply_cpu_priority(self, priority)
         self.topics = [t if t.startswith('/') else '/' + t for t in (topics or []) if t]
         if not self.topics and not self.record_all:
             self.topics = list(DEFAULT_TOPICS)

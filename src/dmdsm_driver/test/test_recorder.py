@@ -22,7 +22,7 @@ from rosbags.interfaces import QosDurability, QosReliability
 
 from dmdsm_common.diagnostics import status_values
 from dmdsm_common.qos import latched
-from dmdsm_common.testing import Graph
+from dmdsm_common.testing import Graph, thread_policies
 from dmdsm_driver import bag as bagmod
 from dmdsm_driver.bag import BagReader
 from dmdsm_msgs.msg import ClassSet, RawScan
@@ -198,3 +198,21 @@ def test_sigkill_then_recover_loses_at_most_a_second(recorded):
         seqs = [bagmod.deserialize(msg.data, 'dmdsm_msgs/msg/RawScan').seq
                 for _, _, msg in reader.iter_messages(topics=['/dmdsm/raw'])]
     assert seqs == [m.seq for m in got]
+
+
+@pytest.mark.skipif(not hasattr(os, 'SCHED_IDLE'), reason='Linux scheduling only')
+def test_cpu_priority_idle_by_default_normal_on_request(tmp_path):
+    """The recorder is off the per-pulse path: SCHED_IDLE for every thread by default;
+    cpu_priority:=normal leaves it at the normal policy."""
+    with Graph() as g:
+        procs = {p: g.start('dmdsm_driver', 'recorder_node', name=f'rec_{p}',
+                            params={'output': str(tmp_path / p),
+                                    **({'cpu_priority': p} if p != 'default' else {})},
+                            ros_args=['-r', f'__node:=rec_{p}'])
+                 for p in ('default', 'normal')}
+        for p in procs:  # ready: the bag directory exists
+            g.wait_until(lambda p=p: (tmp_path / p / 'metadata.yaml').exists()
+                         or any((tmp_path / p).glob('*.mcap')), 30.0, f'recorder {p}',
+                         list(procs.values()))
+        assert thread_policies(procs['default'].pid) == {os.SCHED_IDLE}
+        assert thread_policies(procs['normal'].pid) == {os.SCHED_OTHER}

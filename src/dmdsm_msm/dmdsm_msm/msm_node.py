@@ -17,6 +17,10 @@ batch are classified).
 
 Parameters that are not read-only (``lnf.*``, ``mbs.*``, ``svm.*``, ``map_rate``) may be
 changed at run time; the map is rebuilt with the new values.
+
+The node is off the per-pulse path (nothing waits for the map pulse by pulse), so by default
+all its threads run at idle CPU priority (``cpu_priority``, Linux ``SCHED_IDLE``): it uses
+the cores the per-pulse stages leave free and never delays their wake-ups.
 """
 
 from __future__ import annotations
@@ -38,7 +42,14 @@ from visualization_msgs.msg import MarkerArray
 from dmdsm_common.diagnostics import ERROR, OK, Diagnostics
 from dmdsm_common.messages import raw_to_arrays
 from dmdsm_common.node import PolledIntake, run_node
-from dmdsm_common.params import QUEUE_LIMIT, ParamSpec, declare_table, intake_period
+from dmdsm_common.params import (
+    QUEUE_LIMIT,
+    ParamSpec,
+    apply_cpu_priority,
+    cpu_priority,
+    declare_table,
+    intake_period,
+)
 from dmdsm_common.pointcloud import PointCloudError, from_cdr, to_array, to_cdr
 from dmdsm_common.qos import QOS_CHOICES, latched, stream_profile, throttled
 from dmdsm_msgs.msg import ClassSet, RawScan
@@ -59,6 +70,7 @@ NODE_TABLE = {
                      read_only=True),
     'map_rate': ParamSpec(2.0, 'most map rebuilds per second [Hz]', 0.01, 100.0),
     'intake_period': intake_period(0.02),
+    'cpu_priority': cpu_priority('idle'),
     'classify_wait': ParamSpec(0.05, 'longest wait [s] after a RawScan for more to classify in '
                                'the same BOSS call (up to 64); 0 classifies what is queued',
                                0.0, 1.0),
@@ -77,6 +89,7 @@ class MSMNode(Node):
     def __init__(self) -> None:
         super().__init__('msm_node')
         self.values = declare_table(self, NODE_TABLE)
+        apply_cpu_priority(self, self.values['cpu_priority'])
         qos = stream_profile(self.values['qos'])
         self.diag = Diagnostics(self)
         self.stage: MSMStage | None = None

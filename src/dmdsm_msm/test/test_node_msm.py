@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import array
 import math
+import os
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -36,6 +37,7 @@ from dmdsm_common.testing import (
     ProcessDied,
     assert_refuses_parameter,
     assert_sigterm_exits_0,
+    thread_policies,
 )
 from dmdsm_driver.bag import RAW_TOPIC, BagReader
 from dmdsm_fusion.contour import ContourModel
@@ -353,8 +355,16 @@ def test_bad_parameter_rejected_node_keeps_running(graph: MSMGraph, name: str,
     assert res.success
 
 
+@pytest.mark.skipif(not hasattr(os, 'SCHED_IDLE'), reason='Linux scheduling only')
+def test_threads_run_at_idle_priority(graph: MSMGraph) -> None:
+    """cpu_priority 'idle' (default): every thread of the node, those DDS started before the
+    parameter was read included, is SCHED_IDLE."""
+    assert thread_policies(graph.msm.pid) == {os.SCHED_IDLE}
+
+
 # -- start-up and shutdown --------------------------------------------------------------------
-@pytest.mark.parametrize('override, name', [('map_rate:=0.0', 'map_rate'), ('lnf.n:=0', 'lnf.n')])
+@pytest.mark.parametrize('override, name', [('map_rate:=0.0', 'map_rate'), ('lnf.n:=0', 'lnf.n'),
+                                            ('cpu_priority:=realtime', 'cpu_priority')])
 def test_bad_start_parameter_exits_2_with_one_line(override: str, name: str) -> None:
     """A bad parameter at start-up: exit code 2 and one line naming it, no traceback."""
     assert_refuses_parameter('dmdsm_msm', 'msm_node', override, name, TIMEOUT)
