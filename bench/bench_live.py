@@ -39,8 +39,9 @@ real scan has).
 The escalation stops after the first rate at or above the 1000/s target that loses pulses
 (``--all-rates`` runs them all); the lower rates and 1000/s always run. When none of them is
 lossless, ``--fallback-rate`` (default 100/s) is tried, so the result names a working rate.
-Peer run (unless ``--no-peer``): 1000 pulses/s, at most 30 s, with fusion_node's contour
-off (``contour_rate:=0``), to separate the per-pulse path from the contour thread.
+Peer runs (unless ``--no-peer``), at most 30 s each: 1000 pulses/s with fusion_node's
+contour off (``contour_rate:=0``), to separate the per-pulse path from the contour thread;
+100 pulses/s with default parameters, the same graph at a tenth of the load.
 """
 
 from __future__ import annotations
@@ -177,6 +178,9 @@ def wakeup_result(proc: subprocess.Popen) -> dict[str, Any]:
         say(f'  wake-up probe failed: {exc!r}')
         return {}
 
+
+#: pulse rate [1/s] of the low-load peer run
+LOW_RATE = 100.0
 
 #: stages of the per-stage latency: (name, topic whose publication ends it)
 STAGES = (('device_to_driver', RAW), ('tof', '/dmdsm/tof/points'), ('fusion', FUSED))
@@ -464,7 +468,7 @@ def main() -> int:
         say(f"  sent {r['device_sent']} fused {r['fused_received']} lost {r['lost']} p99 "
             f"{r['latency_ms']['p99']} ms")
         runs.append(r)
-    peer = None
+    peer = low = None
     if not args.no_peer:
         d_peer = min(duration, 30.0)
         say(f'live peer: 1000 pulses/s for {d_peer:.0f} s with the contour off '
@@ -473,10 +477,17 @@ def main() -> int:
                         work, fusion_params={'contour_rate': 0.0}, driver_params=driver)
         say(f"  peer: sent {peer['device_sent']} fused {peer['fused_received']} lost "
             f"{peer['lost']} p99 {peer['latency_ms']['p99']} ms cpu {peer['cpu_cores']}")
+        say(f'live peer: {LOW_RATE:.0f} pulses/s for {d_peer:.0f} s, default parameters (the '
+            'latency of the same graph at a tenth of the load) ...')
+        low = run_rate(LOW_RATE, d_peer, scene_path, None if args.no_reset else SCENE_POINTS,
+                       work, driver_params=driver)
+        say(f"  peer: sent {low['device_sent']} fused {low['fused_received']} lost "
+            f"{low['lost']} p50 {low['latency_ms']['p50']} p99 {low['latency_ms']['p99']} ms, "
+            f"wake-up while streaming {_wakeup_text(low['wakeup_streaming_ms'])} ms")
     ok = [r['rate'] for r in runs if r['zero_loss']]
     up = [r['rate'] for r in runs if r['keeps_up']]
     at_1k = next((r for r in runs if r['rate'] == 1000), None)
-    res = {'runs': runs, 'peer_contour_off_1k': peer,
+    res = {'runs': runs, 'peer_contour_off_1k': peer, 'peer_low_rate': low,
            'scene': str(scene_path), 'scene_points': SCENE_POINTS,
            'reset_every': None if args.no_reset else SCENE_POINTS,
            'live_max_rate_zero_loss': max(ok) if ok else 0,

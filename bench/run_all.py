@@ -134,6 +134,16 @@ def peers(key: str, d: dict[str, Any]) -> str:
         if pr:
             txt += (f"; contour off: p50 {_fmt(pr['latency_ms']['p50'], ' ms', 1)} p99 "
                     f"{_fmt(pr['latency_ms']['p99'], ' ms', 1)}")
+        low = lv.get('peer_low_rate')
+        if low:
+            txt += (f"; at {low['rate']:.0f}/s: p50 {_fmt(low['latency_ms']['p50'], ' ms', 1)} "
+                    f"p99 {_fmt(low['latency_ms']['p99'], ' ms', 1)}")
+        wk = (r1 or {}).get('wakeup_streaming_ms') or {}
+        if wk.get('n'):
+            idle = (r1 or {}).get('wakeup_idle_ms') or {}
+            txt += (f"; OS wake-up of a 1 ms sleeper p99.9 {_fmt(wk['p999'], ' ms', 1)} max "
+                    f"{_fmt(wk['max'], ' ms', 1)} while streaming (idle: "
+                    f"{_fmt(idle.get('p999'), ' ms', 1)} / {_fmt(idle.get('max'), ' ms', 1)})")
         return txt
     if key == 'msm_5k_s' and 'msm' in d:
         m = d['msm']
