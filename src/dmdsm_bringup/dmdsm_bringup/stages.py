@@ -7,7 +7,9 @@ The same node classes as the separate executables, with their own names (``tof_n
 them exactly as it configures the separate processes; messages between them still go
 through rclpy and the RMW (intra-process delivery is not used, so the numbers are the same
 as with separate processes). One multi-threaded executor (4 threads) spins all three, each
-node keeping its own worker threads. ``dmdsm run --composed`` starts this.
+node keeping its own worker threads. msm_node's ``cpu_priority`` is not applied here (it
+would lower the per-pulse nodes too); fusion_node's contour child is still idle.
+``dmdsm run --composed`` starts this.
 """
 
 from __future__ import annotations
@@ -32,9 +34,12 @@ def main(args: list[str] | None = None) -> int:
         return 2
     factories = [ToFNode, FusionNode]
     if '--no-msm' not in plain:
+        import functools
+
         from dmdsm_msm.msm_node import MSMNode
 
-        factories.append(MSMNode)
+        # its cpu_priority would be the whole process's, tof's and fusion's threads included
+        factories.append(functools.partial(MSMNode, shares_process=True))
     return run_nodes(factories, 'stages', argv, threads=4)
 
 

@@ -6,7 +6,7 @@ import signal
 import subprocess
 import time
 
-from dmdsm_common.testing import Graph, executable, loopback_env
+from dmdsm_common.testing import Graph, executable, loopback_env, thread_policies
 
 
 def _run(argv, timeout=60):
@@ -36,3 +36,14 @@ def test_all_nodes_appear_and_sigterm_ends_cleanly(tmp_path):
         while p.popen.poll() is None and time.monotonic() - t < 30:
             time.sleep(0.1)
         assert p.popen.returncode == 0
+
+
+def test_composed_msm_leaves_the_process_at_normal_priority(tmp_path):
+    """msm_node's cpu_priority:=idle is not applied when it shares the process with tof_node
+    and fusion_node: every thread of ``stages`` stays SCHED_OTHER."""
+    with Graph(name='stages_prio', log_dir=tmp_path) as g:
+        p = g.start('dmdsm_bringup', 'stages',
+                    params={'model': 'water_bottle', 'cpu_priority': 'idle'})
+        g.wait_until(lambda: {'tof_node', 'fusion_node', 'msm_node'}
+                     <= set(g.node.get_node_names()), 60.0, 'the three nodes', [p])
+        assert thread_policies(p.pid) == {os.SCHED_OTHER}

@@ -77,8 +77,10 @@ def test_background_runs_in_an_idle_child_and_returns_identical_results() -> Non
         pid = bg.run(os.getpid)
         assert pid != os.getpid() and bg.pid == pid
         assert bg.run(os.sched_getscheduler, 0) == os.SCHED_IDLE
-        assert bg.run(os.getenv, 'OPENBLAS_NUM_THREADS') == os.environ['OPENBLAS_NUM_THREADS']
-        # bit for bit what this process computes (one BLAS thread on both sides)
+        # the parent's value, else the one-BLAS-thread default (setdefault)
+        want = os.environ.get('OPENBLAS_NUM_THREADS', '1')
+        assert bg.run(os.getenv, 'OPENBLAS_NUM_THREADS') == want
+        # bit for bit what this process computes (a 60 x 60 Cholesky: one BLAS block)
         assert np.array_equal(bg.run(np.linalg.cholesky, spd), np.linalg.cholesky(spd))
         assert bg.run(os.getpid) == pid  # the child is kept between calls
     finally:

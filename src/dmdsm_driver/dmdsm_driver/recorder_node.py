@@ -50,7 +50,13 @@ from rosbags.interfaces import (
 
 from dmdsm_common.diagnostics import ERROR, OK, Diagnostics
 from dmdsm_common.node import PolledIntake
-from dmdsm_common.params import apply_cpu_priority, cpu_priority, declare, intake_period
+from dmdsm_common.params import (
+    ParamSpec,
+    apply_cpu_priority,
+    cpu_priority,
+    declare_table,
+    intake_period,
+)
 from dmdsm_driver.bag import BagError, BagWriter
 
 KNOWN_TYPES: dict[str, str] = {
@@ -136,8 +142,28 @@ def subscription_qos(offered: list[QoSProfile]) -> QoSProfile:
                                   else DurabilityPolicy.VOLATILE))
 
 
-#: default ``cpu_priority``: the recorder is off the per-pulse path (docs/performance.md)
-RECORDER_CPU_PRIORITY = 'idle'
+#: default ``cpu_priority``: normal; ``idle`` lowers the fused-point latency but lets the
+#: recorder fall behind under a sustained load near capacity (docs/performance.md)
+RECORDER_CPU_PRIORITY = 'normal'
+
+_INTAKE = intake_period(0.02)  # the nodes' definition (the recorder's periods end in _s)
+#: recorder_node's parameters (all read-only: they shape the bag from its first byte)
+TABLE = {
+    'output': ParamSpec('', 'bag directory to create (must not exist); required',
+                        read_only=True),
+    'topics': ParamSpec(list(DEFAULT_TOPICS), 'topics to record (subscribed when a publisher '
+                        'appears)', read_only=True),
+    'all': ParamSpec(False, 'record every topic of the graph (except /rosout and '
+                     '/parameter_events) instead of the list', read_only=True),
+    'flush_period_s': ParamSpec(0.5, 'period of writing the pending chunk to disk [s]: what a '
+                                'SIGKILL can lose at most', 0.05, 10.0, read_only=True),
+    'discovery_period_s': ParamSpec(0.5, 'period of polling the graph for new publishers [s]',
+                                    0.05, 10.0, read_only=True),
+    'compress': ParamSpec(True, 'zstd-compress the MCAP chunks', read_only=True),
+    'intake_period_s': ParamSpec(_INTAKE.default, _INTAKE.description, _INTAKE.lo, _INTAKE.hi,
+                                 read_only=True),
+    'cpu_priority': cpu_priority(RECORDER_CPU_PRIORITY),
+}
 
 
 class RecorderNode(Node):
@@ -147,45 +173,28 @@ class RecorderNode(Node):
         super().__init__('recorder_node', **kwargs)
         self._closed = True  # until the bag is open
         self._bag: BagWriter | None = None
-        self.output = declare(self, 'output', '', 'bag directory to create (must not exist)',
-                              read_only=True)
-        topics = declare(self, 'topics', DEFAULT_TOPICS,
-                         'topics to record (subscribed when a publisher appears)',
-                         read_only=True)
-        self.record_all = declare(self, 'all', False,
-                                  'record every topic of the graph (except /rosout and '
-                                  '/parameter_events) instead of the list', read_only=True)
-        flush_period_s = declare(self, 'flush_period_s', 0.5,
-                                 'period of writing the pending chunk to disk [s]: what a '
-                                 'SIGKILL can lose at most', lo=0.05, hi=10.0, read_only=True)
-        discovery_period_s = declare(self, 'discovery_period_s', 0.5,
-                                     'period of polling the graph for new publishers [s]',
-                                     lo=0.05, hi=10.0, read_only=True)
-        compress = declare(self, 'compress', True, 'zstd-compress the MCAP chunks',
-                           read_only=True)
-        spec = intake_period(0.02)  # the nodes' definition (recorder periods end in _s)
-        intake_period_s = declare(self, 'intake_period_s', spec.default, spec.description,
-                                  lo=spec.lo, hi=spec.hi, read_only=True)
-        spec = cpu_priority(RECORDER_CPU_PRIORITY)
-        priority = declare(self, 'cpu_priority', spec.default, spec.description,
-                           choices=spec.choices, read_only=True)
+        values = declare_table(self, TABLE)
+        self.output, self.record_all = values['output'], values['all']
+        topics = values['topics']
+        flush_period_s = values['flush_period_s']
         if not self.output:
             raise RecorderError('parameter output (the bag directory to create) is required')
-        apply_cpu_priority(self, priority)
+        apply_cpu_priority(self, values['cpu_priority'])
         self.topics = [t if t.startswith('/') else '/' + t for t in (topics or []) if t]
         if not self.topics and not self.record_all:
             self.topics = list(DEFAULT_TOPICS)
-        self._bag = BagWriter(self.output, flush_period_s=flush_period_s, compress=compress)
+        self._bag = BagWriter(self.output, flush_period_s=flush_period_s,
+                              compress=values['compress'])
         self._closed = False
         self.diag = Diagnostics(self)
         self._queue: queue.Queue = queue.Queue()
         self._subs: dict[str, Any] = {}
-        self._intake = PolledIntake(self, intake_period_s, self.diag)
+        self._intake = PolledIntake(self, values['intake_period_s'], self.diag)
         self._failed: set[str] = set()
         self._worker = threading.Thread(target=self._work, name='recorder_writer',
                                         daemon=True)
         self._worker.start()
-        self._discover_timer = self.create_timer(discovery_period_s, self._discover)
+        self._discover_timer = self.create_timer(values['discovery_period_s'], self._discover)
         self._flush_timer = self.create_timer(flush_period_s, lambda: self._queue.put(_FLUSH))
         self.diag.status(OK, 'waiting for publishers')
         what = 'every topic' if self.record_all else ', '.join(self.topics)

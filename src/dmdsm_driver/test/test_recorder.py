@@ -201,18 +201,17 @@ def test_sigkill_then_recover_loses_at_most_a_second(recorded):
 
 
 @pytest.mark.skipif(not hasattr(os, 'SCHED_IDLE'), reason='Linux scheduling only')
-def test_cpu_priority_idle_by_default_normal_on_request(tmp_path):
-    """The recorder is off the per-pulse path: SCHED_IDLE for every thread by default;
-    cpu_priority:=normal leaves it at the normal policy."""
+def test_cpu_priority_normal_by_default_idle_on_request(tmp_path):
+    """cpu_priority: the normal policy by default; 'idle' puts every thread at SCHED_IDLE."""
     with Graph() as g:
         procs = {p: g.start('dmdsm_driver', 'recorder_node', name=f'rec_{p}',
                             params={'output': str(tmp_path / p),
                                     **({'cpu_priority': p} if p != 'default' else {})},
                             ros_args=['-r', f'__node:=rec_{p}'])
-                 for p in ('default', 'normal')}
+                 for p in ('default', 'idle')}
         for p in procs:  # ready: the bag directory exists
             g.wait_until(lambda p=p: (tmp_path / p / 'metadata.yaml').exists()
                          or any((tmp_path / p).glob('*.mcap')), 30.0, f'recorder {p}',
                          list(procs.values()))
-        assert thread_policies(procs['default'].pid) == {os.SCHED_IDLE}
-        assert thread_policies(procs['normal'].pid) == {os.SCHED_OTHER}
+        assert thread_policies(procs['default'].pid) == {os.SCHED_OTHER}
+        assert thread_policies(procs['idle'].pid) == {os.SCHED_IDLE}

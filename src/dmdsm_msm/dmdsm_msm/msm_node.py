@@ -18,9 +18,12 @@ batch are classified).
 Parameters that are not read-only (``lnf.*``, ``mbs.*``, ``svm.*``, ``map_rate``) may be
 changed at run time; the map is rebuilt with the new values.
 
-The node is off the per-pulse path (nothing waits for the map pulse by pulse), so by default
-all its threads run at idle CPU priority (``cpu_priority``, Linux ``SCHED_IDLE``): it uses
-the cores the per-pulse stages leave free and never delays their wake-ups.
+The node is off the per-pulse path (nothing waits for the map pulse by pulse); with
+``cpu_priority:=idle`` all its threads run at Linux ``SCHED_IDLE``, on the cores the
+per-pulse stages leave free: lower fused-point latency, but under a sustained load near the
+machine's capacity the map falls behind without bound (a 10-minute soak at 1000/s on two
+cores: 2.5 GB of queued pulses), so the default is ``normal`` (docs/performance.md). Composed
+with the per-pulse nodes in one process (``stages``) it keeps the process's priority.
 """
 
 from __future__ import annotations
@@ -70,7 +73,7 @@ NODE_TABLE = {
                      read_only=True),
     'map_rate': ParamSpec(2.0, 'most map rebuilds per second [Hz]', 0.01, 100.0),
     'intake_period': intake_period(0.02),
-    'cpu_priority': cpu_priority('idle'),
+    'cpu_priority': cpu_priority('normal'),
     'classify_wait': ParamSpec(0.05, 'longest wait [s] after a RawScan for more to classify in '
                                'the same BOSS call (up to 64); 0 classifies what is queued',
                                0.0, 1.0),
@@ -86,10 +89,17 @@ FUSED_FIELDS = ('x', 'y', 'z', 'cov_xx', 'modality', 'seq', 'scan_id')
 class MSMNode(Node):
     """Keeps the labelled map of the current object."""
 
-    def __init__(self) -> None:
+    def __init__(self, shares_process: bool = False) -> None:
+        """``shares_process``: other nodes run in this process (``stages``); the CPU priority
+        is a property of the whole process, so ``cpu_priority`` is then left unapplied."""
         super().__init__('msm_node')
         self.values = declare_table(self, NODE_TABLE)
-        apply_cpu_priority(self, self.values['cpu_priority'])
+        if shares_process:
+            if self.values['cpu_priority'] != 'normal':
+                self.get_logger().info('cpu_priority not applied: this process hosts the '
+                                       'per-pulse nodes too')
+        else:
+            apply_cpu_priority(self, self.values['cpu_priority'])
         qos = stream_profile(self.values['qos'])
         self.diag = Diagnostics(self)
         self.stage: MSMStage | None = None

@@ -356,10 +356,18 @@ def test_bad_parameter_rejected_node_keeps_running(graph: MSMGraph, name: str,
 
 
 @pytest.mark.skipif(not hasattr(os, 'SCHED_IDLE'), reason='Linux scheduling only')
-def test_threads_run_at_idle_priority(graph: MSMGraph) -> None:
-    """cpu_priority 'idle' (default): every thread of the node, those DDS started before the
-    parameter was read included, is SCHED_IDLE."""
-    assert thread_policies(graph.msm.pid) == {os.SCHED_IDLE}
+def test_cpu_priority_normal_by_default_idle_on_request(graph: MSMGraph,
+                                                       model_path: Path) -> None:
+    """cpu_priority 'normal' (default) leaves the node's threads alone; 'idle' puts every
+    thread, those DDS started before the parameter was read included, at SCHED_IDLE."""
+    assert thread_policies(graph.msm.pid) == {os.SCHED_OTHER}
+    idle = graph.g.start('dmdsm_msm', 'msm_node', name='msm_idle',
+                         params={'model': str(model_path), 'cpu_priority': 'idle'},
+                         ros_args=['-r', '__node:=msm_idle'])
+    graph.g.wait_until(lambda: 'msm_idle' in graph.g.node.get_node_names(), TIMEOUT,
+                       'msm_idle in the graph', [idle])
+    assert thread_policies(idle.pid) == {os.SCHED_IDLE}
+    idle.stop(timeout=TIMEOUT)
 
 
 # -- start-up and shutdown --------------------------------------------------------------------
