@@ -110,7 +110,7 @@ fusion_node:
     qos: reliable
     # most contour recomputations per second [Hz]; 0 disables the contour [0.0, 100.0]
     contour_rate: 2.0
-    # most of a core the contour thread keeps busy while it recomputes (it sleeps between GP chunks; same contour) [0.05, 1.0]
+    # most of a core the contour computation (thread or child process) keeps busy while it recomputes (it sleeps between GP chunks; same contour) [0.05, 1.0]
     contour_duty: 0.5
     # compute the GP contour in a child process at idle CPU priority (SCHED_IDLE; shares no GIL or core with the per-pulse path); false: in a thread of this process (read-only)
     contour_process: true
@@ -153,7 +153,7 @@ msm_node:
     map_rate: 2.0
     # period of taking what waits on the per-pulse input topics [s] (a polling thread, not the executor: ~4x less CPU per message; adds at most this much latency) [0.0005, 1.0] (read-only)
     intake_period: 0.02
-    # CPU scheduling of this node's threads: 'idle' (Linux SCHED_IDLE: runs when the per-pulse stages leave a core free, so it never delays them) or 'normal' (normal | idle) (read-only)
+    # CPU scheduling of this node's threads: 'idle' (Linux SCHED_IDLE: runs only on a core normal work leaves free; a lower fused-point latency, but it falls behind under a sustained load near the machine's capacity) or 'normal' (normal | idle) (read-only)
     cpu_priority: normal
     # longest wait [s] after a RawScan for more to classify in the same BOSS call (up to 64); 0 classifies what is queued [0.0, 1.0]
     classify_wait: 0.05

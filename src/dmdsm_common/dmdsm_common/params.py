@@ -163,8 +163,9 @@ def cpu_priority(default: str) -> ParamSpec:
     from dmdsm_common.threads import CPU_PRIORITIES
 
     return ParamSpec(default, "CPU scheduling of this node's threads: 'idle' (Linux "
-                     'SCHED_IDLE: runs when the per-pulse stages leave a core free, so it never '
-                     "delays them) or 'normal'", choices=CPU_PRIORITIES, read_only=True)
+                     'SCHED_IDLE: runs only on a core normal work leaves free; a lower fused-'
+                     'point latency, but it falls behind under a sustained load near the '
+                     "machine's capacity) or 'normal'", choices=CPU_PRIORITIES, read_only=True)
 
 
 def apply_cpu_priority(node: Any, priority: str) -> None:

@@ -79,11 +79,12 @@ def set_process_priority(priority: str) -> int:
     policy) under the scheduling policy of ``priority``; returns how many threads changed.
 
     ``'idle'``: Linux ``SCHED_IDLE``, a thread that runs only when no normal thread wants the
-    core, and gives it up as soon as one wakes. For work off the per-pulse path (the map,
-    the recorder, the contour): on two cores shared by six processes the per-pulse stages'
-    wake-ups waited behind such work (an independent 1 ms sleeper woke up to 180 ms late
-    at 1000 pulses/s; docs/performance.md). Any user may lower a thread's priority; raising
-    it back needs privileges, so this is meant for start-up. ``'normal'``: no change.
+    core, and gives it up as soon as one wakes. For work off the per-pulse path (the GP
+    contour; optionally the map and the recorder): on two cores shared by six processes it
+    halved the fused-point latency's p99 at 1000 pulses/s, but work that must keep up with
+    every pulse falls behind at that priority when the load nears capacity
+    (docs/performance.md). Any user may lower a thread's priority; raising it back needs
+    privileges, so this is meant for start-up. ``'normal'``: no change.
 
     Raises:
         ValueError: ``priority`` is not one of :data:`CPU_PRIORITIES`.

@@ -30,7 +30,7 @@ fusion_node:
     qos: reliable
     # most contour recomputations per second [Hz]; 0 disables the contour [0.0, 100.0]
     contour_rate: 2.0
-    # most of a core the contour thread keeps busy while it recomputes (it sleeps between GP chunks; same contour) [0.05, 1.0]
+    # most of a core the contour computation (thread or child process) keeps busy while it recomputes (it sleeps between GP chunks; same contour) [0.05, 1.0]
     contour_duty: 0.5
     # compute the GP contour in a child process at idle CPU priority (SCHED_IDLE; shares no GIL or core with the per-pulse path); false: in a thread of this process (read-only)
     contour_process: true

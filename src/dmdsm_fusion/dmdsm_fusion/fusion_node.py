@@ -9,10 +9,11 @@ separate thread recomputes the GP contour at most ``contour_rate`` times a secon
 points arrived and publishes the whole contour (scan + interpolated points). With
 ``contour_process`` (default) the GP solve itself runs in a child process of its own at idle
 CPU priority (:class:`dmdsm_common.threads.BackgroundProcess`, Linux ``SCHED_IDLE``): it
-shares neither this process's GIL nor a core the per-pulse path wants (at 1000 pulses/s the
-in-process contour raised the fused-point latency p99 several-fold, docs/performance.md); the
-contour is the same function on the same snapshot, bit for bit. A child that dies is
-counted (``rejected.contour_failed``) and replaced at the next contour. The service
+shares neither this process's GIL nor a core the per-pulse path wants (the in-process
+contour was the largest single term of the fused-point latency's p99 at 1000 pulses/s,
+docs/performance.md); it is the same function on the same snapshot (the replay test checks
+it against the offline contour). A child that dies during a contour is counted
+(``rejected.contour_failed``); a dead child is replaced at the next contour. The service
 ``/dmdsm/fusion/reset`` (std_srvs/Trigger) clears the contour for a new object; the next
 contour published is empty, and no contour computed before the reset is published after it.
 
@@ -73,8 +74,9 @@ NODE_TABLE = {
                      read_only=True),
     'contour_rate': ParamSpec(2.0, 'most contour recomputations per second [Hz]; 0 disables '
                               'the contour', 0.0, 100.0),
-    'contour_duty': ParamSpec(0.5, 'most of a core the contour thread keeps busy while it '
-                              'recomputes (it sleeps between GP chunks; same contour)',
+    'contour_duty': ParamSpec(0.5, 'most of a core the contour computation (thread or child '
+                              'process) keeps busy while it recomputes (it sleeps between GP '
+                              'chunks; same contour)',
                               0.05, 1.0),
     'contour_process': ParamSpec(True, 'compute the GP contour in a child process at idle CPU '
                                  'priority (SCHED_IDLE; shares no GIL or core with the '
