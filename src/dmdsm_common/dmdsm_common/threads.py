@@ -90,8 +90,7 @@ def set_process_priority(priority: str) -> int:
         ValueError: ``priority`` is not one of :data:`CPU_PRIORITIES`.
         OSError: the platform has no ``SCHED_IDLE`` or refused it.
     """
-    if priority not in CPU_PRIORITIES:
-        raise ValueError(f'cpu priority must be one of {CPU_PRIORITIES}, got {priority!r}')
+    _check_priority(priority)
     if priority == 'normal':
         return 0
     if not hasattr(os, 'SCHED_IDLE'):
@@ -105,6 +104,11 @@ def set_process_priority(priority: str) -> int:
         except ProcessLookupError:  # the thread ended meanwhile
             continue
     return changed
+
+
+def _check_priority(priority: str) -> None:
+    if priority not in CPU_PRIORITIES:
+        raise ValueError(f'cpu priority must be one of {CPU_PRIORITIES}, got {priority!r}')
 
 
 def _thread_ids() -> list[int]:
@@ -126,8 +130,7 @@ class BackgroundProcess:
     """
 
     def __init__(self, priority: str = 'idle', name: str = 'background') -> None:
-        if priority not in CPU_PRIORITIES:
-            raise ValueError(f'cpu priority must be one of {CPU_PRIORITIES}, got {priority!r}')
+        _check_priority(priority)
         self.priority, self.name = priority, name
         self._proc: Any = None
         self._conn: Any = None

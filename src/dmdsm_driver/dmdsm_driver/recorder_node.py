@@ -142,11 +142,6 @@ def subscription_qos(offered: list[QoSProfile]) -> QoSProfile:
                                   else DurabilityPolicy.VOLATILE))
 
 
-#: default ``cpu_priority``: normal; ``idle`` lowers the fused-point latency but lets the
-#: recorder fall behind under a sustained load near capacity (docs/performance.md)
-RECORDER_CPU_PRIORITY = 'normal'
-
-_INTAKE = intake_period(0.02)  # the nodes' definition (the recorder's periods end in _s)
 #: recorder_node's parameters (all read-only: they shape the bag from its first byte)
 TABLE = {
     'output': ParamSpec('', 'bag directory to create (must not exist); required',
@@ -160,9 +155,10 @@ TABLE = {
     'discovery_period_s': ParamSpec(0.5, 'period of polling the graph for new publishers [s]',
                                     0.05, 10.0, read_only=True),
     'compress': ParamSpec(True, 'zstd-compress the MCAP chunks', read_only=True),
-    'intake_period_s': ParamSpec(_INTAKE.default, _INTAKE.description, _INTAKE.lo, _INTAKE.hi,
-                                 read_only=True),
-    'cpu_priority': cpu_priority(RECORDER_CPU_PRIORITY),
+    'intake_period_s': intake_period(0.02),  # the nodes' spec (the recorder's periods end in _s)
+    # normal: idle lowers the fused-point latency but lets the recorder fall behind under a
+    # sustained load near capacity (docs/performance.md)
+    'cpu_priority': cpu_priority('normal'),
 }
 
 
