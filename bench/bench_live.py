@@ -84,6 +84,8 @@ SERIES = (('driver_node', 'published'), ('tof_node', 'received'), ('tof_node', '
           ('msm_node', 'received.raw'), ('msm_node', 'received.fused'),
           ('msm_node', 'classified'), ('recorder_node', 'recorded/dmdsm/raw'),
           ('recorder_node', 'recorded/dmdsm/fusion/points'))
+#: the nodes every pulse passes through before it is a fused point (``cpu_priority`` realtime)
+PER_PULSE_NODES = ('driver_node', 'tof_node', 'fusion_node')
 NODES = ('driver_node', 'tof_node', 'fusion_node', 'msm_node', 'recorder_node',
          'virtual_device')
 
@@ -137,6 +139,19 @@ class DiagProbe:
         with self.lock:
             v = self.last.get('/' + node, {}).get(key)
         return int(v) if v is not None and v.lstrip('-').isdigit() else None
+
+
+def probe_thread_priority(intake: Any) -> str:
+    """Put the probe's intake thread at ``realtime`` (the stages' priority); returns the
+    priority it runs at (``normal`` where the OS refuses)."""
+    from dmdsm_common.threads import set_thread_priority
+
+    try:
+        set_thread_priority(intake.native_id, 'realtime')
+    except OSError as exc:
+        say(f'  probe stays at normal priority: {exc}')
+        return 'normal'
+    return 'realtime'
 
 
 def _percentiles(lat_ms: np.ndarray) -> dict[str, float | None]:
@@ -212,13 +227,15 @@ def stage_latency(bag: Path) -> dict[str, Any]:
 
 
 def run_rate(rate: float, duration: float, scene_path: Path, reset_every: int | None,
-             work: Path, fusion_params: dict[str, Any] | None = None,
-             driver_params: dict[str, Any] | None = None,
+             work: Path, params: dict[str, dict[str, Any]] | None = None, tag: str = '',
              keep_bag: bool = False) -> dict[str, Any]:
     """One run of the graph at ``rate`` pulses/s for ``duration`` s; see module doc.
-    ``fusion_params`` / ``driver_params``: parameter overrides of fusion_node (the peer run)
-    and driver_node (``--publish-period``). ``keep_bag``: leave the recorded bag in ``work``
-    (``rec_<rate>``) for a look at single pulses; otherwise it is removed."""
+    ``params``: parameter overrides per node name (``{'fusion_node': {'contour_rate': 0.0}}``);
+    ``tag``: suffix of this run's files in ``work`` (a peer run). The probe's intake thread
+    runs at driver_node's ``cpu_priority`` when that is ``realtime`` (a grasp planner that
+    wants the latency runs its subscriber so as well), else at normal priority.
+    ``keep_bag``: leave the recorded bag in ``work`` (``rec_<rate><tag>``) for a look at
+    single pulses; otherwise it is removed."""
     from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import PointCloud2
     from std_srvs.srv import Trigger
@@ -226,12 +243,13 @@ def run_rate(rate: float, duration: float, scene_path: Path, reset_every: int | 
     from dmdsm_common.node import PolledIntake
     from dmdsm_common.qos import reliable_keep_all
     from dmdsm_common.testing import Graph, executable
-    from dmdsm_driver.driver_node import rig_parameters
+    from dmdsm_driver.driver_node import TABLE, rig_parameters
     from dmdsm_driver.scene import load_scene
 
     scene = load_scene(scene_path)
     count = int(round(rate * duration))
-    tag = f'{int(rate)}' + ('_peer' if fusion_params else '')
+    params = params or {}
+    tag = f'{int(rate)}{tag}'
     record = work / f'rec_{tag}'
     report_path = work / f'device_{tag}.json'
     for p in (record, report_path):
@@ -242,7 +260,7 @@ def run_rate(rate: float, duration: float, scene_path: Path, reset_every: int | 
     log_dir = work / f'logs_{tag}'
     shutil.rmtree(log_dir, ignore_errors=True)
     out: dict[str, Any] = {'rate': rate, 'duration_s': duration, 'count': count,
-                           'fusion_params': fusion_params or {}}
+                           'params': params}
     probe, diag = FusedProbe(), DiagProbe()
     # the OS wake-up latency on the idle machine, before any node runs (the peer of the one
     # measured while the graph streams)
@@ -256,19 +274,25 @@ def run_rate(rate: float, duration: float, scene_path: Path, reset_every: int | 
         g.node.create_subscription(DiagnosticArray, '/diagnostics', diag, 100)
         resets = [g.node.create_client(Trigger, s) for s in ('/dmdsm/fusion/reset',
                                                               '/dmdsm/msm/reset')]
-        procs = {'recorder_node': g.start('dmdsm_driver', 'recorder_node',
-                                          params={'output': str(record)})}
-        procs['tof_node'] = g.start('dmdsm_tof', 'tof_node')
+        driver_priority = params.get('driver_node', {}).get(
+            'cpu_priority', TABLE['cpu_priority'].default)
+        out['probe_priority'] = (probe_thread_priority(intake)
+                                 if driver_priority == 'realtime' else 'normal')
+        procs = {'recorder_node': g.start('dmdsm_driver', 'recorder_node', params={
+            'output': str(record), **params.get('recorder_node', {})})}
+        procs['tof_node'] = g.start('dmdsm_tof', 'tof_node',
+                                    params=params.get('tof_node') or None)
         procs['fusion_node'] = g.start('dmdsm_fusion', 'fusion_node',
-                                       params=fusion_params or None)
-        procs['msm_node'] = g.start('dmdsm_msm', 'msm_node', params={'model': 'water_bottle'})
+                                       params=params.get('fusion_node') or None)
+        procs['msm_node'] = g.start('dmdsm_msm', 'msm_node', params={
+            'model': 'water_bottle', **params.get('msm_node', {})})
         plist = list(procs.values())
         g.wait_until(lambda: g.node.count_subscribers(RAW) >= 2, 60.0, 'tof + msm on raw', plist)
         g.wait_until(lambda: g.node.count_publishers(FUSED) >= 1, 60.0, 'fusion_node', plist)
         link = log_dir / 'sensor.pty'
         procs['driver_node'] = g.start('dmdsm_driver', 'driver_node', params={
             'port': str(link), 'frame_id': scene.frame_id, 'reconnect_max_s': 0.2,
-            **rig_parameters(scene.rig), **(driver_params or {})})
+            **rig_parameters(scene.rig), **params.get('driver_node', {})})
         plist = list(procs.values())
         g.wait_until(lambda: g.node.count_subscribers(RAW) >= 3, 60.0,
                      'tof, msm and the recorder on raw', plist)
@@ -438,12 +462,18 @@ def main() -> int:
     work = CACHE / 'live'
     work.mkdir(parents=True, exist_ok=True)
     runs = []
-    driver = None if args.publish_period is None else {'publish_period_s': args.publish_period}
+    base: dict[str, dict[str, Any]] = {}
+    if args.publish_period is not None:
+        base['driver_node'] = {'publish_period_s': args.publish_period}
+    if args.contour_off:
+        base['fusion_node'] = {'contour_rate': 0.0}
+
+    def with_params(**extra: dict[str, Any]) -> dict[str, dict[str, Any]]:
+        return {n: {**base.get(n, {}), **extra.get(n, {})} for n in {*base, *extra}}
     for rate in rates:
         say(f'live: {rate:.0f} pulses/s for {duration:.0f} s ...')
         r = run_rate(rate, duration, scene_path, None if args.no_reset else SCENE_POINTS, work,
-                     fusion_params={'contour_rate': 0.0} if args.contour_off else None,
-                     driver_params=driver, keep_bag=args.keep_bags)
+                     params=base, keep_bag=args.keep_bags)
         lat = r['latency_ms']
         say(f"  sent {r['device_sent']}  driver {r['driver_published']}  tof "
             f"{r['tof_published']}  fused {r['fused_received']}  recorded {r['recorded']}  "
@@ -463,24 +493,32 @@ def main() -> int:
     if args.fallback_rate > 0 and not any(r['zero_loss'] for r in runs):
         say(f'live: no tested rate was lossless; trying {args.fallback_rate:.0f} pulses/s ...')
         r = run_rate(args.fallback_rate, duration, scene_path,
-                     None if args.no_reset else SCENE_POINTS, work, driver_params=driver)
+                     None if args.no_reset else SCENE_POINTS, work, params=base)
         r['fallback'] = True
         say(f"  sent {r['device_sent']} fused {r['fused_received']} lost {r['lost']} p99 "
             f"{r['latency_ms']['p99']} ms")
         runs.append(r)
-    peer = low = None
+    peer = low = normal = None
     if not args.no_peer:
         d_peer = min(duration, 30.0)
+        reset = None if args.no_reset else SCENE_POINTS
         say(f'live peer: 1000 pulses/s for {d_peer:.0f} s with the contour off '
             '(fusion_node contour_rate:=0) ...')
-        peer = run_rate(1000.0, d_peer, scene_path, None if args.no_reset else SCENE_POINTS,
-                        work, fusion_params={'contour_rate': 0.0}, driver_params=driver)
+        peer = run_rate(1000.0, d_peer, scene_path, reset, work, tag='_peer',
+                        params=with_params(fusion_node={'contour_rate': 0.0}))
         say(f"  peer: sent {peer['device_sent']} fused {peer['fused_received']} lost "
             f"{peer['lost']} p99 {peer['latency_ms']['p99']} ms cpu {peer['cpu_cores']}")
+        say(f'live peer: 1000 pulses/s for {d_peer:.0f} s with the per-pulse path at normal '
+            'priority (driver, tof, fusion cpu_priority:=normal; the probe too) ...')
+        normal = run_rate(1000.0, d_peer, scene_path, reset, work, tag='_normal',
+                          params=with_params(**{n: {'cpu_priority': 'normal'}
+                                                for n in PER_PULSE_NODES}))
+        say(f"  peer: sent {normal['device_sent']} fused {normal['fused_received']} lost "
+            f"{normal['lost']} p50 {normal['latency_ms']['p50']} p99 "
+            f"{normal['latency_ms']['p99']} ms")
         say(f'live peer: {LOW_RATE:.0f} pulses/s for {d_peer:.0f} s, default parameters (the '
             'latency of the same graph at a tenth of the load) ...')
-        low = run_rate(LOW_RATE, d_peer, scene_path, None if args.no_reset else SCENE_POINTS,
-                       work, driver_params=driver)
+        low = run_rate(LOW_RATE, d_peer, scene_path, reset, work, params=base)
         say(f"  peer: sent {low['device_sent']} fused {low['fused_received']} lost "
             f"{low['lost']} p50 {low['latency_ms']['p50']} p99 {low['latency_ms']['p99']} ms, "
             f"wake-up while streaming {_wakeup_text(low['wakeup_streaming_ms'])} ms")
@@ -488,6 +526,7 @@ def main() -> int:
     up = [r['rate'] for r in runs if r['keeps_up']]
     at_1k = next((r for r in runs if r['rate'] == 1000), None)
     res = {'runs': runs, 'peer_contour_off_1k': peer, 'peer_low_rate': low,
+           'peer_normal_priority_1k': normal,
            'scene': str(scene_path), 'scene_points': SCENE_POINTS,
            'reset_every': None if args.no_reset else SCENE_POINTS,
            'live_max_rate_zero_loss': max(ok) if ok else 0,

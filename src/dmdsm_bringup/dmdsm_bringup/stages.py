@@ -7,13 +7,16 @@ The same node classes as the separate executables, with their own names (``tof_n
 them exactly as it configures the separate processes; messages between them still go
 through rclpy and the RMW (intra-process delivery is not used, so the numbers are the same
 as with separate processes). One multi-threaded executor (4 threads) spins all three, each
-node keeping its own worker threads. msm_node's ``cpu_priority`` is not applied here (it
-would lower the per-pulse nodes too); fusion_node's contour child is still idle.
+node keeping its own worker threads. No node's ``cpu_priority`` is applied here (a scheduling
+policy is the whole process's: tof's and fusion's ``realtime`` would raise msm's map work
+too, msm's ``idle`` would lower the per-pulse path); the process runs at normal priority,
+fusion_node's contour child still at idle.
 ``dmdsm run --composed`` starts this.
 """
 
 from __future__ import annotations
 
+import functools
 import sys
 
 from dmdsm_common.node import run_nodes
@@ -32,13 +35,12 @@ def main(args: list[str] | None = None) -> int:
         print(f'stages: unknown arguments {unknown} (only --no-msm, then --ros-args ...)',
               file=sys.stderr)
         return 2
-    factories = [ToFNode, FusionNode]
+    # a cpu_priority would be the whole process's, every node's threads included
+    factories = [functools.partial(ToFNode, shares_process=True),
+                 functools.partial(FusionNode, shares_process=True)]
     if '--no-msm' not in plain:
-        import functools
-
         from dmdsm_msm.msm_node import MSMNode
 
-        # its cpu_priority would be the whole process's, tof's and fusion's threads included
         factories.append(functools.partial(MSMNode, shares_process=True))
     return run_nodes(factories, 'stages', argv, threads=4)
 

@@ -192,6 +192,11 @@ class PolledIntake:
         self._thread = threading.Thread(target=self._run, name='intake', daemon=True)
         self._thread.start()
 
+    @property
+    def native_id(self) -> int | None:
+        """The OS thread id of the intake thread (for its scheduling policy)."""
+        return self._thread.native_id
+
     def subscribe(self, msg_type: Any, topic: str, callback: Callable[..., None], qos: Any, *,
                   raw: bool = False, with_info: bool = False, batch: bool = False) -> Any:
         """Subscribe ``topic`` (resolved with the owning node's remappings); returns the

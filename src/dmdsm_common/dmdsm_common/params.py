@@ -158,26 +158,39 @@ def intake_period(default: float) -> ParamSpec:
 
 
 def cpu_priority(default: str) -> ParamSpec:
-    """The ``cpu_priority`` parameter of a node whose work is off the per-pulse path
-    (:func:`dmdsm_common.threads.set_process_priority`, applied at start-up)."""
-    from dmdsm_common.threads import CPU_PRIORITIES
+    """The ``cpu_priority`` parameter of a node (:func:`dmdsm_common.threads.set_process_priority`,
+    applied at start-up to the whole process)."""
+    from dmdsm_common.threads import CPU_PRIORITIES, REALTIME_PRIORITY
 
-    return ParamSpec(default, "CPU scheduling of this node's threads: 'idle' (Linux "
-                     'SCHED_IDLE: runs only on a core normal work leaves free; a lower fused-'
-                     'point latency, but it falls behind under a sustained load near the '
-                     "machine's capacity) or 'normal'", choices=CPU_PRIORITIES, read_only=True)
+    return ParamSpec(default, "CPU scheduling of this node's threads: 'realtime' (Linux "
+                     f'SCHED_RR priority {REALTIME_PRIORITY}: wakes up ahead of all normal work; '
+                     'for the per-pulse path; needs root or an rtprio limit, else the node '
+                     "warns and runs at normal priority), 'idle' (Linux SCHED_IDLE: runs only "
+                     'on a core normal work leaves free; falls behind under a sustained load '
+                     "near the machine's capacity) or 'normal'", choices=CPU_PRIORITIES,
+                     read_only=True)
 
 
-def apply_cpu_priority(node: Any, priority: str) -> None:
-    """:func:`dmdsm_common.threads.set_process_priority` for ``node``'s process; a platform
-    that refuses it is logged and the node goes on at normal priority."""
+def apply_cpu_priority(node: Any, priority: str, shares_process: bool = False) -> str:
+    """:func:`dmdsm_common.threads.set_process_priority` for ``node``'s process; returns the
+    priority in effect. A platform or user that refuses it is logged (with how to allow it)
+    and the node goes on at normal priority. ``shares_process``: other nodes run in this
+    process (``stages``), whose priority is not one node's to set: left unapplied."""
     from dmdsm_common.threads import set_process_priority
 
+    if priority == 'normal':
+        return priority
+    if shares_process:
+        node.get_logger().info(f'cpu_priority {priority!r} not applied: this process hosts '
+                               'other nodes too; it runs at normal priority')
+        return 'normal'
     try:
         set_process_priority(priority)
     except OSError as exc:
         node.get_logger().warning(f'cpu_priority {priority!r} not applied ({exc}); running '
                                   'at normal priority')
+        return 'normal'
+    return priority
 
 
 #: The bounded worker queue of a processing node (fusion_node, msm_node): one definition.

@@ -14,9 +14,11 @@ Every process runs with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and the harn
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import signal
 import subprocess
+import sys
 import tempfile
 import threading
 import time
@@ -376,14 +378,42 @@ def assert_refuses_parameter(package: str, exe: str, override: str, name: str,
 
 
 def thread_policies(pid: int) -> set[int]:
-    """The scheduling policies (``os.SCHED_*``) of every thread of process ``pid``."""
+    """The scheduling policies (``os.SCHED_*``, without the reset-on-fork flag) of every
+    thread of process ``pid``."""
     out = set()
     for task in os.listdir(f'/proc/{pid}/task'):
         try:
-            out.add(os.sched_getscheduler(int(task)))
+            out.add(os.sched_getscheduler(int(task)) & ~getattr(os, 'SCHED_RESET_ON_FORK', 0))
         except ProcessLookupError:  # the thread ended meanwhile
             continue
     return out
+
+
+_REALTIME_PROBE = """
+from dmdsm_common.threads import set_process_priority
+try:
+    set_process_priority('realtime')
+except PermissionError:
+    raise SystemExit(3)
+"""
+
+
+@functools.cache
+def realtime_permitted() -> bool:
+    """Whether this user may put a process at ``cpu_priority`` ``realtime`` (tried in a
+    child interpreter, so this process keeps its policy): the nodes' expected policy."""
+    r = subprocess.run([sys.executable, '-c', _REALTIME_PROBE], capture_output=True,
+                       text=True, timeout=60, check=False)
+    if r.returncode not in (0, 3):
+        raise HarnessError(f'realtime probe failed: {r.stderr.strip()}')
+    return r.returncode == 0
+
+
+def expected_policy(priority: str) -> int:
+    """The ``os.SCHED_*`` a node started with ``cpu_priority`` ``priority`` runs at here."""
+    if priority == 'realtime':
+        return os.SCHED_RR if realtime_permitted() else os.SCHED_OTHER
+    return os.SCHED_IDLE if priority == 'idle' else os.SCHED_OTHER
 
 
 def assert_sigterm_exits_0(proc: NodeProcess, timeout: float = 30.0) -> None:

@@ -18,7 +18,9 @@ for the whole graph and the offline path alike to keep their results identical.
 
 from __future__ import annotations
 
+import contextlib
 import os
+from collections.abc import Iterator
 from typing import Any
 
 #: the variables BLAS / OpenMP runtimes read at load time
@@ -71,12 +73,26 @@ class PacedExecutor:
 
 
 #: values of the ``cpu_priority`` parameter (:func:`set_process_priority`)
-CPU_PRIORITIES = ('normal', 'idle')
+CPU_PRIORITIES = ('normal', 'idle', 'realtime')
+
+#: the ``SCHED_RR`` priority of ``'realtime'`` (1..99; above every normal thread, below the
+#: kernel's own real-time threads and a robot's control loop, which ROS 2 setups run at 50-98)
+REALTIME_PRIORITY = 10
 
 
 def set_process_priority(priority: str) -> int:
     """Put every thread of this process (and the threads it starts later, which inherit the
     policy) under the scheduling policy of ``priority``; returns how many threads changed.
+
+    ``'realtime'``: Linux ``SCHED_RR`` at :data:`REALTIME_PRIORITY`, for the per-pulse path
+    (driver, tof, fusion): a thread that wakes up takes a core from any normal thread at once
+    instead of waiting its turn (docs/performance.md). Round-robin, not FIFO, so that two
+    busy threads of equal priority share a core. Threads and processes started later
+    inherit it, except :class:`BackgroundProcess` children. Needs ``CAP_SYS_NICE`` (root) or
+    an ``rtprio`` limit of at least :data:`REALTIME_PRIORITY` (``ulimit -r``;
+    ``/etc/security/limits.conf``). The kernel's real-time throttling
+    (``/proc/sys/kernel/sched_rt_runtime_us``, 95 % by default) keeps a little of each core
+    for normal work even if a real-time thread never sleeps.
 
     ``'idle'``: Linux ``SCHED_IDLE``, a thread that runs only when no normal thread wants the
     core, and gives it up as soon as one wakes. For work off the per-pulse path (the GP
@@ -84,26 +100,58 @@ def set_process_priority(priority: str) -> int:
     halved the fused-point latency's p99 at 1000 pulses/s, but work that must keep up with
     every pulse falls behind at that priority when the load nears capacity
     (docs/performance.md). Any user may lower a thread's priority; raising it back needs
-    privileges, so this is meant for start-up. ``'normal'``: no change.
+    privileges, so this is meant for start-up. ``'normal'``: no change (the process keeps
+    the policy it was started with, e.g. by ``chrt``).
 
     Raises:
         ValueError: ``priority`` is not one of :data:`CPU_PRIORITIES`.
-        OSError: the platform has no ``SCHED_IDLE`` or refused it.
+        OSError: the platform lacks the policy or refused it (``PermissionError`` for
+            ``'realtime'`` without the privilege; the message says how to grant it).
     """
     _check_priority(priority)
     if priority == 'normal':
         return 0
-    if not hasattr(os, 'SCHED_IDLE'):
-        raise OSError('SCHED_IDLE is not available on this platform')
-    changed = 0
-    for tid in _thread_ids():
-        try:
-            if os.sched_getscheduler(tid) != os.SCHED_IDLE:
-                os.sched_setscheduler(tid, os.SCHED_IDLE, os.sched_param(0))
-                changed += 1
-        except ProcessLookupError:  # the thread ended meanwhile
-            continue
-    return changed
+    return sum(set_thread_priority(tid, priority) for tid in _thread_ids())
+
+
+def set_thread_priority(tid: int, priority: str) -> bool:
+    """:func:`set_process_priority` for the one thread ``tid`` (a ``threading.Thread``'s
+    ``native_id``; 0: the calling thread); returns whether it changed (False also when the
+    thread has ended). Same errors."""
+    _check_priority(priority)
+    if priority == 'normal':
+        return False
+    if priority == 'idle':
+        if not hasattr(os, 'SCHED_IDLE'):
+            raise OSError('SCHED_IDLE is not available on this platform')
+        policy, param = os.SCHED_IDLE, os.sched_param(0)
+    else:
+        if not hasattr(os, 'SCHED_RR'):
+            raise OSError('SCHED_RR is not available on this platform')
+        policy, param = os.SCHED_RR, os.sched_param(REALTIME_PRIORITY)
+    try:
+        if os.sched_getscheduler(tid) == policy:
+            return False
+        os.sched_setscheduler(tid, policy, param)
+    except ProcessLookupError:  # the thread ended meanwhile
+        return False
+    except PermissionError as exc:
+        raise PermissionError(
+            exc.errno, f'{priority} scheduling refused ({exc.strerror}): it needs root '
+            f'(CAP_SYS_NICE) or an rtprio limit >= {REALTIME_PRIORITY} (ulimit -r is '
+            f'{_rtprio_limit()}; e.g. "@robot - rtprio {REALTIME_PRIORITY}" in '
+            '/etc/security/limits.conf)') from None
+    return True
+
+
+def _rtprio_limit() -> str:
+    try:
+        import resource
+
+        soft = resource.getrlimit(resource.RLIMIT_RTPRIO)[0]
+    except (ImportError, AttributeError, OSError):
+        return 'unknown'
+    return 'unlimited' if soft == resource.RLIM_INFINITY else str(soft)
 
 
 def _check_priority(priority: str) -> None:
@@ -116,6 +164,29 @@ def _thread_ids() -> list[int]:
         return [int(t) for t in os.listdir('/proc/self/task')]
     except OSError:  # no procfs: the calling thread only
         return [0]
+
+
+@contextlib.contextmanager
+def _children_start_normal() -> Iterator[None]:
+    """Within: processes the calling thread starts begin at normal priority even if the
+    thread runs at a real-time one (``SCHED_RESET_ON_FORK`` on the thread, cleared after where
+    the OS lets us; a real-time child would otherwise run its interpreter start-up ahead of
+    the per-pulse threads)."""
+    flag = getattr(os, 'SCHED_RESET_ON_FORK', 0)
+    try:
+        policy = os.sched_getscheduler(0)
+        param = os.sched_getparam(0)
+    except (AttributeError, OSError):
+        policy = None
+    realtime = policy is not None and flag and policy & ~flag in (os.SCHED_RR, os.SCHED_FIFO)
+    if realtime:
+        os.sched_setscheduler(0, policy | flag, param)
+    try:
+        yield
+    finally:
+        if realtime and not policy & flag:
+            with contextlib.suppress(OSError):  # clearing it needs CAP_SYS_NICE
+                os.sched_setscheduler(0, policy, param)
 
 
 class BackgroundProcess:
@@ -147,7 +218,8 @@ class BackgroundProcess:
         parent, child = ctx.Pipe()
         self._proc = ctx.Process(target=_serve, args=(child, self.priority), daemon=True,
                                  name=self.name)
-        self._proc.start()
+        with _children_start_normal():
+            self._proc.start()
         child.close()
         self._conn = parent
 
@@ -198,7 +270,6 @@ class BackgroundProcess:
 
 def _serve(conn: Any, priority: str) -> None:
     """Child side of :class:`BackgroundProcess`: run what arrives until the pipe closes."""
-    import contextlib
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the group: the parent stops us

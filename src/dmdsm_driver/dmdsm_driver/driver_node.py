@@ -51,7 +51,7 @@ from rclpy.node import Node
 from dmdsm_common.diagnostics import ERROR, OK, WARN, Diagnostics
 from dmdsm_common.messages import raw_cdr
 from dmdsm_common.node import publish_retrying, run_node
-from dmdsm_common.params import ParamSpec, declare_table
+from dmdsm_common.params import ParamSpec, apply_cpu_priority, cpu_priority, declare_table
 from dmdsm_common.qos import QOS_CHOICES, stream_profile
 from dmdsm_driver.pose_interp import Pose, PoseBuffer
 from dmdsm_driver.protocol import MAX_SAMPLES, Frame
@@ -110,6 +110,7 @@ TABLE: dict[str, ParamSpec] = {
                                   read_only=True),
     'wait_timeout_s': ParamSpec(30.0, 'longest hold for wait_for_subscribers [s]; then publish '
                                 'anyway (logged)', 0.0, 3600.0, read_only=True),
+    'cpu_priority': cpu_priority('realtime'),
 }
 
 
@@ -180,6 +181,7 @@ class DriverNode(Node):
         super().__init__('driver_node')
         self.reader: SerialReader | None = None
         self.values = declare_table(self, TABLE)
+        priority = apply_cpu_priority(self, self.values['cpu_priority'])
         self.rig = rig_from_values(self.values)
         beam_axis = beam_axis_from_values(self.values)
         self.add_post_set_parameters_callback(self._on_params_set)
@@ -190,6 +192,7 @@ class DriverNode(Node):
                                           stream_profile(self.values['qos']))
         self.diag = _DriverDiagnostics(self, self._update_diagnostics,
                                        hardware_id=self.values['port'])
+        self.diag.set('cpu_priority', priority)
         if self.values['pose_source'] == 'topic':
             self._poses = PoseBuffer(max_len=self.values['pose_buffer'],
                                      tolerance_ns=int(round(self.values['pose_tolerance_s']

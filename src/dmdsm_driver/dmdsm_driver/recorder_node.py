@@ -175,7 +175,7 @@ class RecorderNode(Node):
         flush_period_s = values['flush_period_s']
         if not self.output:
             raise RecorderError('parameter output (the bag directory to create) is required')
-        apply_cpu_priority(self, values['cpu_priority'])
+        priority = apply_cpu_priority(self, values['cpu_priority'])
         self.topics = [t if t.startswith('/') else '/' + t for t in (topics or []) if t]
         if not self.topics and not self.record_all:
             self.topics = list(DEFAULT_TOPICS)
@@ -183,6 +183,7 @@ class RecorderNode(Node):
                               compress=values['compress'])
         self._closed = False
         self.diag = Diagnostics(self)
+        self.diag.set('cpu_priority', priority)
         self._queue: queue.Queue = queue.Queue()
         self._subs: dict[str, Any] = {}
         self._intake = PolledIntake(self, values['intake_period_s'], self.diag)

@@ -58,6 +58,8 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from dmdsm_common.threads import CPU_PRIORITIES, set_process_priority
+
 from .protocol import (
     DEFAULT_FULL_SCALE_V,
     FLAG_CLIPPED,
@@ -602,12 +604,21 @@ def build_arg_parser() -> argparse.ArgumentParser:
                     help='stream at once instead of waiting for a reader to open the pty')
     ap.add_argument('--connect-grace', type=float, default=0.2,
                     help='wait after a reader opened the pty before sending [s]')
+    ap.add_argument('--cpu-priority', default='realtime', choices=CPU_PRIORITIES,
+                    help='CPU scheduling of the device process (default realtime: it stands '
+                         'in for a DAQ, whose triggers no host load delays; where the OS '
+                         'refuses, a warning and normal priority)')
     return ap
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Console entry point (``virtual_device = dmdsm_driver.virtual_device:main``)."""
     args = build_arg_parser().parse_args(argv)
+    try:
+        set_process_priority(args.cpu_priority)
+    except OSError as exc:
+        print(f'virtual_device: --cpu-priority {args.cpu_priority} not applied ({exc}); '
+              'running at normal priority', file=sys.stderr)
     try:
         rules = parse_faults(args.faults)
     except ValueError as exc:

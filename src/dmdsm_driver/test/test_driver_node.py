@@ -12,6 +12,7 @@ Rig (encoder) mode here; pose-topic mode and start-up / run-time parameters are 
 from __future__ import annotations
 
 import json
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -19,7 +20,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from dmdsm_common.testing import Collector, Graph, NodeProcess
+from dmdsm_common.testing import Collector, Graph, NodeProcess, expected_policy, thread_policies
 
 SCENE = 'aluminum_slot'
 SEED = 4
@@ -140,6 +141,12 @@ def test_1000_pulses_at_200hz_equal_the_simulator(tmp_path, period):
         g.wait_until(lambda: int(driver_values(diag)['serial.open_failures']) >= 2, 10,
                      'open retries', processes=[driver])
         dev = start_device(g, tmp_path, link, '--count', str(n_pulses), '--rate', '200')
+        g.wait_for_count(raw, 1, timeout=30, processes=[driver])
+        # driver and device at their default cpu_priority (realtime where this user may)
+        want = expected_policy('realtime')
+        assert thread_policies(driver.pid) == {want}
+        assert thread_policies(dev.pid) == {want}
+        assert vals['cpu_priority'] == ('realtime' if want == os.SCHED_RR else 'normal')
         # computed while the device streams
         batch = Simulator(load_scene(scene_path(SCENE)), SEED).run()
         got = g.wait_for_count(raw, n_pulses, timeout=30, processes=[driver])

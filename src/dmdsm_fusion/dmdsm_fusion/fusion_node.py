@@ -46,7 +46,14 @@ from std_srvs.srv import Trigger
 
 from dmdsm_common.diagnostics import Diagnostics
 from dmdsm_common.node import PolledIntake, publish_retrying, run_node
-from dmdsm_common.params import QUEUE_LIMIT, ParamSpec, declare_table, intake_period
+from dmdsm_common.params import (
+    QUEUE_LIMIT,
+    ParamSpec,
+    apply_cpu_priority,
+    cpu_priority,
+    declare_table,
+    intake_period,
+)
 from dmdsm_common.pointcloud import (
     PointCloudError,
     concat_rows,
@@ -84,6 +91,7 @@ NODE_TABLE = {
                                  read_only=True),
     'queue_limit': QUEUE_LIMIT,
     'intake_period': intake_period(0.002),
+    'cpu_priority': cpu_priority('realtime'),
 }
 #: Most queued messages the worker fuses in one call (bounds the latency a batch adds).
 BATCH_MAX = 64
@@ -106,11 +114,16 @@ def reject_key(reason: str) -> str:
 class FusionNode(Node):
     """Fuses per-modality points and maintains the GP contour."""
 
-    def __init__(self) -> None:
+    def __init__(self, shares_process: bool = False) -> None:
+        """``shares_process``: other nodes run in this process (``stages``), so
+        ``cpu_priority`` is left unapplied (it is the whole process's). The contour child
+        starts at normal priority whatever this process runs at, and goes idle."""
         super().__init__('fusion_node')
         self.values = declare_table(self, NODE_TABLE)
+        priority = apply_cpu_priority(self, self.values['cpu_priority'], shares_process)
         qos = stream_profile(self.values['qos'])
         self.diag = Diagnostics(self)
+        self.diag.set('cpu_priority', priority)
         self.model = ContourModel(contour_config(self.values))
         self._lock = threading.Lock()
         self._dirty = False

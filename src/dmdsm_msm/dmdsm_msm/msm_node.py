@@ -94,14 +94,10 @@ class MSMNode(Node):
         is a property of the whole process, so ``cpu_priority`` is then left unapplied."""
         super().__init__('msm_node')
         self.values = declare_table(self, NODE_TABLE)
-        if shares_process:
-            if self.values['cpu_priority'] != 'normal':
-                self.get_logger().info('cpu_priority not applied: this process hosts the '
-                                       'per-pulse nodes too')
-        else:
-            apply_cpu_priority(self, self.values['cpu_priority'])
+        priority = apply_cpu_priority(self, self.values['cpu_priority'], shares_process)
         qos = stream_profile(self.values['qos'])
         self.diag = Diagnostics(self)
+        self.diag.set('cpu_priority', priority)
         self.stage: MSMStage | None = None
         try:
             self.stage = load_stage(self._model_values())

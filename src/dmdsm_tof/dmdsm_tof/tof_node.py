@@ -31,7 +31,13 @@ from sensor_msgs.msg import PointCloud2
 
 from dmdsm_common.diagnostics import Diagnostics
 from dmdsm_common.node import PolledIntake, publish_retrying, run_node
-from dmdsm_common.params import ParamSpec, declare_table, intake_period
+from dmdsm_common.params import (
+    ParamSpec,
+    apply_cpu_priority,
+    cpu_priority,
+    declare_table,
+    intake_period,
+)
 from dmdsm_common.pointcloud import dense_flags, to_cdr
 from dmdsm_common.qos import QOS_CHOICES, stream_profile
 from dmdsm_msgs.msg import RawScan
@@ -49,6 +55,7 @@ NODE_TABLE = {
     'queue_limit': ParamSpec(1_000_000, 'most pulses waiting for the worker; beyond it a '
                              'pulse is rejected and counted, never silently dropped', 1,
                              100_000_000, read_only=True),
+    'cpu_priority': cpu_priority('realtime'),
 }
 _WORD = re.compile(r'[A-Za-z][A-Za-z_-]*')
 
@@ -72,12 +79,16 @@ def reason_key(reason: str) -> str:
 class ToFNode(Node):
     """Estimates the OA / US times of flight of each pulse and publishes surface points."""
 
-    def __init__(self) -> None:
+    def __init__(self, shares_process: bool = False) -> None:
+        """``shares_process``: other nodes run in this process (``stages``), so
+        ``cpu_priority`` is left unapplied (it is the whole process's)."""
         super().__init__('tof_node')
         self.values = declare_table(self, NODE_TABLE)
+        priority = apply_cpu_priority(self, self.values['cpu_priority'], shares_process)
         self.stage = ToFStage(estimator_config(self.values))
         qos = stream_profile(self.values['qos'])
         self.diag = Diagnostics(self)
+        self.diag.set('cpu_priority', priority)
         self._queue: queue.Queue = queue.Queue()
         self._pub = self.create_publisher(PointCloud2, '/dmdsm/tof/points', qos)
         self._echo_pub = self.create_publisher(RawScan, '/dmdsm/tof/debug/raw', qos)

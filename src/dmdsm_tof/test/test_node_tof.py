@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import array
 import math
+import os
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -32,6 +33,8 @@ from dmdsm_common.testing import (
     ProcessDied,
     assert_refuses_parameter,
     assert_sigterm_exits_0,
+    expected_policy,
+    thread_policies,
 )
 from dmdsm_driver.bag import RAW_TOPIC, BagReader
 from dmdsm_msgs.msg import RawScan
@@ -321,6 +324,25 @@ def test_valid_parameter_change_takes_effect(tof: ToFGraph, raws: list[RawScan])
     tof.send(msgs)
     (cloud,) = tof.outputs_for(msgs, start)
     assert to_array(cloud).tobytes() == offline_rows(msgs)[0].astype(TOF_DTYPE).tobytes()
+
+
+# -- CPU priority ---------------------------------------------------------------------------
+@pytest.mark.skipif(not hasattr(os, 'SCHED_RR'), reason='Linux scheduling only')
+def test_cpu_priority_realtime_by_default_normal_on_request(tof: ToFGraph) -> None:
+    """Default cpu_priority realtime: every thread at SCHED_RR where this user may, else a
+    warning and SCHED_OTHER; /diagnostics says which; 'normal' leaves the threads alone."""
+    want = expected_policy('realtime')
+    assert thread_policies(tof.proc.pid) == {want}
+    values = wait_status(tof.g, tof.diag, NODE, lambda v: 'cpu_priority' in v,
+                         'cpu_priority on /diagnostics')
+    assert values['cpu_priority'] == ('realtime' if want == os.SCHED_RR else 'normal')
+    if want != os.SCHED_RR:
+        assert "cpu_priority 'realtime' not applied" in tof.proc.output()
+    other = tof.g.start('dmdsm_tof', 'tof_node', name='tof_normal',
+                        params={'cpu_priority': 'normal'}, ros_args=['-r', '__node:=tof_normal'])
+    tof.g.wait_until(lambda: 'ready' in other.output(), TIMEOUT, 'tof_normal ready', [other])
+    assert thread_policies(other.pid) == {os.SCHED_OTHER}
+    assert_sigterm_exits_0(other, TIMEOUT)
 
 
 # -- start-up and shutdown --------------------------------------------------------------------
