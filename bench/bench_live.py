@@ -39,9 +39,19 @@ real scan has).
 The escalation stops after the first rate at or above the 1000/s target that loses pulses
 (``--all-rates`` runs them all); the lower rates and 1000/s always run. When none of them is
 lossless, ``--fallback-rate`` (default 100/s) is tried, so the result names a working rate.
+
+Priorities: every node at its default ``cpu_priority`` (``normal``), the virtual device at
+its default ``realtime`` (Linux ``SCHED_RR`` where this user may: it stands in for a DAQ,
+whose triggers no host load delays), the probe at the driver's priority (recorded as
+``probe_priority``).
+
 Peer runs (unless ``--no-peer``), at most 30 s each: 1000 pulses/s with fusion_node's
 contour off (``contour_rate:=0``), to separate the per-pulse path from the contour thread;
-100 pulses/s with default parameters, the same graph at a tenth of the load.
+1000 pulses/s with driver, tof and fusion at ``cpu_priority:=realtime`` and the probe's
+intake thread so too (a grasp planner that wants the latency runs its subscriber so): what
+real-time priority for the per-pulse path buys (it is not the default: the 10-minute soak
+fell behind with it, docs/performance.md); 100 pulses/s with default parameters, the same
+graph at a tenth of the load.
 """
 
 from __future__ import annotations
@@ -84,7 +94,7 @@ SERIES = (('driver_node', 'published'), ('tof_node', 'received'), ('tof_node', '
           ('msm_node', 'received.raw'), ('msm_node', 'received.fused'),
           ('msm_node', 'classified'), ('recorder_node', 'recorded/dmdsm/raw'),
           ('recorder_node', 'recorded/dmdsm/fusion/points'))
-#: the nodes every pulse passes through before it is a fused point (``cpu_priority`` realtime)
+#: the nodes every pulse passes through before it is a fused point (the real-time peer)
 PER_PULSE_NODES = ('driver_node', 'tof_node', 'fusion_node')
 NODES = ('driver_node', 'tof_node', 'fusion_node', 'msm_node', 'recorder_node',
          'virtual_device')
@@ -448,7 +458,7 @@ def main() -> int:
     ap.add_argument('--contour-off', action='store_true',
                     help='run every rate with fusion_node contour_rate:=0')
     ap.add_argument('--no-peer', action='store_true',
-                    help='skip the peer run at 1000/s with the contour off')
+                    help='skip the peer runs (contour off, real-time priority, 100/s)')
     ap.add_argument('--publish-period', type=float, default=None,
                     help="driver_node's publish_period_s (default: the driver's own)")
     ap.add_argument('--no-reset', action='store_true',
@@ -498,7 +508,7 @@ def main() -> int:
         say(f"  sent {r['device_sent']} fused {r['fused_received']} lost {r['lost']} p99 "
             f"{r['latency_ms']['p99']} ms")
         runs.append(r)
-    peer = low = normal = None
+    peer = low = rt = None
     if not args.no_peer:
         d_peer = min(duration, 30.0)
         reset = None if args.no_reset else SCENE_POINTS
@@ -508,14 +518,18 @@ def main() -> int:
                         params=with_params(fusion_node={'contour_rate': 0.0}))
         say(f"  peer: sent {peer['device_sent']} fused {peer['fused_received']} lost "
             f"{peer['lost']} p99 {peer['latency_ms']['p99']} ms cpu {peer['cpu_cores']}")
-        say(f'live peer: 1000 pulses/s for {d_peer:.0f} s with the per-pulse path at normal '
-            'priority (driver, tof, fusion cpu_priority:=normal; the probe too) ...')
-        normal = run_rate(1000.0, d_peer, scene_path, reset, work, tag='_normal',
-                          params=with_params(**{n: {'cpu_priority': 'normal'}
-                                                for n in PER_PULSE_NODES}))
-        say(f"  peer: sent {normal['device_sent']} fused {normal['fused_received']} lost "
-            f"{normal['lost']} p50 {normal['latency_ms']['p50']} p99 "
-            f"{normal['latency_ms']['p99']} ms")
+        say(f'live peer: 1000 pulses/s for {d_peer:.0f} s with the per-pulse path at real-time '
+            'priority (driver, tof, fusion cpu_priority:=realtime; the probe too) ...')
+        rt = run_rate(1000.0, d_peer, scene_path, reset, work, tag='_realtime',
+                      params=with_params(**{n: {'cpu_priority': 'realtime'}
+                                            for n in PER_PULSE_NODES}))
+        pl = rt['publish_latency_ms']
+        say(f"  peer: sent {rt['device_sent']} fused {rt['fused_received']} lost "
+            f"{rt['lost']} p50 {rt['latency_ms']['p50']} p99 {rt['latency_ms']['p99']} ms "
+            f"(probe at {rt['probe_priority']}); at fusion_node's publication p50 {pl['p50']} "
+            f"p99 {pl['p99']} ms; per stage (p50 / p99 ms): " + ', '.join(
+                f"{k} {v['p50']:.1f} / {v['p99']:.1f}"
+                for k, v in rt['stage_latency_ms'].items()))
         say(f'live peer: {LOW_RATE:.0f} pulses/s for {d_peer:.0f} s, default parameters (the '
             'latency of the same graph at a tenth of the load) ...')
         low = run_rate(LOW_RATE, d_peer, scene_path, reset, work, params=base)
@@ -526,7 +540,7 @@ def main() -> int:
     up = [r['rate'] for r in runs if r['keeps_up']]
     at_1k = next((r for r in runs if r['rate'] == 1000), None)
     res = {'runs': runs, 'peer_contour_off_1k': peer, 'peer_low_rate': low,
-           'peer_normal_priority_1k': normal,
+           'peer_realtime_1k': rt,
            'scene': str(scene_path), 'scene_points': SCENE_POINTS,
            'reset_every': None if args.no_reset else SCENE_POINTS,
            'live_max_rate_zero_loss': max(ok) if ok else 0,

@@ -134,13 +134,13 @@ def peers(key: str, d: dict[str, Any]) -> str:
         if pr:
             txt += (f"; contour off: p50 {_fmt(pr['latency_ms']['p50'], ' ms', 1)} p99 "
                     f"{_fmt(pr['latency_ms']['p99'], ' ms', 1)}")
-        nm = lv.get('peer_normal_priority_1k')
-        if nm:
-            txt += (f"; per-pulse path at normal priority: p50 "
-                    f"{_fmt(nm['latency_ms']['p50'], ' ms', 1)} p99 "
-                    f"{_fmt(nm['latency_ms']['p99'], ' ms', 1)}")
-        if r1 and r1.get('probe_priority'):
-            txt += f" (probe at {r1['probe_priority']} priority)"
+        rt = lv.get('peer_realtime_1k')
+        if rt:
+            txt += (f"; per-pulse path at cpu_priority:=realtime: p50 "
+                    f"{_fmt(rt['latency_ms']['p50'], ' ms', 1)} p99 "
+                    f"{_fmt(rt['latency_ms']['p99'], ' ms', 1)} (probe at "
+                    f"{rt.get('probe_priority')} priority; at fusion_node's publication p99 "
+                    f"{_fmt(rt['publish_latency_ms']['p99'], ' ms', 1)})")
         low = lv.get('peer_low_rate')
         if low:
             txt += (f"; at {low['rate']:.0f}/s: p50 {_fmt(low['latency_ms']['p50'], ' ms', 1)} "

@@ -37,7 +37,6 @@ from dmdsm_common.testing import (
     ProcessDied,
     assert_refuses_parameter,
     assert_sigterm_exits_0,
-    expected_policy,
     thread_policies,
 )
 from dmdsm_driver.bag import RAW_TOPIC, BagReader
@@ -448,9 +447,9 @@ def contour_children(pid: int) -> list[int]:
 @pytest.mark.skipif(not hasattr(os, 'SCHED_IDLE'), reason='Linux scheduling only')
 def test_contour_runs_in_an_idle_child_that_is_replaced_when_killed(
         graph: FusionGraph, raws: list[RawScan]) -> None:
-    """contour_process (default): the GP runs in a child process at SCHED_IDLE (while the
-    node runs at its default cpu_priority realtime); killed (SIGKILL), it is replaced and the
-    next contour still equals the offline one."""
+    """contour_process (default): the GP runs in a child process at SCHED_IDLE; killed
+    (SIGKILL), it is replaced and the next contour still equals the offline one. (A child of
+    a real-time parent starts at normal priority: test_background.py.)"""
     graph.do_reset()
     rows = offline_tof([copy_raw(m, 9_000 + i) for i, m in enumerate(raws[:12])])
     c0 = len(graph.contour)
@@ -461,8 +460,8 @@ def test_contour_runs_in_an_idle_child_that_is_replaced_when_killed(
     assert len(children) == 1, children
     child = children[0]
     assert os.sched_getscheduler(child) == os.SCHED_IDLE
-    # the node itself at its default cpu_priority (realtime where this user may)
-    assert thread_policies(graph.fusion.pid) == {expected_policy('realtime')}
+    # the node itself at its default cpu_priority (normal)
+    assert thread_policies(graph.fusion.pid) == {os.SCHED_OTHER}
     os.kill(child, signal.SIGKILL)
     c1 = len(graph.contour)
     for r in rows[6:]:
