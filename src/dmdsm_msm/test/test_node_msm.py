@@ -372,7 +372,7 @@ def test_cpu_priority_normal_by_default_idle_on_request(graph: MSMGraph,
 
 # -- start-up and shutdown --------------------------------------------------------------------
 @pytest.mark.parametrize('override, name', [('map_rate:=0.0', 'map_rate'), ('lnf.n:=0', 'lnf.n'),
-                                            ('cpu_priority:=realtime', 'cpu_priority')])
+                                            ('cpu_priority:=high', 'cpu_priority')])
 def test_bad_start_parameter_exits_2_with_one_line(override: str, name: str) -> None:
     """A bad parameter at start-up: exit code 2 and one line naming it, no traceback."""
     assert_refuses_parameter('dmdsm_msm', 'msm_node', override, name, TIMEOUT)
