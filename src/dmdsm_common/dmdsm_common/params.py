@@ -164,10 +164,12 @@ def cpu_priority(default: str) -> ParamSpec:
 
     return ParamSpec(default, "CPU scheduling of this node's threads: 'realtime' (Linux "
                      f'SCHED_RR priority {REALTIME_PRIORITY}: wakes up ahead of all normal work; '
-                     'for the per-pulse path; needs root or an rtprio limit, else the node '
-                     "warns and runs at normal priority), 'idle' (Linux SCHED_IDLE: runs only "
-                     'on a core normal work leaves free; falls behind under a sustained load '
-                     "near the machine's capacity) or 'normal'", choices=CPU_PRIORITIES,
+                     'for the per-pulse path when the machine has headroom: near capacity the '
+                     'normal-priority readers fall behind and hold it back; needs root or an '
+                     "rtprio limit, else the node warns and runs at normal priority), 'idle' "
+                     '(Linux SCHED_IDLE: runs only on a core normal work leaves free; falls '
+                     "behind under a sustained load near the machine's capacity) or 'normal' "
+                     '(as started)', choices=CPU_PRIORITIES,
                      read_only=True)
 
 
