@@ -88,11 +88,10 @@ def set_process_priority(priority: str) -> int:
     (driver, tof, fusion): a thread that wakes up takes a core from any normal thread at once
     instead of waiting its turn; near the machine's capacity the normal-priority readers of
     its topics then fall behind and hold it back (docs/performance.md). Round-robin, not
-    FIFO, so that two
-    busy threads of equal priority share a core. Threads and processes started later
-    inherit it, except :class:`BackgroundProcess` children. Needs ``CAP_SYS_NICE`` (root) or
-    an ``rtprio`` limit of at least :data:`REALTIME_PRIORITY` (``ulimit -r``;
-    ``/etc/security/limits.conf``). The kernel's real-time throttling
+    FIFO, so that two busy threads of equal priority share a core. Threads and processes
+    started later inherit it, except :class:`BackgroundProcess` children. Needs
+    ``CAP_SYS_NICE`` (root) or an ``rtprio`` limit of at least :data:`REALTIME_PRIORITY`
+    (``ulimit -r``; ``/etc/security/limits.conf``). The kernel's real-time throttling
     (``/proc/sys/kernel/sched_rt_runtime_us``, 95 % by default) keeps a little of each core
     for normal work even if a real-time thread never sleeps.
 
@@ -180,7 +179,8 @@ def _children_start_normal() -> Iterator[None]:
         param = os.sched_getparam(0)
     except (AttributeError, OSError):
         policy = None
-    realtime = policy is not None and flag and policy & ~flag in (os.SCHED_RR, os.SCHED_FIFO)
+    realtime = bool(policy is not None and flag
+                    and (policy & ~flag) in (os.SCHED_RR, os.SCHED_FIFO))
     if realtime:
         os.sched_setscheduler(0, policy | flag, param)
     try:
