@@ -40,11 +40,16 @@ def start_driver(g: Graph, link: Path, **params: Any) -> NodeProcess:
 
 
 def start_device(g: Graph, tmp: Path, link: Path, *args: str) -> NodeProcess:
-    """virtual_device serving the scene on ``link`` with report and truth files in ``tmp``."""
+    """virtual_device serving the scene on ``link`` with report and truth files in ``tmp``,
+    at normal CPU priority: these tests compare its trigger times with the poses this test
+    process publishes, so both run under the same scheduling (a real-time device is punctual
+    while the test's 10 ms pose publisher is not, which turns interpolated pulses into held
+    ones on a loaded machine)."""
     return g.start('dmdsm_driver', 'virtual_device',
                    args=['--scene', SCENE, '--seed', str(SEED), '--link', str(link),
                          '--report', str(tmp / 'report.json'),
-                         '--truth-out', str(tmp / 'truth.jsonl'), *args])
+                         '--truth-out', str(tmp / 'truth.jsonl'), '--cpu-priority', 'normal',
+                         *args])
 
 
 def wait_exit(proc: NodeProcess, timeout: float) -> int:
