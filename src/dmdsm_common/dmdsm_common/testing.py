@@ -389,6 +389,31 @@ def thread_policies(pid: int) -> set[int]:
     return out
 
 
+def child_pids(pid: int) -> list[int]:
+    """Live child processes of ``pid`` (every thread's children, from /proc)."""
+    out: list[int] = []
+    for task in Path(f'/proc/{pid}/task').iterdir():
+        try:
+            out += [int(c) for c in (task / 'children').read_text().split()]
+        except OSError:
+            continue
+    return [c for c in out if Path(f'/proc/{c}').exists()]
+
+
+def spawned_children(pid: int) -> list[int]:
+    """The live ``multiprocessing`` spawn children of process ``pid`` (a node's
+    :class:`~dmdsm_common.threads.BackgroundProcess` workers; not its resource tracker)."""
+    alive = []
+    for c in child_pids(pid):
+        try:
+            cmdline = Path(f'/proc/{c}/cmdline').read_bytes().decode(errors='replace')
+        except OSError:  # ended meanwhile
+            continue
+        if 'spawn_main' in cmdline:
+            alive.append(c)
+    return alive
+
+
 _REALTIME_PROBE = """
 from dmdsm_common.threads import set_process_priority
 try:

@@ -37,6 +37,8 @@ from dmdsm_common.testing import (
     ProcessDied,
     assert_refuses_parameter,
     assert_sigterm_exits_0,
+    child_pids,
+    spawned_children,
     thread_policies,
 )
 from dmdsm_driver.bag import RAW_TOPIC, BagReader
@@ -426,24 +428,6 @@ def _state(pid: int) -> str:
         return 'gone'
 
 
-def child_pids(pid: int) -> list[int]:
-    """Live child processes of ``pid`` (every thread's children, from /proc)."""
-    out: list[int] = []
-    for task in Path(f'/proc/{pid}/task').iterdir():
-        try:
-            out += [int(c) for c in (task / 'children').read_text().split()]
-        except OSError:
-            continue
-    return [c for c in out if Path(f'/proc/{c}').exists()]
-
-
-def contour_children(pid: int) -> list[int]:
-    """The multiprocessing children of fusion_node that run contours (not its resource
-    tracker)."""
-    return [c for c in child_pids(pid)
-            if 'spawn_main' in Path(f'/proc/{c}/cmdline').read_bytes().decode(errors='replace')]
-
-
 @pytest.mark.skipif(not hasattr(os, 'SCHED_IDLE'), reason='Linux scheduling only')
 def test_contour_runs_in_an_idle_child_that_is_replaced_when_killed(
         graph: FusionGraph, raws: list[RawScan]) -> None:
@@ -456,7 +440,7 @@ def test_contour_runs_in_an_idle_child_that_is_replaced_when_killed(
     for r in rows[:6]:
         graph.tof_pub.publish(from_array(r, 'base'))
     graph.wait_contour(c0, lambda c: scan_part(c).size == 6, 'a contour of 6 points')
-    children = contour_children(graph.fusion.pid)
+    children = spawned_children(graph.fusion.pid)
     assert len(children) == 1, children
     child = children[0]
     assert os.sched_getscheduler(child) == os.SCHED_IDLE
@@ -471,7 +455,7 @@ def test_contour_runs_in_an_idle_child_that_is_replaced_when_killed(
     want = offline_contour([offline_fuse(r) for r in rows])
     assert live.size == want.size
     np.testing.assert_allclose(live['x'].astype(float), want['x'].astype(float), atol=1e-9)
-    again = contour_children(graph.fusion.pid)
+    again = spawned_children(graph.fusion.pid)
     assert len(again) == 1 and again[0] != child
     assert os.sched_getscheduler(again[0]) == os.SCHED_IDLE
     graph.do_reset()

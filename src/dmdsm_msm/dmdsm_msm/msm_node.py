@@ -4,7 +4,12 @@ RawScans are classified (BOSS MSL distribution a_i) in a worker thread as they a
 joined with the fused points by ``seq`` in bounded buffers (``join_limit`` unmatched entries
 each; beyond it the oldest are evicted and counted). A map thread rebuilds the map (LNF + MBS
 + SVM over every scan point, interpolated contour points labelled by the hyperplanes) at most
-``map_rate`` times a second when something changed and publishes /dmdsm/msm/map,
+``map_rate`` times a second when something changed, by default in a child process at idle
+CPU priority (``map_process``, :class:`dmdsm_common.threads.BackgroundProcess`, Linux
+``SCHED_IDLE``: the rebuild, most of this node's CPU at 1000 pulses/s, then shares neither
+the GIL with the intake and the classification nor a core the per-pulse path wants; the same
+function on the same snapshot, so the same map; starved, fewer maps are published, none
+queues; a dead child is replaced at the next rebuild), and publishes /dmdsm/msm/map,
 /dmdsm/msm/boundaries (MarkerArray: one plane patch per hyperplane and the 95 % contour
 band) and, once, /dmdsm/msm/classes (transient local). ``/dmdsm/msm/reset`` (Trigger) clears
 the map for a new object: the next map published is empty. With ``model`` empty the node
@@ -55,12 +60,14 @@ from dmdsm_common.params import (
 )
 from dmdsm_common.pointcloud import PointCloudError, from_cdr, to_array, to_cdr
 from dmdsm_common.qos import QOS_CHOICES, latched, stream_profile, throttled
+from dmdsm_common.threads import BackgroundProcess
 from dmdsm_msgs.msg import ClassSet, RawScan
 from dmdsm_msm.markers import boundary_cdr
 from dmdsm_msm.params import TABLE
 from dmdsm_msm.stage import (
     MapResult,
     MSMStage,
+    build_map,
     load_stage,
     map_dtype,
     mbs_config,
@@ -72,6 +79,10 @@ NODE_TABLE = {
     'qos': ParamSpec('reliable', 'QoS of the per-pulse input topics', choices=QOS_CHOICES,
                      read_only=True),
     'map_rate': ParamSpec(2.0, 'most map rebuilds per second [Hz]', 0.01, 100.0),
+    'map_process': ParamSpec(True, 'rebuild the map in a child process at idle CPU priority '
+                             '(SCHED_IDLE; shares no GIL or core with the intake, the '
+                             'classification or the per-pulse path); false: in a thread of '
+                             'this process', read_only=True),
     'intake_period': intake_period(0.02),
     'cpu_priority': cpu_priority('normal'),
     'classify_wait': ParamSpec(0.05, 'longest wait [s] after a RawScan for more to classify in '
@@ -135,6 +146,8 @@ class MSMNode(Node):
                                  throttled())
         self.create_service(Trigger, '/dmdsm/msm/reset', self._on_reset)
         self._stop = threading.Event()
+        self._background = (BackgroundProcess('idle', name='msm_map')
+                            if self.values['map_process'] else None)
         self._threads = [threading.Thread(target=self._classify_loop, daemon=True),
                          threading.Thread(target=self._map_loop, daemon=True)]
         for t in self._threads:
@@ -329,8 +342,15 @@ class MSMNode(Node):
                 self.diag.set('map_points', 0)
                 continue
             try:
-                result = self.stage.build_map(fused, probs, contour)
-            except Exception as exc:  # noqa: BLE001
+                if self._background is not None:
+                    result = self._background.run(build_map, self.stage.config,
+                                                  self.stage.n_classes, fused, probs, contour,
+                                                  stop=self._stop)
+                else:
+                    result = self.stage.build_map(fused, probs, contour)
+            except InterruptedError:  # stopping
+                return
+            except Exception as exc:  # noqa: BLE001 - incl. a child that died (replaced next)
                 self.diag.reject('map_failed', repr(exc))
                 continue
             # serialised straight from numpy (the band's points: no Point objects)
@@ -349,6 +369,8 @@ class MSMNode(Node):
         self._stop.set()
         for t in self._threads:
             t.join(timeout=5.0)
+        if self._background is not None:
+            self._background.close()
         super().destroy_node()
 
 

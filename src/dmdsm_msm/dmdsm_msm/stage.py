@@ -117,40 +117,47 @@ class MSMStage:
             contour: CONTOUR_DTYPE rows; its modality-0 (interpolated) rows are labelled by
                 the hyperplanes. None or empty: scan points only.
         """
-        dt = map_dtype(self.n_classes)
-        order = np.argsort(fused['seq'], kind='stable')
-        fused, probs = fused[order], np.asarray(probs, np.float64)[order]
-        interp = (contour[contour['modality'] == 0] if contour is not None and contour.size
-                  else None)
-        x = xyz(fused)
-        x_extra = xyz(interp) if interp is not None else np.zeros((0, 3))
-        res = msm_labels(x, probs, x_extra, self.config)
-        rows = np.zeros(len(fused) + len(x_extra), dt)
-        n = len(fused)
-        for name in _PASS:
-            rows[name][:n] = fused[name]
-            if interp is not None:
-                rows[name][n:] = interp[name]
-        final = res.probabilities
-        if len(x_extra) and n:
-            _, near = cKDTree(x).query(x_extra)
-            extra_probs = final[near]
-        else:
-            extra_probs = np.zeros((len(x_extra), self.n_classes))
-        all_probs = np.concatenate([final, extra_probs]) if len(x_extra) else final
-        rows['label'] = np.concatenate([res.labels, res.labels_extra]).astype(np.uint32)
-        rows['confidence'] = all_probs.max(axis=1) if len(rows) else 0
-        for h in range(self.n_classes):
-            rows[f'prob_{h}'] = all_probs[:, h]
-        rows['modality'][:n] = fused['modality']
-        rows['seq'][:n] = fused['seq']
-        rows['scan_id'][:n] = fused['scan_id']
+        return build_map(self.config, self.n_classes, fused, probs, contour)
+
+
+def build_map(config: MBSConfig, n_classes: int, fused: np.ndarray, probs: np.ndarray,
+              contour: np.ndarray | None = None) -> MapResult:
+    """:meth:`MSMStage.build_map` without the classifier (what a map child process gets:
+    the MBS configuration and the class count, not the model)."""
+    dt = map_dtype(n_classes)
+    order = np.argsort(fused['seq'], kind='stable')
+    fused, probs = fused[order], np.asarray(probs, np.float64)[order]
+    interp = (contour[contour['modality'] == 0] if contour is not None and contour.size
+              else None)
+    x = xyz(fused)
+    x_extra = xyz(interp) if interp is not None else np.zeros((0, 3))
+    res = msm_labels(x, probs, x_extra, config)
+    rows = np.zeros(len(fused) + len(x_extra), dt)
+    n = len(fused)
+    for name in _PASS:
+        rows[name][:n] = fused[name]
         if interp is not None:
-            rows['seq'][n:] = interp['seq']
-            rows['scan_id'][n:] = interp['scan_id']
-        if res.bcc_member is not None and res.bcc_member.size:
-            rows['bcc'][:n] = res.bcc_member.astype(np.uint8)
-        return MapResult(rows, list(res.hyperplanes), res)
+            rows[name][n:] = interp[name]
+    final = res.probabilities
+    if len(x_extra) and n:
+        _, near = cKDTree(x).query(x_extra)
+        extra_probs = final[near]
+    else:
+        extra_probs = np.zeros((len(x_extra), n_classes))
+    all_probs = np.concatenate([final, extra_probs]) if len(x_extra) else final
+    rows['label'] = np.concatenate([res.labels, res.labels_extra]).astype(np.uint32)
+    rows['confidence'] = all_probs.max(axis=1) if len(rows) else 0
+    for h in range(n_classes):
+        rows[f'prob_{h}'] = all_probs[:, h]
+    rows['modality'][:n] = fused['modality']
+    rows['seq'][:n] = fused['seq']
+    rows['scan_id'][:n] = fused['scan_id']
+    if interp is not None:
+        rows['seq'][n:] = interp['seq']
+        rows['scan_id'][n:] = interp['scan_id']
+    if res.bcc_member is not None and res.bcc_member.size:
+        rows['bcc'][:n] = res.bcc_member.astype(np.uint8)
+    return MapResult(rows, list(res.hyperplanes), res)
 
 
 def mbs_config(values: dict[str, Any]) -> MBSConfig:

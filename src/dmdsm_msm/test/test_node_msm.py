@@ -13,6 +13,7 @@ from __future__ import annotations
 import array
 import math
 import os
+import signal
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -37,6 +38,7 @@ from dmdsm_common.testing import (
     ProcessDied,
     assert_refuses_parameter,
     assert_sigterm_exits_0,
+    spawned_children,
     thread_policies,
 )
 from dmdsm_driver.bag import RAW_TOPIC, BagReader
@@ -338,6 +340,46 @@ def test_reset_clears_map(graph: MSMGraph, offline: Offline, raws: list[RawScan]
     probs = np.concatenate([offline.stage.classify(raw_to_arrays([raws[i]]).voltage)
                             for i in idx])
     assert_same_map(live, offline.stage.build_map(fused, probs, None).rows)
+
+
+@pytest.mark.skipif(not hasattr(os, 'SCHED_IDLE'), reason='Linux scheduling only')
+def test_map_built_in_an_idle_child_that_is_replaced_when_killed(
+        graph: MSMGraph, offline: Offline, raws: list[RawScan]) -> None:
+    """map_process (default): the map is rebuilt in a child process at SCHED_IDLE while the
+    node's own threads keep their policy; killed (SIGKILL), the child is replaced and the
+    next map still equals the offline one."""
+    m0 = len(graph.map)
+    assert graph.g.call(graph.reset, Trigger.Request()).success
+    graph.wait_map(m0, lambda r: r.size == 0, 'the empty map after reset')
+    idx = offline.scan[:12]
+    new = [copy_raw(raws[i], 60_000 + i) for i in idx]
+    fused = np.concatenate([offline.fused[i] for i in idx])
+    fused['seq'] = [m.seq for m in new]
+    probs = np.concatenate([offline.stage.classify(raw_to_arrays([raws[i]]).voltage)
+                            for i in idx])
+
+    def send(part: slice) -> None:
+        graph.send_raw(new[part])
+        for rows, msg in zip(fused[part], new[part]):
+            graph.fused_pub.publish(from_array(rows[None], msg.header.frame_id,
+                                               msg.header.stamp))
+
+    m1 = len(graph.map)
+    send(slice(0, 6))
+    graph.wait_map(m1, lambda r: r.size == 6, 'a map of 6 points')
+    children = spawned_children(graph.msm.pid)
+    assert len(children) == 1, children
+    assert os.sched_getscheduler(children[0]) == os.SCHED_IDLE
+    assert thread_policies(graph.msm.pid) == {os.SCHED_OTHER}
+    os.kill(children[0], signal.SIGKILL)
+    m2 = len(graph.map)
+    send(slice(6, 12))
+    live = graph.wait_map(m2, lambda r: r.size == 12,
+                          'a map of 12 points after the child was killed')
+    assert_same_map(live, offline.stage.build_map(fused, probs, None).rows)
+    again = spawned_children(graph.msm.pid)
+    assert len(again) == 1 and again[0] != children[0]
+    assert os.sched_getscheduler(again[0]) == os.SCHED_IDLE
 
 
 # -- parameters -----------------------------------------------------------------------------
