@@ -79,7 +79,9 @@ def assert_raw_equal(a, b) -> None:
     np.testing.assert_array_equal(np.asarray(b.direction_covariance), a.direction_covariance)
 
 
-RATE_HZ, N, KILL_AT = 100.0, 300, 150
+# the stream lasts 4.5 s after the kill point: the kill follows a /diagnostics count (1 Hz)
+# and must land mid-stream even on a loaded machine (300 pulses once saw all 300 recorded)
+RATE_HZ, N, KILL_AT = 100.0, 600, 150
 NAMES = {'sigint': signal.SIGINT, 'sigterm': signal.SIGTERM, 'sigkill': signal.SIGKILL}
 
 
