@@ -342,12 +342,9 @@ class MSMNode(Node):
                 self.diag.set('map_points', 0)
                 continue
             try:
-                if self._background is not None:
-                    result = self._background.run(build_map, self.stage.config,
-                                                  self.stage.n_classes, fused, probs, contour,
-                                                  stop=self._stop)
-                else:
-                    result = self.stage.build_map(fused, probs, contour)
+                args = (self.stage.config, self.stage.n_classes, fused, probs, contour)
+                result = (self._background.run(build_map, *args, stop=self._stop)
+                          if self._background is not None else build_map(*args))
             except InterruptedError:  # stopping
                 return
             except Exception as exc:  # noqa: BLE001 - incl. a child that died (replaced next)
