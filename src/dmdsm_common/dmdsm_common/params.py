@@ -164,8 +164,7 @@ def cpu_priority(default: str) -> ParamSpec:
 
     return ParamSpec(default, "CPU scheduling of this node's threads: 'realtime' (Linux "
                      f'SCHED_RR priority {REALTIME_PRIORITY}: wakes up ahead of all normal work; '
-                     'for the per-pulse path when the machine has headroom: near capacity the '
-                     'normal-priority readers fall behind and hold it back; needs root or an '
+                     'for the per-pulse path, whose work per pulse is bounded; needs root or an '
                      "rtprio limit, else the node warns and runs at normal priority), 'idle' "
                      '(Linux SCHED_IDLE: runs only on a core normal work leaves free; falls '
                      "behind under a sustained load near the machine's capacity) or 'normal' "
@@ -191,6 +190,43 @@ def apply_cpu_priority(node: Any, priority: str, shares_process: bool = False) -
     except OSError as exc:
         node.get_logger().warning(f'cpu_priority {priority!r} not applied ({exc}); running '
                                   'at normal priority')
+        return 'normal'
+    return priority
+
+
+#: ``intake_priority`` values: the intake thread at the process's priority, or real-time
+INTAKE_PRIORITIES = ('normal', 'realtime')
+
+
+def intake_priority(default: str) -> ParamSpec:
+    """The ``intake_priority`` parameter of a node off the per-pulse path (msm_node,
+    recorder_node) that takes the per-pulse topics with a
+    :class:`dmdsm_common.node.PolledIntake`."""
+    from dmdsm_common.threads import REALTIME_PRIORITY
+
+    return ParamSpec(default, "CPU scheduling of this node's intake thread alone (it only moves "
+                     "messages from DDS into the node's own queue): 'realtime' (Linux SCHED_RR "
+                     f'priority {REALTIME_PRIORITY}) keeps this reader taking and acknowledging '
+                     'every message while its workers fall behind, so that the backlog waits in '
+                     "this node's queue and the RELIABLE writers of the per-pulse path are not "
+                     'held back (their history fills when a reader stops acknowledging); needs '
+                     "root or an rtprio limit, else a warning and normal priority; 'normal': "
+                     'as the rest of the process', choices=INTAKE_PRIORITIES, read_only=True)
+
+
+def apply_intake_priority(node: Any, intake: Any, priority: str) -> str:
+    """Put ``intake``'s thread (a :class:`dmdsm_common.node.PolledIntake`) at ``priority``;
+    returns the priority in effect. A refusal is logged with how to allow it and the
+    thread stays as it is ('normal' returned)."""
+    from dmdsm_common.threads import set_thread_priority
+
+    if priority == 'normal':
+        return priority
+    try:
+        set_thread_priority(intake.native_id, priority)
+    except OSError as exc:
+        node.get_logger().warning(f'intake_priority {priority!r} not applied ({exc}); the '
+                                  'intake thread runs at the process priority')
         return 'normal'
     return priority
 

@@ -380,12 +380,19 @@ def assert_refuses_parameter(package: str, exe: str, override: str, name: str,
 def thread_policies(pid: int) -> set[int]:
     """The scheduling policies (``os.SCHED_*``, without the reset-on-fork flag) of every
     thread of process ``pid``."""
-    out = set()
+    return set(thread_policy_counts(pid))
+
+
+def thread_policy_counts(pid: int) -> dict[int, int]:
+    """How many threads of process ``pid`` run under each scheduling policy
+    (``os.SCHED_*``, without the reset-on-fork flag)."""
+    out: dict[int, int] = {}
     for task in os.listdir(f'/proc/{pid}/task'):
         try:
-            out.add(os.sched_getscheduler(int(task)) & ~getattr(os, 'SCHED_RESET_ON_FORK', 0))
+            policy = os.sched_getscheduler(int(task)) & ~getattr(os, 'SCHED_RESET_ON_FORK', 0)
         except ProcessLookupError:  # the thread ended meanwhile
             continue
+        out[policy] = out.get(policy, 0) + 1
     return out
 
 
@@ -439,6 +446,22 @@ def expected_policy(priority: str) -> int:
     if priority == 'realtime':
         return os.SCHED_RR if realtime_permitted() else os.SCHED_OTHER
     return os.SCHED_IDLE if priority == 'idle' else os.SCHED_OTHER
+
+
+def assert_intake_realtime(graph: Graph, proc: NodeProcess, rest: int,
+                           timeout: float = 30.0) -> None:
+    """A node started with ``intake_priority:=realtime``: where this user may, exactly one
+    thread (the intake) reaches ``SCHED_RR`` and every other one keeps policy ``rest``;
+    where not, all keep ``rest`` and the node's log says why."""
+    if expected_policy('realtime') == os.SCHED_RR:
+        graph.wait_until(lambda: thread_policy_counts(proc.pid).get(os.SCHED_RR, 0) >= 1,
+                         timeout, 'the intake thread at SCHED_RR', [proc])
+        counts = thread_policy_counts(proc.pid)
+        assert counts[os.SCHED_RR] == 1 and set(counts) == {rest, os.SCHED_RR}, counts
+    else:
+        graph.wait_until(lambda: "intake_priority 'realtime' not applied" in proc.output(),
+                         timeout, 'the intake priority refusal logged', [proc])
+        assert thread_policies(proc.pid) == {rest}
 
 
 def assert_sigterm_exits_0(proc: NodeProcess, timeout: float = 30.0) -> None:

@@ -86,8 +86,9 @@ def set_process_priority(priority: str) -> int:
 
     ``'realtime'``: Linux ``SCHED_RR`` at :data:`REALTIME_PRIORITY`, for the per-pulse path
     (driver, tof, fusion): a thread that wakes up takes a core from any normal thread at once
-    instead of waiting its turn; near the machine's capacity the normal-priority readers of
-    its topics then fall behind and hold it back (docs/performance.md). Round-robin, not
+    instead of waiting its turn. Its RELIABLE writers wait for their slowest reader, so the
+    readers off that path (msm, recorder) take their input with a real-time intake thread
+    (``intake_priority``; docs/performance.md). Round-robin, not
     FIFO, so that two busy threads of equal priority share a core. Threads and processes
     started later inherit it, except :class:`BackgroundProcess` children. Needs
     ``CAP_SYS_NICE`` (root) or an ``rtprio`` limit of at least :data:`REALTIME_PRIORITY`

@@ -132,34 +132,46 @@ def test_background_child_of_a_realtime_thread_starts_at_normal_priority() -> No
     assert r['self'] == os.SCHED_RR and r['prio'] == REALTIME_PRIORITY
 
 
+class _Log:
+    def __init__(self) -> None:
+        self.lines: list[tuple[str, str]] = []
+
+    def warning(self, text: str) -> None:
+        self.lines.append(('warning', text))
+
+    def info(self, text: str) -> None:
+        self.lines.append(('info', text))
+
+
+class _FakeNode:
+    def __init__(self) -> None:
+        self.log = _Log()
+
+    def get_logger(self) -> _Log:
+        return self.log
+
+
+def _refuse_scheduling(monkeypatch, threads) -> list[tuple]:
+    """Make the OS refuse every policy change; returns the list of attempted changes."""
+    tried: list[tuple] = []
+
+    def refuse(*args: object) -> None:
+        tried.append(args)
+        raise PermissionError(1, 'Operation not permitted')
+
+    monkeypatch.setattr(threads.os, 'sched_setscheduler', refuse)
+    monkeypatch.setattr(threads.os, 'sched_getscheduler', lambda _tid: os.SCHED_OTHER)
+    return tried
+
+
 def test_refused_priority_is_logged_and_the_node_goes_on_at_normal(monkeypatch) -> None:
     """apply_cpu_priority (unit, the OS call mocked to refuse): a warning that names the
     priority and the reason, 'normal' returned; shared processes are not touched at all."""
     from dmdsm_common import threads
     from dmdsm_common.params import apply_cpu_priority
 
-    class Log:
-        def __init__(self) -> None:
-            self.lines: list[tuple[str, str]] = []
-
-        def warning(self, text: str) -> None:
-            self.lines.append(('warning', text))
-
-        def info(self, text: str) -> None:
-            self.lines.append(('info', text))
-
-    class FakeNode:
-        log = Log()
-
-        def get_logger(self) -> Log:
-            return self.log
-
-    def refuse(*_args: object) -> None:
-        raise PermissionError(1, 'Operation not permitted')
-
-    monkeypatch.setattr(threads.os, 'sched_setscheduler', refuse)
-    monkeypatch.setattr(threads.os, 'sched_getscheduler', lambda _tid: os.SCHED_OTHER)
-    node = FakeNode()
+    _refuse_scheduling(monkeypatch, threads)
+    node = _FakeNode()
     assert apply_cpu_priority(node, 'realtime') == 'normal'
     level, text = node.log.lines[-1]
     assert level == 'warning' and "'realtime' not applied" in text and 'rtprio' in text
@@ -236,3 +248,28 @@ def test_stop_while_waiting_ends_the_child() -> None:
     timer.join()
     # the child was ended, not waited for (it would have slept 60 s)
     assert bg.pid is None and not os.path.exists(f'/proc/{pid}')
+
+
+def test_intake_priority_sets_that_thread_only_and_a_refusal_is_logged(monkeypatch) -> None:
+    """apply_intake_priority (unit, the OS call mocked): 'realtime' asks for SCHED_RR on the
+    intake's thread id and nothing else; refused, a warning naming it and 'normal'
+    returned; 'normal' touches nothing."""
+    from dmdsm_common import threads
+    from dmdsm_common.params import apply_intake_priority
+
+    class Intake:
+        native_id = 4242
+
+    tried = _refuse_scheduling(monkeypatch, threads)
+    node = _FakeNode()
+    assert apply_intake_priority(node, Intake(), 'realtime') == 'normal'
+    assert [a[0] for a in tried] == [4242] and tried[0][1] == os.SCHED_RR
+    level, text = node.log.lines[-1]
+    assert level == 'warning' and "intake_priority 'realtime' not applied" in text
+    assert 'rtprio' in text
+    assert apply_intake_priority(node, Intake(), 'normal') == 'normal'
+    assert len(tried) == 1 and len(node.log.lines) == 1
+    granted: list[tuple] = []
+    monkeypatch.setattr(threads.os, 'sched_setscheduler', lambda *a: granted.append(a))
+    assert apply_intake_priority(node, Intake(), 'realtime') == 'realtime'
+    assert granted == [(4242, os.SCHED_RR, os.sched_param(threads.REALTIME_PRIORITY))]

@@ -17,6 +17,10 @@
   each publisher's order and timing, which the player reproduces. The acquisition time stays
   in ``header.stamp``.
 * Callbacks only enqueue; a worker thread owns the writer (adds topics, writes, flushes).
+  The intake thread that takes the per-pulse topics runs at ``intake_priority`` (default
+  ``realtime`` where the OS allows): it keeps acknowledging while the writer falls behind,
+  so a slow disk or a busy core queues messages here instead of filling the publishers'
+  RELIABLE histories and holding the per-pulse path back.
   A timer flushes every ``flush_period_s``, so after a SIGKILL the bag loses at most about a
   second and :func:`dmdsm_driver.bag.recover` (``dmdsm recover BAG``) makes it readable.
 * SIGINT / SIGTERM: rclpy's signal handlers stop the spin, and ``finally`` drains the queue
@@ -53,9 +57,11 @@ from dmdsm_common.node import PolledIntake
 from dmdsm_common.params import (
     ParamSpec,
     apply_cpu_priority,
+    apply_intake_priority,
     cpu_priority,
     declare_table,
     intake_period,
+    intake_priority,
 )
 from dmdsm_driver.bag import BagError, BagWriter
 
@@ -159,6 +165,7 @@ TABLE = {
     # normal: idle lowers the fused-point latency but lets the recorder fall behind under a
     # sustained load near capacity (docs/performance.md)
     'cpu_priority': cpu_priority('normal'),
+    'intake_priority': intake_priority('realtime'),
 }
 
 
@@ -187,6 +194,8 @@ class RecorderNode(Node):
         self._queue: queue.Queue = queue.Queue()
         self._subs: dict[str, Any] = {}
         self._intake = PolledIntake(self, values['intake_period_s'], self.diag)
+        self.diag.set('intake_priority', apply_intake_priority(self, self._intake,
+                                                               values['intake_priority']))
         self._failed: set[str] = set()
         self._worker = threading.Thread(target=self._work, name='recorder_writer',
                                         daemon=True)

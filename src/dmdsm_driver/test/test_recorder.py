@@ -22,7 +22,7 @@ from rosbags.interfaces import QosDurability, QosReliability
 
 from dmdsm_common.diagnostics import status_values
 from dmdsm_common.qos import latched
-from dmdsm_common.testing import Graph, thread_policies
+from dmdsm_common.testing import Graph, assert_intake_realtime, thread_policies
 from dmdsm_driver import bag as bagmod
 from dmdsm_driver.bag import BagReader
 from dmdsm_msgs.msg import ClassSet, RawScan
@@ -204,16 +204,18 @@ def test_sigkill_then_recover_loses_at_most_a_second(recorded):
 
 @pytest.mark.skipif(not hasattr(os, 'SCHED_IDLE'), reason='Linux scheduling only')
 def test_cpu_priority_normal_by_default_idle_on_request(tmp_path):
-    """cpu_priority: the normal policy by default; 'idle' puts every thread at SCHED_IDLE."""
+    """cpu_priority: the normal policy by default but for the intake thread
+    (intake_priority 'realtime', default: SCHED_RR where permitted); 'idle' with
+    intake_priority 'normal' puts every thread at SCHED_IDLE."""
+    extra = {'default': {}, 'idle': {'cpu_priority': 'idle', 'intake_priority': 'normal'}}
     with Graph() as g:
         procs = {p: g.start('dmdsm_driver', 'recorder_node', name=f'rec_{p}',
-                            params={'output': str(tmp_path / p),
-                                    **({'cpu_priority': p} if p != 'default' else {})},
+                            params={'output': str(tmp_path / p), **extra[p]},
                             ros_args=['-r', f'__node:=rec_{p}'])
-                 for p in ('default', 'idle')}
+                 for p in extra}
         for p in procs:  # ready: the bag directory exists
             g.wait_until(lambda p=p: (tmp_path / p / 'metadata.yaml').exists()
                          or any((tmp_path / p).glob('*.mcap')), 30.0, f'recorder {p}',
                          list(procs.values()))
-        assert thread_policies(procs['default'].pid) == {os.SCHED_OTHER}
+        assert_intake_realtime(g, procs['default'], os.SCHED_OTHER)
         assert thread_policies(procs['idle'].pid) == {os.SCHED_IDLE}

@@ -34,8 +34,10 @@ msm_node:
     map_process: true
     # period of taking what waits on the per-pulse input topics [s] (a polling thread, not the executor: ~4x less CPU per message; adds at most this much latency) [0.0005, 1.0] (read-only)
     intake_period: 0.02
-    # CPU scheduling of this node's threads: 'realtime' (Linux SCHED_RR priority 10: wakes up ahead of all normal work; for the per-pulse path when the machine has headroom: near capacity the normal-priority readers fall behind and hold it back; needs root or an rtprio limit, else the node warns and runs at normal priority), 'idle' (Linux SCHED_IDLE: runs only on a core normal work leaves free; falls behind under a sustained load near the machine's capacity) or 'normal' (as started) (normal | idle | realtime) (read-only)
+    # CPU scheduling of this node's threads: 'realtime' (Linux SCHED_RR priority 10: wakes up ahead of all normal work; for the per-pulse path, whose work per pulse is bounded; needs root or an rtprio limit, else the node warns and runs at normal priority), 'idle' (Linux SCHED_IDLE: runs only on a core normal work leaves free; falls behind under a sustained load near the machine's capacity) or 'normal' (as started) (normal | idle | realtime) (read-only)
     cpu_priority: normal
+    # CPU scheduling of this node's intake thread alone (it only moves messages from DDS into the node's own queue): 'realtime' (Linux SCHED_RR priority 10) keeps this reader taking and acknowledging every message while its workers fall behind, so that the backlog waits in this node's queue and the RELIABLE writers of the per-pulse path are not held back (their history fills when a reader stops acknowledging); needs root or an rtprio limit, else a warning and normal priority; 'normal': as the rest of the process (normal | realtime) (read-only)
+    intake_priority: realtime
     # longest wait [s] after a RawScan for more to classify in the same BOSS call (up to 64); 0 classifies what is queued [0.0, 1.0]
     classify_wait: 0.05
     # most messages waiting for the worker; beyond it a message is rejected and counted, never silently dropped [1, 100000000] (read-only)

@@ -29,6 +29,10 @@ per-pulse stages leave free: lower fused-point latency, but under a sustained lo
 machine's capacity the map falls behind without bound (a 10-minute soak at 1000/s on two
 cores: 2.5 GB of queued pulses), so the default is ``normal`` (docs/performance.md). Composed
 with the per-pulse nodes in one process (``stages``) it keeps the process's priority.
+The intake thread alone runs at ``intake_priority`` (default ``realtime``): it takes and
+acknowledges every RawScan and fused cloud as they come even while classification falls
+behind, so the backlog waits in this node's queue instead of filling the driver's and
+fusion's RELIABLE writer histories and holding the per-pulse path back.
 """
 
 from __future__ import annotations
@@ -54,9 +58,11 @@ from dmdsm_common.params import (
     QUEUE_LIMIT,
     ParamSpec,
     apply_cpu_priority,
+    apply_intake_priority,
     cpu_priority,
     declare_table,
     intake_period,
+    intake_priority,
 )
 from dmdsm_common.pointcloud import PointCloudError, from_cdr, to_array, to_cdr
 from dmdsm_common.qos import QOS_CHOICES, latched, stream_profile, throttled
@@ -85,6 +91,7 @@ NODE_TABLE = {
                              'this process', read_only=True),
     'intake_period': intake_period(0.02),
     'cpu_priority': cpu_priority('normal'),
+    'intake_priority': intake_priority('realtime'),
     'classify_wait': ParamSpec(0.05, 'longest wait [s] after a RawScan for more to classify in '
                                'the same BOSS call (up to 64); 0 classifies what is queued',
                                0.0, 1.0),
@@ -139,6 +146,8 @@ class MSMNode(Node):
         # not latency-critical inputs (the map is rebuilt at map_rate): taken by a polling
         # thread, ~4x less CPU per message than executor wake-ups (see PolledIntake)
         self._intake = PolledIntake(self, self.values['intake_period'], self.diag)
+        self.diag.set('intake_priority', apply_intake_priority(
+            self, self._intake, self.values['intake_priority']))
         self._intake.subscribe(RawScan, '/dmdsm/raw', self._on_raw, qos)
         self._intake.subscribe(PointCloud2, '/dmdsm/fusion/points', self._on_fused, qos,
                                raw=True)  # decoded by from_cdr

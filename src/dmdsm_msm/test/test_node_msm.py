@@ -36,10 +36,10 @@ from dmdsm_common.testing import (
     Graph,
     HarnessError,
     ProcessDied,
+    assert_intake_realtime,
     assert_refuses_parameter,
     assert_sigterm_exits_0,
     spawned_children,
-    thread_policies,
 )
 from dmdsm_driver.bag import RAW_TOPIC, BagReader
 from dmdsm_fusion.contour import ContourModel
@@ -370,7 +370,8 @@ def test_map_built_in_an_idle_child_that_is_replaced_when_killed(
     children = spawned_children(graph.msm.pid)
     assert len(children) == 1, children
     assert os.sched_getscheduler(children[0]) == os.SCHED_IDLE
-    assert thread_policies(graph.msm.pid) == {os.SCHED_OTHER}
+    # the node at its defaults: cpu_priority normal, the intake thread alone realtime
+    assert_intake_realtime(graph.g, graph.msm, os.SCHED_OTHER, TIMEOUT)
     os.kill(children[0], signal.SIGKILL)
     m2 = len(graph.map)
     send(slice(6, 12))
@@ -400,15 +401,19 @@ def test_bad_parameter_rejected_node_keeps_running(graph: MSMGraph, name: str,
 @pytest.mark.skipif(not hasattr(os, 'SCHED_IDLE'), reason='Linux scheduling only')
 def test_cpu_priority_normal_by_default_idle_on_request(graph: MSMGraph,
                                                        model_path: Path) -> None:
-    """cpu_priority 'normal' (default) leaves the node's threads alone; 'idle' puts every
-    thread, those DDS started before the parameter was read included, at SCHED_IDLE."""
-    assert thread_policies(graph.msm.pid) == {os.SCHED_OTHER}
+    """cpu_priority 'normal' (default) leaves the node's threads alone but for the intake
+    thread (intake_priority 'realtime', default: SCHED_RR where this user may, else it
+    stays as it was and the node says why); 'idle' puts every thread, those DDS started
+    before the parameter was read included, at SCHED_IDLE, and the intake then goes from
+    there to SCHED_RR."""
+    assert_intake_realtime(graph.g, graph.msm, os.SCHED_OTHER, TIMEOUT)
     idle = graph.g.start('dmdsm_msm', 'msm_node', name='msm_idle',
-                         params={'model': str(model_path), 'cpu_priority': 'idle'},
+                         params={'model': str(model_path), 'cpu_priority': 'idle',
+                                 'intake_priority': 'realtime'},
                          ros_args=['-r', '__node:=msm_idle'])
     graph.g.wait_until(lambda: 'msm_idle' in graph.g.node.get_node_names(), TIMEOUT,
                        'msm_idle in the graph', [idle])
-    assert thread_policies(idle.pid) == {os.SCHED_IDLE}
+    assert_intake_realtime(graph.g, idle, os.SCHED_IDLE, TIMEOUT)
     idle.stop(timeout=TIMEOUT)
 
 
