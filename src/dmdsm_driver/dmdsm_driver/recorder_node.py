@@ -53,6 +53,7 @@ from rosbags.interfaces import (
 )
 
 from dmdsm_common.diagnostics import ERROR, OK, Diagnostics
+from dmdsm_common.memory import BacklogTrim
 from dmdsm_common.node import PolledIntake
 from dmdsm_common.params import (
     ParamSpec,
@@ -192,6 +193,7 @@ class RecorderNode(Node):
         self.diag = Diagnostics(self)
         self.diag.set('cpu_priority', priority)
         self._queue: queue.Queue = queue.Queue()
+        self._trim = BacklogTrim()
         self._subs: dict[str, Any] = {}
         self._intake = PolledIntake(self, values['intake_period_s'], self.diag)
         self.diag.set('intake_priority', apply_intake_priority(self, self._intake,
@@ -272,6 +274,9 @@ class RecorderNode(Node):
                     self._bag.write(topic, t_ns, data)
                     self.diag.count('recorded')
                     self.diag.count('recorded' + topic)  # e.g. recorded/dmdsm/raw
+                    del item, data
+                    if self._trim.note(self._queue.qsize()):  # a backlog drained
+                        self.diag.count('memory_trims')
             except Exception as exc:  # a failing write must not kill the recorder silently
                 self.diag.reject('write_error', repr(exc))
                 self.diag.status(ERROR, f'bag write failed: {exc}')

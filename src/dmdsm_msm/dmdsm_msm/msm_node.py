@@ -52,6 +52,7 @@ from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
 from dmdsm_common.diagnostics import ERROR, OK, Diagnostics
+from dmdsm_common.memory import BacklogTrim
 from dmdsm_common.messages import raw_to_arrays
 from dmdsm_common.node import PolledIntake, run_node
 from dmdsm_common.params import (
@@ -136,6 +137,7 @@ class MSMNode(Node):
         self._dirty = False
         self._generation = 0  # bumped by a reset: a map built before it is not published
         self._queue: queue.Queue = queue.Queue()
+        self._trim = BacklogTrim()
         self._map_pub = self.create_publisher(PointCloud2, '/dmdsm/msm/map', throttled())
         self._bnd_pub = self.create_publisher(MarkerArray, '/dmdsm/msm/boundaries', throttled())
         self._cls_pub = self.create_publisher(ClassSet, '/dmdsm/msm/classes', latched())
@@ -301,6 +303,9 @@ class MSMNode(Node):
             except Exception as exc:  # noqa: BLE001 - never die on a bad batch
                 for msg in batch:
                     self.diag.reject('classify_failed', f'seq {msg.seq}: {exc!r}')
+            del batch
+            if self._trim.note(self._queue.qsize()):  # a backlog drained: RSS back down
+                self.diag.count('memory_trims')
 
     def _classify(self, batch: list[RawScan]) -> None:
         m = getattr(self.stage.model, 'n_features_in_', None)  # samples per pulse it expects
