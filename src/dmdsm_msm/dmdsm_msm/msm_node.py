@@ -137,6 +137,7 @@ class MSMNode(Node):
         self._dirty = False
         self._generation = 0  # bumped by a reset: a map built before it is not published
         self._queue: queue.Queue = queue.Queue()
+        self._fused_in: queue.Queue = queue.Queue()  # (generation, CDR) from the intake
         self._trim = BacklogTrim()
         self._map_pub = self.create_publisher(PointCloud2, '/dmdsm/msm/map', throttled())
         self._bnd_pub = self.create_publisher(MarkerArray, '/dmdsm/msm/boundaries', throttled())
@@ -219,7 +220,23 @@ class MSMNode(Node):
         self._queue.put(msg)
 
     def _on_fused(self, data: bytes) -> None:
+        # the intake thread only enqueues (it may run real-time: a lock shared with the
+        # normal-priority workers would make it wait for them); the classify loop joins
         self.diag.count('received.fused')
+        self._fused_in.put((self._generation, data))
+
+    def _join_fused(self) -> None:
+        """Decode the fused clouds the intake queued and join them with the a_i by seq
+        (on the classify thread); clouds received before the last reset are dropped."""
+        while True:
+            try:
+                generation, data = self._fused_in.get_nowait()
+            except queue.Empty:
+                return
+            if generation == self._generation:
+                self._add_fused(data)
+
+    def _add_fused(self, data: bytes) -> None:
         try:
             msg = from_cdr(data)
             rows = to_array(msg)
@@ -284,6 +301,7 @@ class MSMNode(Node):
         # (water bottle model). The map is rebuilt at map_rate, so waiting classify_wait for
         # a fuller batch delays nothing a user sees, and the raw -> fused path is elsewhere.
         while not self._stop.is_set():
+            self._join_fused()
             try:
                 batch = [self._queue.get(timeout=0.1)]
             except queue.Empty:
@@ -304,6 +322,7 @@ class MSMNode(Node):
                 for msg in batch:
                     self.diag.reject('classify_failed', f'seq {msg.seq}: {exc!r}')
             del batch
+            self._join_fused()
             if self._trim.note(self._queue.qsize()):  # a backlog drained: RSS back down
                 self.diag.count('memory_trims')
 
