@@ -47,6 +47,11 @@ intake threads at ``intake_priority`` ``realtime``), the virtual device at its d
 thread at the driver's priority (recorded as ``probe_priority``; a grasp planner that wants
 the latency runs its subscriber so).
 
+Latency is taken twice: by the probe in this process (``latency_ms``, the headline; its
+intake thread shares the GIL with this script's bookkeeping) and by a consumer process that
+does nothing else (``latency_probe.py``, at the driver's priority: ``consumer_latency_ms``),
+as a grasp planner's perception subscriber would run.
+
 Peer runs (unless ``--no-peer``), at most 30 s each: 1000 pulses/s with fusion_node's
 contour off (``contour_rate:=0``), to separate the per-pulse path from the contour thread;
 1000 pulses/s with every node and the probe at normal priority (``NORMAL_PRIORITY``: what a
@@ -292,6 +297,13 @@ def run_rate(rate: float, duration: float, scene_path: Path, reset_every: int | 
             'cpu_priority', TABLE['cpu_priority'].default)
         out['probe_priority'] = (probe_thread_priority(intake)
                                  if driver_priority == 'realtime' else 'normal')
+        # the consumer in a process of its own (latency_probe.py), at the driver's priority
+        consumer_path = work / f'consumer_{tag}.npy'
+        consumer_path.unlink(missing_ok=True)
+        consumer = g.start_command(
+            [sys.executable, str(Path(__file__).resolve().parent / 'latency_probe.py'),
+             '--out', str(consumer_path), '--priority',
+             'realtime' if driver_priority == 'realtime' else 'normal'], 'latency_probe')
         procs = {'recorder_node': g.start('dmdsm_driver', 'recorder_node', params={
             'output': str(record), **params.get('recorder_node', {})})}
         procs['tof_node'] = g.start('dmdsm_tof', 'tof_node',
@@ -310,8 +322,8 @@ def run_rate(rate: float, duration: float, scene_path: Path, reset_every: int | 
         plist = list(procs.values())
         g.wait_until(lambda: g.node.count_subscribers(RAW) >= 3, 60.0,
                      'tof, msm and the recorder on raw', plist)
-        g.wait_until(lambda: g.node.count_subscribers(FUSED) >= 3, 60.0,
-                     'probe, msm and the recorder on fused', plist)
+        g.wait_until(lambda: g.node.count_subscribers(FUSED) >= 4, 60.0,
+                     'the two probes, msm and the recorder on fused', [*plist, consumer])
         t_dev = time.monotonic()
         procs['virtual_device'] = g.start_command(
             [str(executable('dmdsm_driver', 'virtual_device')), '--scene', str(scene_path),
@@ -414,6 +426,7 @@ def run_rate(rate: float, duration: float, scene_path: Path, reset_every: int | 
         for name in ('virtual_device', 'driver_node', 'tof_node', 'fusion_node', 'msm_node',
                      'recorder_node'):
             procs[name].stop(timeout=20.0)
+        consumer.stop(timeout=20.0)
         intake.close()
     recv, pub, stamp = probe.arrays()
     lat_ms = (recv - stamp) / 1e6
@@ -431,6 +444,15 @@ def run_rate(rate: float, duration: float, scene_path: Path, reset_every: int | 
     out['stage_latency_ms'] = stage_latency(record)
     out['latency_ms'] = _percentiles(lat_ms)
     out['publish_latency_ms'] = _percentiles((pub - stamp) / 1e6)  # fusion_node's publication
+    try:
+        times = np.load(consumer_path)
+    except (OSError, ValueError) as exc:
+        out['consumer_error'] = f'{exc!r}: {consumer.output(800)}'
+        times = np.zeros((0, 3), np.int64)
+    out['consumer_received'] = int(len(times))
+    out['consumer_latency_ms'] = _percentiles((times[:, 0] - times[:, 2]) / 1e6)
+    out['consumer_priority'] = ('realtime' if 'ready at realtime' in consumer.output()
+                                else 'normal')
     k = max(1, lat_ms.size // 20)
     out['latency_ms_last_5pct_median'] = float(np.median(lat_ms[-k:])) if lat_ms.size else None
     if recv.size > 1:
@@ -493,7 +515,9 @@ def main() -> int:
             f"{r['tof_published']}  fused {r['fused_received']}  recorded {r['recorded']}  "
             f"lost {r['lost']}  p50 {lat['p50']} p99 {lat['p99']} ms  last "
             f"{r['latency_ms_last_5pct_median']} ms  cpu {r['cpu_cores']}")
-        pl = r['publish_latency_ms']
+        pl, cl = r['publish_latency_ms'], r['consumer_latency_ms']
+        say(f"  consumer process ({r['consumer_priority']}, {r['consumer_received']} received):"
+            f" p50 {cl['p50']} p99 {cl['p99']} ms")
         say(f"  at fusion_node's publication: p50 {pl['p50']} p99 {pl['p99']} ms; "
             'per stage (p50 / p99 ms): ' + ', '.join(
             f"{k} {v['p50']:.1f} / {v['p99']:.1f}" for k, v in r['stage_latency_ms'].items()))

@@ -126,6 +126,10 @@ def peers(key: str, d: dict[str, Any]) -> str:
         lv = d['live']
         r1 = next((r for r in lv['runs'] if r['rate'] == 1000), None)
         txt = f"p50 {_fmt(r1['latency_ms']['p50'], ' ms', 1)}" if r1 else 'no 1000/s run'
+        cl = (r1 or {}).get('consumer_latency_ms')
+        if cl and cl.get('p99') is not None:
+            txt += (f"; a consumer process of its own ({r1.get('consumer_priority')}): p50 "
+                    f"{_fmt(cl['p50'], ' ms', 1)} p99 {_fmt(cl['p99'], ' ms', 1)}")
         if r1 and r1.get('publish_latency_ms'):
             pl = r1['publish_latency_ms']
             txt += (f"; at fusion_node's publication p50 {_fmt(pl['p50'], ' ms', 1)} p99 "
