@@ -40,12 +40,12 @@ The escalation stops after the first rate at or above the 1000/s target that los
 (``--all-rates`` runs them all); the lower rates and 1000/s always run. When none of them is
 lossless, ``--fallback-rate`` (default 100/s) is tried, so the result names a working rate.
 
-Priorities: every node at its defaults (driver, tof and fusion ``cpu_priority`` ``realtime``:
-Linux ``SCHED_RR`` where this user may; msm_node and the recorder ``normal`` with their
-intake threads at ``intake_priority`` ``realtime``), the virtual device at its default
-``realtime`` (it stands in for a DAQ, whose triggers no host load delays), the probe's intake
-thread at the driver's priority (recorded as ``probe_priority``; a grasp planner that wants
-the latency runs its subscriber so).
+Priorities: every node at its default ``cpu_priority`` (``normal``; msm_node's and the
+recorder's intake threads at their default ``intake_priority`` ``realtime``), the virtual
+device at
+its default ``realtime`` (Linux ``SCHED_RR`` where this user may: it stands in for a DAQ,
+whose triggers no host load delays), the probe at the driver's priority (recorded as
+``probe_priority``).
 
 Latency is taken twice: by the probe in this process (``latency_ms``, the headline; its
 intake thread shares the GIL with this script's bookkeeping) and by a consumer process that
@@ -54,9 +54,12 @@ as a grasp planner's perception subscriber would run.
 
 Peer runs (unless ``--no-peer``), at most 30 s each: 1000 pulses/s with fusion_node's
 contour off (``contour_rate:=0``), to separate the per-pulse path from the contour thread;
-1000 pulses/s with every node and the probe at normal priority (``NORMAL_PRIORITY``: what a
-machine that grants no real-time scheduling gets, and what the priorities buy); 100 pulses/s
-with default parameters, the same graph at a tenth of the load.
+1000 pulses/s with driver, tof and fusion at ``cpu_priority:=realtime`` and the probe's
+intake thread so too (a grasp planner that wants the latency runs its subscriber so): what
+real-time priority for the per-pulse path buys (it is not the default: on slow stretches of
+this machine it stalls for seconds at the device -> driver hop, docs/performance.md); 100
+pulses/s with default parameters, the same
+graph at a tenth of the load.
 """
 
 from __future__ import annotations
@@ -99,12 +102,8 @@ SERIES = (('driver_node', 'published'), ('tof_node', 'received'), ('tof_node', '
           ('msm_node', 'received.raw'), ('msm_node', 'received.fused'),
           ('msm_node', 'classified'), ('recorder_node', 'recorded/dmdsm/raw'),
           ('recorder_node', 'recorded/dmdsm/fusion/points'))
-#: the nodes every pulse passes through before it is a fused point (real-time by default)
+#: the nodes every pulse passes through before it is a fused point (the real-time peer)
 PER_PULSE_NODES = ('driver_node', 'tof_node', 'fusion_node')
-#: overrides that put every node at normal priority (the peer of the default priorities)
-NORMAL_PRIORITY: dict[str, dict[str, Any]] = {
-    **{n: {'cpu_priority': 'normal'} for n in PER_PULSE_NODES},
-    **{n: {'intake_priority': 'normal'} for n in ('msm_node', 'recorder_node')}}
 NODES = ('driver_node', 'tof_node', 'fusion_node', 'msm_node', 'recorder_node',
          'virtual_device')
 
@@ -546,10 +545,11 @@ def main() -> int:
                         params=with_params(fusion_node={'contour_rate': 0.0}))
         say(f"  peer: sent {peer['device_sent']} fused {peer['fused_received']} lost "
             f"{peer['lost']} p99 {peer['latency_ms']['p99']} ms cpu {peer['cpu_cores']}")
-        say(f'live peer: 1000 pulses/s for {d_peer:.0f} s with every node at normal priority '
-            '(cpu_priority:=normal, intake_priority:=normal; the probe too) ...')
-        rt = run_rate(1000.0, d_peer, scene_path, reset, work, tag='_normal',
-                      params=with_params(**NORMAL_PRIORITY))
+        say(f'live peer: 1000 pulses/s for {d_peer:.0f} s with the per-pulse path at real-time '
+            'priority (driver, tof, fusion cpu_priority:=realtime; the probe too) ...')
+        rt = run_rate(1000.0, d_peer, scene_path, reset, work, tag='_realtime',
+                      params=with_params(**{n: {'cpu_priority': 'realtime'}
+                                            for n in PER_PULSE_NODES}))
         pl = rt['publish_latency_ms']
         say(f"  peer: sent {rt['device_sent']} fused {rt['fused_received']} lost "
             f"{rt['lost']} p50 {rt['latency_ms']['p50']} p99 {rt['latency_ms']['p99']} ms "
@@ -567,7 +567,7 @@ def main() -> int:
     up = [r['rate'] for r in runs if r['keeps_up']]
     at_1k = next((r for r in runs if r['rate'] == 1000), None)
     res = {'runs': runs, 'peer_contour_off_1k': peer, 'peer_low_rate': low,
-           'peer_normal_priority_1k': rt,
+           'peer_realtime_1k': rt,
            'scene': str(scene_path), 'scene_points': SCENE_POINTS,
            'reset_every': None if args.no_reset else SCENE_POINTS,
            'live_max_rate_zero_loss': max(ok) if ok else 0,

@@ -1,15 +1,15 @@
 """Soak: the live graph for 10 minutes at one rate; loss and memory growth after warm-up.
 
     python bench/bench_soak.py [--quick] [--rate 1000] [--duration 600] [--warmup 60]
-                               [--normal-priority] [--json OUT]
+                               [--realtime] [--json OUT]
 
 The same graph and counting as ``bench_live.py`` (virtual device -> driver -> tof -> fusion ->
 msm, recorder on, the object reset after every scene repetition so the map and contour do
 not grow without bound), one rate for ``--duration`` seconds (``--quick``: 60 s, warm-up 20
 s). Reported: sent / fused / lost (``zero_loss``), and per node the peak RSS over the two
 reset cycles after the warm-up and over the last two cycles while the device streamed, and
-the growth between them (target < 5 %). Priorities: the nodes' defaults (as bench_live);
-``--normal-priority``: every node and the probe at normal priority (bench_live's peer). Like
+the growth between them (target < 5 %). ``--realtime``: driver, tof and fusion at
+``cpu_priority:=realtime`` (and the probe's intake thread, as in bench_live's peer); like
 bench_live, a rate the graph cannot keep up with is aborted after 15 s of growing backlog
 (``aborted`` says so) and the soak runs at ``--fallback-rate`` instead (default 100/s).
 """
@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_live import NORMAL_PRIORITY, SCENE_POINTS, run_rate  # noqa: E402
+from bench_live import PER_PULSE_NODES, SCENE_POINTS, run_rate  # noqa: E402
 from bench_util import CACHE, arg_parser, ring_scene, say, scene_file, write_fragment  # noqa: E402
 
 
@@ -32,11 +32,11 @@ def main() -> int:
     ap.add_argument('--warmup', type=float, default=None, help='seconds (default 60)')
     ap.add_argument('--fallback-rate', type=float, default=100.0,
                     help='soak at this rate when --rate is aborted (0: none)')
-    ap.add_argument('--normal-priority', action='store_true',
-                    help='every node at normal priority (cpu_priority:=normal, '
-                         'intake_priority:=normal), not the real-time defaults')
+    ap.add_argument('--realtime', action='store_true',
+                    help='the per-pulse path (driver, tof, fusion) at cpu_priority:=realtime')
     args = ap.parse_args()
-    params = NORMAL_PRIORITY if args.normal_priority else None
+    params = ({n: {'cpu_priority': 'realtime'} for n in PER_PULSE_NODES} if args.realtime
+              else None)
     duration = args.duration or (60.0 if args.quick else 600.0)
     warmup = args.warmup or (20.0 if args.quick else 60.0)
     work = CACHE / 'soak'
@@ -93,9 +93,9 @@ def main() -> int:
            'soak_worst_growth_pct': worst,
            'soak_rss_series': [buckets[k] for k in sorted(buckets)],
            'soak_latency_ms': r.get('latency_ms'),
-           'soak_priorities': 'normal' if args.normal_priority else 'default',
+           'soak_per_pulse_priority': 'realtime' if args.realtime else 'default',
            'command': f'python bench/bench_soak.py --rate {args.rate:g} --duration {duration:g}'
-                      + (' --normal-priority' if args.normal_priority else '')}
+                      + (' --realtime' if args.realtime else '')}
     say(f'soak: sent {out["soak_sent"]} fused {out["soak_fused"]} lost {out["soak_lost"]}; '
         f'worst RSS growth after warm-up {worst}')
     write_fragment(args.json, out)

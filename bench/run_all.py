@@ -138,9 +138,9 @@ def peers(key: str, d: dict[str, Any]) -> str:
         if pr:
             txt += (f"; contour off: p50 {_fmt(pr['latency_ms']['p50'], ' ms', 1)} p99 "
                     f"{_fmt(pr['latency_ms']['p99'], ' ms', 1)}")
-        rt = lv.get('peer_normal_priority_1k')
+        rt = lv.get('peer_realtime_1k')
         if rt:
-            txt += (f"; every node at normal priority: p50 "
+            txt += (f"; per-pulse path at cpu_priority:=realtime: p50 "
                     f"{_fmt(rt['latency_ms']['p50'], ' ms', 1)} p99 "
                     f"{_fmt(rt['latency_ms']['p99'], ' ms', 1)} (probe at "
                     f"{rt.get('probe_priority')} priority; at fusion_node's publication p99 "

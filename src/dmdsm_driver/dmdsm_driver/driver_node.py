@@ -110,7 +110,7 @@ TABLE: dict[str, ParamSpec] = {
                                   read_only=True),
     'wait_timeout_s': ParamSpec(30.0, 'longest hold for wait_for_subscribers [s]; then publish '
                                 'anyway (logged)', 0.0, 3600.0, read_only=True),
-    'cpu_priority': cpu_priority('realtime'),
+    'cpu_priority': cpu_priority('normal'),
 }
 
 

@@ -142,12 +142,11 @@ def test_1000_pulses_at_200hz_equal_the_simulator(tmp_path, period):
                      'open retries', processes=[driver])
         dev = start_device(g, tmp_path, link, '--count', str(n_pulses), '--rate', '200')
         g.wait_for_count(raw, 1, timeout=30, processes=[driver])
-        # default cpu_priority: the driver and the device (a DAQ's stand-in) realtime where
-        # this user may
-        want = expected_policy('realtime')
-        assert thread_policies(driver.pid) == {want}
-        assert vals['cpu_priority'] == ('realtime' if want == os.SCHED_RR else 'normal')
-        assert thread_policies(dev.pid) == {want}
+        # default cpu_priority: the driver normal, the device (a DAQ's stand-in) realtime
+        # where this user may
+        assert thread_policies(driver.pid) == {os.SCHED_OTHER}
+        assert vals['cpu_priority'] == 'normal'
+        assert thread_policies(dev.pid) == {expected_policy('realtime')}
         # computed while the device streams
         batch = Simulator(load_scene(scene_path(SCENE)), SEED).run()
         got = g.wait_for_count(raw, n_pulses, timeout=30, processes=[driver])

@@ -91,7 +91,7 @@ NODE_TABLE = {
                                  read_only=True),
     'queue_limit': QUEUE_LIMIT,
     'intake_period': intake_period(0.002),
-    'cpu_priority': cpu_priority('realtime'),
+    'cpu_priority': cpu_priority('normal'),
 }
 #: Most queued messages the worker fuses in one call (bounds the latency a batch adds).
 BATCH_MAX = 64

@@ -38,7 +38,6 @@ from dmdsm_common.testing import (
     assert_refuses_parameter,
     assert_sigterm_exits_0,
     child_pids,
-    expected_policy,
     spawned_children,
     thread_policies,
 )
@@ -445,8 +444,8 @@ def test_contour_runs_in_an_idle_child_that_is_replaced_when_killed(
     assert len(children) == 1, children
     child = children[0]
     assert os.sched_getscheduler(child) == os.SCHED_IDLE
-    # the node itself at its default cpu_priority (realtime where this user may)
-    assert thread_policies(graph.fusion.pid) == {expected_policy('realtime')}
+    # the node itself at its default cpu_priority (normal)
+    assert thread_policies(graph.fusion.pid) == {os.SCHED_OTHER}
     os.kill(child, signal.SIGKILL)
     c1 = len(graph.contour)
     for r in rows[6:]:

@@ -223,6 +223,9 @@ class MSMNode(Node):
         # the intake thread only enqueues (it may run real-time: a lock shared with the
         # normal-priority workers would make it wait for them); the classify loop joins
         self.diag.count('received.fused')
+        if self._fused_in.qsize() >= self.values['queue_limit']:
+            self.diag.reject('queue_full', f"fused queue holds {self.values['queue_limit']}")
+            return
         self._fused_in.put((self._generation, data))
 
     def _join_fused(self) -> None:

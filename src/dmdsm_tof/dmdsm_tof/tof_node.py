@@ -55,7 +55,7 @@ NODE_TABLE = {
     'queue_limit': ParamSpec(1_000_000, 'most pulses waiting for the worker; beyond it a '
                              'pulse is rejected and counted, never silently dropped', 1,
                              100_000_000, read_only=True),
-    'cpu_priority': cpu_priority('realtime'),
+    'cpu_priority': cpu_priority('normal'),
 }
 _WORD = re.compile(r'[A-Za-z][A-Za-z_-]*')
 

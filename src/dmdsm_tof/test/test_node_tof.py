@@ -328,26 +328,24 @@ def test_valid_parameter_change_takes_effect(tof: ToFGraph, raws: list[RawScan])
 
 # -- CPU priority ---------------------------------------------------------------------------
 @pytest.mark.skipif(not hasattr(os, 'SCHED_RR'), reason='Linux scheduling only')
-def test_cpu_priority_realtime_by_default_normal_on_request(tof: ToFGraph) -> None:
-    """Default cpu_priority realtime: every thread at SCHED_RR where this user may, else a
-    warning and SCHED_OTHER; /diagnostics says which. 'normal': the threads keep
-    SCHED_OTHER."""
-    want = expected_policy('realtime')
-    assert thread_policies(tof.proc.pid) == {want}
+def test_cpu_priority_normal_by_default_realtime_on_request(tof: ToFGraph) -> None:
+    """Default cpu_priority normal: the threads keep SCHED_OTHER. 'realtime': every thread at
+    SCHED_RR where this user may, else a warning and SCHED_OTHER; /diagnostics says which."""
+    assert thread_policies(tof.proc.pid) == {os.SCHED_OTHER}
     values = wait_status(tof.g, tof.diag, NODE, lambda v: 'cpu_priority' in v,
                          'cpu_priority on /diagnostics')
+    assert values['cpu_priority'] == 'normal'
+    rt = tof.g.start('dmdsm_tof', 'tof_node', name='tof_rt', params={'cpu_priority': 'realtime'},
+                     ros_args=['-r', '__node:=tof_rt'])
+    tof.g.wait_until(lambda: 'ready' in rt.output(), TIMEOUT, 'tof_rt ready', [rt])
+    want = expected_policy('realtime')
+    assert thread_policies(rt.pid) == {want}
+    values = wait_status(tof.g, tof.diag, '/tof_rt', lambda v: 'cpu_priority' in v,
+                         'tof_rt cpu_priority on /diagnostics')
     assert values['cpu_priority'] == ('realtime' if want == os.SCHED_RR else 'normal')
     if want != os.SCHED_RR:
-        assert "cpu_priority 'realtime' not applied" in tof.proc.output()
-    plain = tof.g.start('dmdsm_tof', 'tof_node', name='tof_normal',
-                        params={'cpu_priority': 'normal'}, ros_args=['-r', '__node:=tof_normal'])
-    tof.g.wait_until(lambda: 'ready' in plain.output(), TIMEOUT, 'tof_normal ready', [plain])
-    assert thread_policies(plain.pid) == {os.SCHED_OTHER}
-    values = wait_status(tof.g, tof.diag, '/tof_normal', lambda v: 'cpu_priority' in v,
-                         'tof_normal cpu_priority on /diagnostics')
-    assert values['cpu_priority'] == 'normal'
-    assert "not applied" not in plain.output()
-    assert_sigterm_exits_0(plain, TIMEOUT)
+        assert "cpu_priority 'realtime' not applied" in rt.output()
+    assert_sigterm_exits_0(rt, TIMEOUT)
 
 
 # -- start-up and shutdown --------------------------------------------------------------------
