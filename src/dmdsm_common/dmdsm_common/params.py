@@ -164,9 +164,9 @@ def cpu_priority(default: str) -> ParamSpec:
 
     return ParamSpec(default, "CPU scheduling of this node's threads: 'realtime' (Linux "
                      f'SCHED_RR priority {REALTIME_PRIORITY}: wakes up ahead of all normal work; '
-                     'for the per-pulse path when the machine has headroom: on a slow stretch the '
-                     "serial / pty handover in the kernel's normal-priority workers falls "
-                     'seconds behind (docs/performance.md); needs root or an '
+                     'for the per-pulse path when the machine has headroom: on slow stretches '
+                     'of a loaded 2-core machine its device -> driver hop stalled for seconds '
+                     '(docs/performance.md); needs root or an '
                      "rtprio limit, else the node warns and runs at normal priority), 'idle' "
                      '(Linux SCHED_IDLE: runs only on a core normal work leaves free; falls '
                      "behind under a sustained load near the machine's capacity) or 'normal' "

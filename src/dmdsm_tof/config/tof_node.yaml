@@ -28,5 +28,5 @@ tof_node:
     batch_max: 256
     # most pulses waiting for the worker; beyond it a pulse is rejected and counted, never silently dropped [1, 100000000] (read-only)
     queue_limit: 1000000
-    # CPU scheduling of this node's threads: 'realtime' (Linux SCHED_RR priority 10: wakes up ahead of all normal work; for the per-pulse path when the machine has headroom: on a slow stretch the serial / pty handover in the kernel's normal-priority workers falls seconds behind (docs/performance.md); needs root or an rtprio limit, else the node warns and runs at normal priority), 'idle' (Linux SCHED_IDLE: runs only on a core normal work leaves free; falls behind under a sustained load near the machine's capacity) or 'normal' (as started) (normal | idle | realtime) (read-only)
+    # CPU scheduling of this node's threads: 'realtime' (Linux SCHED_RR priority 10: wakes up ahead of all normal work; for the per-pulse path when the machine has headroom: on slow stretches of a loaded 2-core machine its device -> driver hop stalled for seconds (docs/performance.md); needs root or an rtprio limit, else the node warns and runs at normal priority), 'idle' (Linux SCHED_IDLE: runs only on a core normal work leaves free; falls behind under a sustained load near the machine's capacity) or 'normal' (as started) (normal | idle | realtime) (read-only)
     cpu_priority: normal
