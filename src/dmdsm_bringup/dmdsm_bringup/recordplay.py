@@ -31,7 +31,7 @@ def cmd_record(args: argparse.Namespace) -> int:
 
     overrides: dict[str, Any] = {'output': str(args.output),
                                  'flush_period_s': float(args.flush_period),
-                                 'compress': not args.no_compress,
+                                 'compress': bool(args.compress),
                                  'all': bool(args.all)}
     if args.topics:
         overrides['topics'] = list(args.topics)
@@ -109,7 +109,9 @@ def add_record_parser(subparsers: Any) -> argparse.ArgumentParser:
                    help='record every topic of the graph (except /rosout, /parameter_events)')
     p.add_argument('--flush-period', type=float, default=0.5, metavar='S',
                    help='seconds between flushes to disk (default 0.5)')
-    p.add_argument('--no-compress', action='store_true', help='do not zstd-compress chunks')
+    p.add_argument('--compress', action='store_true',
+                   help='zstd-compress the chunks (off by default, as in rosbag2: RawScans '
+                        'compress by ~8 %% and it costs CPU a live graph needs)')
     p.set_defaults(func=cmd_record)
     return p
 

@@ -2,7 +2,8 @@
 player and `process`.
 
 Bags are rosbag2 directories (``metadata.yaml`` + one ``.mcap`` file), version 9, MCAP storage
-with zstd-compressed chunks, each topic with its offered QoS profiles recorded. Messages are
+with zstd-compressed chunks (``BagWriter(compress=False)``: uncompressed, what recorder_node writes
+by default), each topic with its offered QoS profiles recorded. Messages are
 written and read as serialized CDR bytes, so that a recorder can store what a raw subscription
 delivers and a player can publish it unchanged. Types are registered from the installed
 ``dmdsm_msgs`` .msg files (or the source tree when running uninstalled), so the RIHS01 hashes

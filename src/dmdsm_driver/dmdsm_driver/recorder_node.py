@@ -161,7 +161,10 @@ TABLE = {
                                 'SIGKILL can lose at most', 0.05, 10.0, read_only=True),
     'discovery_period_s': ParamSpec(0.5, 'period of polling the graph for new publishers [s]',
                                     0.05, 10.0, read_only=True),
-    'compress': ParamSpec(True, 'zstd-compress the MCAP chunks', read_only=True),
+    # off by default, as in rosbag2: RawScans are float32 noise (zstd level 1: ratio 1.08)
+    # and compressing them took ~0.1 of the two cores at 1000 pulses/s (docs/performance.md)
+    'compress': ParamSpec(False, 'zstd-compress the MCAP chunks (about 8 % smaller bags of '
+                          'RawScans for ~0.1 core at 1000 pulses/s)', read_only=True),
     'intake_period_s': intake_period(0.02),  # the nodes' spec (the recorder's periods end in _s)
     # normal: idle lowers the fused-point latency but lets the recorder fall behind under a
     # sustained load near capacity (docs/performance.md)

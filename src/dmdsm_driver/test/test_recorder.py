@@ -98,7 +98,9 @@ def recorded(tmp_path_factory):
     with Graph() as g:
         recs = {name: g.start('dmdsm_driver', 'recorder_node', name=name,
                               params={'output': str(out), 'flush_period_s': 0.5,
-                                      'topics': ['/dmdsm/raw', '/dmdsm/msm/classes']},
+                                      'topics': ['/dmdsm/raw', '/dmdsm/msm/classes'],
+                                      # the default (uncompressed) and zstd both recorded
+                                      **({'compress': True} if name == 'sigterm' else {})},
                               ros_args=['-r', f'__node:={name}'])
                 for name, out in outs.items()}
         diag = g.collect('/diagnostics', DiagnosticArray)
@@ -161,6 +163,10 @@ def test_signal_gives_complete_bag(recorded, name):
     assert 'bag closed' in output
     out = outs[name]
     assert bagmod.bag_problems(out) == []          # footer + final metadata.yaml
+    mcap = next(out.glob('*.mcap'))
+    with mcap.open('rb') as f:
+        chunks = bagmod._scan_mcap(f, mcap.stat().st_size).chunks
+    assert chunks and {c.compression for c in chunks} == {'zstd' if name == 'sigterm' else ''}
     for got in (read_rosbags(out, '/dmdsm/raw'), read_mcap(out, '/dmdsm/raw')):
         assert len(got) == N
         for a, b in zip(sent, got):
