@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from dmdsm_common.messages import raw_to_arrays, stamp_to_ns, truth_to_arrays
+from dmdsm_common.messages import raw_from_cdr, raw_to_arrays, stamp_to_ns, truth_to_arrays
 from dmdsm_common.params import load_params_file, resolve_table
 from dmdsm_common.pointcloud import concat_rows, dense_flags, to_cdr, xyz
 from dmdsm_driver import bag as bagmod
@@ -84,6 +84,7 @@ class PipelineResult:
     frame_id: str
     last_stamp: Any
     truth_data: list[bytes] = field(default_factory=list)  # GroundTruth CDR, in bag order
+    n_unreadable: int = 0        # RawScan records that could not be read (skipped)
     scene: Any = None            # Scene or None
     msm: Any = None              # MSMStage or None (no model for these classes)
     msm_note: str = ''           # why there is no MSM stage
@@ -152,23 +153,30 @@ class _Reading:
     scene: str | None = None
     classes: list[str] | None = None
     last: Any = None  # the last RawScan
+    unreadable: int = 0  # RawScan records that are no RawScan (skipped)
 
 
 def _raw_chunks(reader: bagmod.BagReader, reading: _Reading, chunk: int
                 ) -> Iterator[list[Any]]:
-    """The bag's RawScans in chunks of ``chunk``, deserialised as they are read (so the
-    stages start on the first chunk while the rest is still on disk); every record, the
-    GroundTruth CDR, the scene text and the ClassSet names go to ``reading``."""
+    """The bag's RawScans in chunks of ``chunk``, read as they come (``raw_from_cdr``, as
+    tof_node and msm_node read them; so the stages start on the first chunk while the rest
+    is still on disk); every record, the GroundTruth CDR, the scene text and the ClassSet
+    names go to ``reading``. A RawScan record that cannot be read is skipped and counted
+    (``reading.unreadable``), as the nodes reject it."""
     from rclpy.serialization import deserialize_message
     from std_msgs.msg import String
 
-    from dmdsm_msgs.msg import ClassSet, RawScan
+    from dmdsm_msgs.msg import ClassSet
 
     batch: list[Any] = []
     for rec in reader.records():
         reading.inputs.records.append((rec.topic, rec.t_ns, rec.data))
         if rec.topic == bagmod.RAW_TOPIC:
-            batch.append(deserialize_message(rec.data, RawScan))
+            try:
+                batch.append(raw_from_cdr(rec.data))
+            except ValueError:
+                reading.unreadable += 1
+                continue
             if len(batch) == chunk:
                 reading.last = batch[-1]
                 yield batch
@@ -332,10 +340,15 @@ def run(bag_path: Path, params_file: str | None = None,
         contour = (contour_rows(model, contour_pool) if len(model)
                    else np.zeros(0, CONTOUR_DTYPE))
         probs = [f.result() for f in futures]
+    from builtin_interfaces.msg import Time
+
     last = reading.last
     result = PipelineResult(pulses=pulses, contour=contour, frame_id=last.header.frame_id,
-                            last_stamp=last.header.stamp, params=params, msm=msm,
-                            msm_note=msm_note, truth_data=reading.truths, inputs=inputs)
+                            last_stamp=Time(sec=last.header.stamp.sec,
+                                            nanosec=last.header.stamp.nanosec),
+                            params=params, msm=msm, msm_note=msm_note,
+                            truth_data=reading.truths, inputs=inputs,
+                            n_unreadable=reading.unreadable)
     if result.msm is not None:
         result.probs = (np.concatenate(probs) if probs
                         else np.zeros((0, result.msm.n_classes)))
@@ -365,6 +378,7 @@ def metrics(result: PipelineResult, scores: bool = True) -> dict[str, Any]:
     out: dict[str, Any] = {
         'n_pulses': len(result.pulses),
         'n_rejected': sum(1 for p in result.pulses if p.tof is None),
+        'n_unreadable': result.n_unreadable,
         'n_scan_points': int(result.fused_rows.size),
         'n_contour_points': int(result.contour.size),
     }

@@ -74,7 +74,7 @@ def test_scores_only_when_asked():
     bag = BAGS / 'coke_bottle'
     full, counts = pipeline.run(bag), pipeline.run(bag, scores=False)
     assert {'tpr', 'contour_error_mm', 'classes'} <= set(full.metrics)
-    assert set(counts.metrics) == {'n_pulses', 'n_rejected', 'n_scan_points',
+    assert set(counts.metrics) == {'n_pulses', 'n_rejected', 'n_unreadable', 'n_scan_points',
                                    'n_contour_points'}
     assert all(counts.metrics[k] == full.metrics[k] for k in counts.metrics)
     assert counts.map.rows.tobytes() == full.map.rows.tobytes()  # the map is still built
@@ -108,3 +108,29 @@ def test_a_classset_after_the_pulses_gives_the_same_results(tmp_path):
     np.testing.assert_array_equal(a.probs, b.probs)
     assert a.map.rows.tobytes() == b.map.rows.tobytes()
     assert a.metrics == b.metrics
+
+
+def test_an_unreadable_rawscan_record_is_skipped_and_counted(tmp_path):
+    """A /dmdsm/raw record that is no RawScan (truncated CDR) is skipped and counted, as
+    tof_node and msm_node reject it; every other result is that of the bag without it."""
+    from dmdsm_driver.bag import BagReader, BagWriter
+
+    src = BAGS / 'water_bottle'
+    bad = tmp_path / 'bad'
+    with BagReader(src) as reader, BagWriter(bad) as writer:
+        for topic, info in reader.topics.items():
+            writer.add_topic(topic, info.msgtype, info.offered_qos or None,
+                             msgdef=info.msgdef, rihs01=info.rihs01)
+        raws = 0
+        for r in reader.records():
+            writer.write(r.topic, r.t_ns, r.data)
+            if r.topic == pipeline.bagmod.RAW_TOPIC:
+                raws += 1
+                if raws == 10:
+                    writer.write(r.topic, r.t_ns, r.data[:100])
+    a, b = pipeline.run(src), pipeline.run(bad)
+    assert (a.metrics['n_unreadable'], b.metrics['n_unreadable']) == (0, 1)
+    assert {k: v for k, v in a.metrics.items() if k != 'n_unreadable'} \
+        == {k: v for k, v in b.metrics.items() if k != 'n_unreadable'}
+    np.testing.assert_array_equal(a.probs, b.probs)
+    assert a.map.rows.tobytes() == b.map.rows.tobytes()

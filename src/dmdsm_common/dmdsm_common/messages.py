@@ -11,7 +11,7 @@ from __future__ import annotations
 import array
 import struct
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -46,10 +46,13 @@ def ns_to_stamp(t_ns: int, stamp: Any) -> Any:
     return stamp
 
 
-def _floats(values: Any) -> np.ndarray:
+def voltage_array(values: Any) -> np.ndarray:
+    """A RawScan's ``voltage`` (``array.array('f')`` of rclpy, list of rosbags, ndarray of
+    :class:`RawScanView`) as a float32 array, without a copy where it already is one."""
     if isinstance(values, array.array):
         return np.frombuffer(values, dtype=np.float32)
     return np.asarray(values, dtype=np.float32)
+
 
 
 def raw_to_arrays(msgs: list[Any]) -> RawArrays:
@@ -65,7 +68,7 @@ def raw_to_arrays(msgs: list[Any]) -> RawArrays:
     m_len = lengths.pop() if lengths else 0
     voltage = np.empty((n, m_len), dtype=np.float32)
     for i, m in enumerate(msgs):
-        voltage[i] = _floats(m.voltage)
+        voltage[i] = voltage_array(m.voltage)
     return RawArrays(
         frame_id=[m.header.frame_id for m in msgs],
         stamp_ns=np.array([stamp_to_ns(m.header.stamp) for m in msgs], dtype=np.int64),
@@ -126,6 +129,95 @@ def raw_cdr(frame_id: str, stamp_ns: int, seq: int, scan_id: int, sample_rate: f
                               np.asarray(direction, '<f8').reshape(3),
                               np.asarray(direction_cov, '<f8').reshape(9)]).tobytes())
     return b''.join((b'\0\1\0\0', head, mid, v.tobytes(), tail))
+
+
+class Stamp(NamedTuple):
+    """builtin_interfaces/Time of a :class:`RawScanView`."""
+
+    sec: int
+    nanosec: int
+
+
+class Header(NamedTuple):
+    """std_msgs/Header of a :class:`RawScanView`."""
+
+    stamp: Stamp
+    frame_id: str
+
+
+class Vector(NamedTuple):
+    """geometry_msgs/Point or Vector3 of a :class:`RawScanView` [m or 1]."""
+
+    x: float
+    y: float
+    z: float
+
+
+class RawScanView(NamedTuple):
+    """A ``dmdsm_msgs/RawScan`` read from its CDR bytes (:func:`raw_from_cdr`), with the
+    message's attribute names, so every function that reads a RawScan reads it too.
+    ``voltage`` and the covariances are read-only numpy views into ``data``."""
+
+    header: Header
+    seq: int
+    scan_id: int
+    sample_rate: float
+    voltage: np.ndarray            # (M,) float32 [V]
+    position: Vector               # {B} [m]
+    position_covariance: np.ndarray  # (9,) row-major [m^2]
+    direction: Vector
+    direction_covariance: np.ndarray  # (9,)
+    data: bytes                    # the CDR bytes (what a raw publisher sends on)
+
+
+#: CDR encapsulation identifiers (XCDR1 plain CDR) -> struct / numpy byte order
+_ENCAPSULATION = {b'\x00\x01': '<', b'\x00\x00': '>'}
+#: after the voltage: position, its covariance, direction, its covariance (float64)
+_TAIL_DOUBLES = 3 + 9 + 3 + 9
+
+
+def raw_from_cdr(data: bytes) -> RawScanView:
+    """Decode one serialised RawScan (what a ``raw=True`` subscription or a bag gives).
+
+    The layout :func:`raw_cdr` writes and rclpy's serialiser produces: plain CDR (XCDR1),
+    either byte order, alignment counted after the 4-byte encapsulation header. Costs a
+    few microseconds: no message object, the samples are not copied (rclpy's
+    deserialisation into a RawScan took 0.035-0.1 ms per pulse). Trailing bytes (padding)
+    are ignored, as rclpy does.
+
+    Raises:
+        ValueError: the bytes are not a RawScan of this layout (too short, another
+            encapsulation, a frame_id that is not NUL-terminated UTF-8), with the reason.
+    """
+    data = bytes(data) if not isinstance(data, bytes) else data
+    order = _ENCAPSULATION.get(data[:2])
+    if order is None:
+        raise ValueError(f'RawScan CDR: unsupported encapsulation {data[:2].hex() or "(none)"}'
+                         ' (plain CDR 0001 / 0000 expected)')
+    try:
+        sec, nsec, n = struct.unpack_from(order + 'iII', data, 4)
+        at = 16
+        if n == 0 or at + n > len(data) or data[at + n - 1] != 0:
+            raise ValueError(f'RawScan CDR: frame_id of {n} bytes does not fit or is not '
+                             'NUL-terminated')
+        frame_id = data[at:at + n - 1].decode('utf-8')
+        at += n
+        at += -(at - 4) % 8
+        seq, scan_id, sample_rate, m = struct.unpack_from(order + 'QI4xdI', data, at)
+        at += 28  # struct.calcsize('<QI4xdI')
+        tail = at + 4 * m
+        tail += -(tail - 4) % 8
+        if tail + 8 * _TAIL_DOUBLES > len(data):
+            raise ValueError(f'RawScan CDR: {len(data)} bytes, too short for {m} samples')
+    except struct.error as exc:
+        raise ValueError(f'RawScan CDR: truncated ({len(data)} bytes): {exc}') from None
+    except UnicodeDecodeError as exc:
+        raise ValueError(f'RawScan CDR: frame_id is not UTF-8: {exc}') from None
+    voltage = np.frombuffer(data, dtype=order + 'f4', count=m, offset=at)
+    d = np.frombuffer(data, dtype=order + 'f8', count=_TAIL_DOUBLES, offset=tail)
+    p, v = d[0:3].tolist(), d[12:15].tolist()
+    return RawScanView(Header(Stamp(sec, nsec), frame_id), seq, scan_id, sample_rate, voltage,
+                       Vector(*p), d[3:12], Vector(*v), d[15:24], data)
 
 
 def batch_to_raw(batch: Any) -> list[Any]:

@@ -18,7 +18,9 @@ does). A model that cannot be found or loaded, or whose classes do not fit
 ``expected_classes``, is refused with a clear error; the node then stays up, reports ERROR
 on /diagnostics and rejects pulses with reason ``no_model``. A RawScan whose length differs
 from the model's, or whose voltage holds NaN/Inf, is rejected alone (the other pulses of its
-batch are classified).
+batch are classified). RawScans are taken as CDR bytes and read on the classify thread
+(``messages.raw_from_cdr``); bytes that are not a RawScan are rejected as
+``unreadable_rawscan``.
 
 Parameters that are not read-only (``lnf.*``, ``mbs.*``, ``svm.*``, ``map_rate``) may be
 changed at run time; the map is rebuilt with the new values.
@@ -53,7 +55,7 @@ from visualization_msgs.msg import MarkerArray
 
 from dmdsm_common.diagnostics import ERROR, OK, Diagnostics
 from dmdsm_common.memory import BacklogTrim
-from dmdsm_common.messages import raw_to_arrays
+from dmdsm_common.messages import RawScanView, raw_from_cdr, raw_to_arrays, voltage_array
 from dmdsm_common.node import PolledIntake, run_node
 from dmdsm_common.params import (
     QUEUE_LIMIT,
@@ -151,7 +153,8 @@ class MSMNode(Node):
         self._intake = PolledIntake(self, self.values['intake_period'], self.diag)
         self.diag.set('intake_priority', apply_intake_priority(
             self, self._intake, self.values['intake_priority']))
-        self._intake.subscribe(RawScan, '/dmdsm/raw', self._on_raw, qos)
+        self._intake.subscribe(RawScan, '/dmdsm/raw', self._on_raw, qos,
+                               raw=True)  # read by raw_from_cdr on the classify thread
         self._intake.subscribe(PointCloud2, '/dmdsm/fusion/points', self._on_fused, qos,
                                raw=True)  # decoded by from_cdr
         self.create_subscription(PointCloud2, '/dmdsm/fusion/contour', self._on_contour,
@@ -209,15 +212,15 @@ class MSMNode(Node):
             f'{p.name}={p.value!r}' for p in params))
 
     # -- inputs --------------------------------------------------------------------------
-    def _on_raw(self, msg: RawScan) -> None:
+    def _on_raw(self, data: bytes) -> None:
         self.diag.count('received.raw')
         if self.stage is None:
-            self.diag.reject('no_model', f'seq {msg.seq}: no usable classifier model')
+            self.diag.reject('no_model', 'RawScan: no usable classifier model')
             return
         if self._queue.qsize() >= self.values['queue_limit']:
             self.diag.reject('queue_full', f"worker queue holds {self.values['queue_limit']}")
             return
-        self._queue.put(msg)
+        self._queue.put(data)
 
     def _on_fused(self, data: bytes) -> None:
         # the intake thread only enqueues (it may run real-time: a lock shared with the
@@ -319,24 +322,30 @@ class MSMNode(Node):
                         batch.append(self._queue.get_nowait())
                 except queue.Empty:
                     break
+            views = []
+            for data in batch:
+                try:
+                    views.append(raw_from_cdr(data))
+                except ValueError as exc:
+                    self.diag.reject('unreadable_rawscan', str(exc))
             try:
-                self._classify(batch)
+                self._classify(views)
             except Exception as exc:  # noqa: BLE001 - never die on a bad batch
-                for msg in batch:
+                for msg in views:
                     self.diag.reject('classify_failed', f'seq {msg.seq}: {exc!r}')
-            del batch
+            del batch, views
             self._join_fused()
             if self._trim.note(self._queue.qsize()):  # a backlog drained: RSS back down
                 self.diag.count('memory_trims')
 
-    def _classify(self, batch: list[RawScan]) -> None:
+    def _classify(self, batch: list[RawScanView]) -> None:
         m = getattr(self.stage.model, 'n_features_in_', None)  # samples per pulse it expects
         good = []
         for msg in batch:
             if m is not None and len(msg.voltage) != m:
                 self.diag.reject('wrong_length', f'seq {msg.seq}: {len(msg.voltage)} samples, '
                                  f'model expects {m}')
-            elif not np.all(np.isfinite(np.frombuffer(msg.voltage, np.float32))):
+            elif not np.all(np.isfinite(voltage_array(msg.voltage))):
                 self.diag.reject('voltage_contains_nan', f'seq {msg.seq}: NaN/Inf voltage')
             else:
                 good.append(msg)

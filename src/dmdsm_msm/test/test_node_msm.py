@@ -172,8 +172,8 @@ class MSMGraph:
                 if time.monotonic() > deadline:
                     raise
 
-    def send_raw(self, msgs: list[RawScan]) -> None:
-        for m in msgs:
+    def send_raw(self, msgs: list[RawScan | bytes]) -> None:
+        for m in msgs:  # bytes: published raw, unchanged
             self.raw_pub.publish(m)
         self.raw_sent += len(msgs)
 
@@ -251,14 +251,16 @@ def assert_same_map(live: np.ndarray, want: np.ndarray) -> None:
 def test_replay_map_equals_offline(graph: MSMGraph, offline: Offline,
                                    raws: list[RawScan]) -> None:
     """Raw + fused + contour in: the map equals MSMStage.build_map offline. A wrong-length
-    and a NaN RawScan among them are rejected alone, counted, and change nothing."""
+    and a NaN RawScan and bytes that are no RawScan (published raw) among them are rejected
+    alone, counted, and change nothing."""
+    garbage = serialize_message(copy_raw(raws[2], 90_002))[:-8]  # truncated
     bad_len = copy_raw(raws[0], 90_000)
     bad_len.voltage = array.array('f', [0.0] * 100)
     bad_nan = copy_raw(raws[1], 90_001)
     bad_nan.voltage[10] = math.nan
     m0 = len(graph.map)
     graph.contour_pub.publish(from_array(offline.contour, 'base'))
-    stream = [*raws[:5], bad_len, *raws[5:12], bad_nan, *raws[12:]]
+    stream = [*raws[:5], bad_len, *raws[5:12], bad_nan, garbage, *raws[12:]]
     graph.send_raw(stream)
     for rows, msg in zip(offline.fused, raws):
         graph.fused_pub.publish(from_array(rows, msg.header.frame_id, msg.header.stamp))
@@ -270,10 +272,11 @@ def test_replay_map_equals_offline(graph: MSMGraph, offline: Offline,
     assert want.size > n_scan  # interpolated contour points are in it
     assert_same_map(live, want)
     _, _, values = graph.wait_status('/msm_node', lambda lvl, msg, v: int(
-        v.get('rejected', 0)) >= 2, 'the two rejections of msm_node')
+        v.get('rejected', 0)) >= 3, 'the three rejections of msm_node')
     assert values.get('rejected.wrong_length') == '1'
     assert values.get('rejected.voltage_contains_nan') == '1'
-    assert values['rejected'] == '2'
+    assert values.get('rejected.unreadable_rawscan') == '1'
+    assert values['rejected'] == '3'
     graph.msm.check_alive()
 
 

@@ -1,7 +1,9 @@
 """tof_node: RawScan -> /dmdsm/tof/points (thin adapter around :mod:`dmdsm_tof.stage`).
 
-RawScans are taken every ``intake_period`` by a polling thread (``PolledIntake``, not the
-executor) that only enqueues them; a worker thread drains the queue in order, in
+RawScans are taken every ``intake_period`` as CDR bytes by a polling thread (``PolledIntake``,
+not the executor) that only enqueues them; a worker thread reads them
+(``messages.raw_from_cdr``; bytes that are not a RawScan: ``rejected.unreadable_rawscan``)
+and drains the queue in order, in
 batches of up to ``batch_max`` pulses (vectorised; results do not depend on the batching),
 and publishes one PointCloud2 per accepted pulse with 0, 1 or 2 points (OA, US) and the
 pulse's header (trigger stamp, frame {B}). A bad RawScan is rejected: no output, a warning
@@ -30,6 +32,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 
 from dmdsm_common.diagnostics import Diagnostics
+from dmdsm_common.messages import RawScanView, raw_from_cdr
 from dmdsm_common.node import PolledIntake, publish_retrying, run_node
 from dmdsm_common.params import (
     ParamSpec,
@@ -94,9 +97,11 @@ class ToFNode(Node):
         self._echo_pub = self.create_publisher(RawScan, '/dmdsm/tof/debug/raw', qos)
         self._intake = PolledIntake(self, self.values['intake_period'], self.diag)
         # a round's RawScans are queued together, so the worker takes them as one batch
-        # (the ToF stage costs 0.85 ms per pulse in batches of 1, 0.12 in batches of 10)
+        # (the ToF stage costs 0.85 ms per pulse in batches of 1, 0.12 in batches of 10);
+        # taken as CDR bytes and read by messages.raw_from_cdr on the worker (rclpy's
+        # RawScan objects cost 0.035-0.08 ms per pulse, the view 0.018)
         self._sub = self._intake.subscribe(RawScan, '/dmdsm/raw', self._on_raws, qos,
-                                           batch=True)
+                                           raw=True, batch=True)
         self._stop = threading.Event()
         self._worker = threading.Thread(target=self._work, name='tof_worker', daemon=True)
         self._worker.start()
@@ -131,16 +136,16 @@ class ToFNode(Node):
         self.get_logger().info('parameters changed: ' + ', '.join(
             f'{p.name}={p.value!r}' for p in params))
 
-    def _on_raws(self, msgs: list[RawScan]) -> None:
-        for msg in msgs:
-            self._on_raw(msg)
+    def _on_raws(self, msgs: list[bytes]) -> None:
+        for data in msgs:
+            self._on_raw(data)
 
-    def _on_raw(self, msg: RawScan) -> None:
+    def _on_raw(self, data: bytes) -> None:
         self.diag.count('received')
         if self._queue.qsize() >= self.values['queue_limit']:
             self.diag.reject('queue_full', f"worker queue holds {self.values['queue_limit']}")
             return
-        self._queue.put(msg)
+        self._queue.put(data)
 
     def _work(self) -> None:
         while not self._stop.is_set():
@@ -153,16 +158,22 @@ class ToFNode(Node):
                     batch.append(self._queue.get_nowait())
                 except queue.Empty:
                     break
+            views = []
+            for data in batch:
+                try:
+                    views.append(raw_from_cdr(data))
+                except ValueError as exc:
+                    self.diag.reject('unreadable_rawscan', str(exc))
             try:
-                self._process(batch)
+                self._process(views)
             except Exception as exc:  # noqa: BLE001 - a bad batch must never kill the node
-                for msg in batch:
+                for msg in views:
                     self.diag.reject('internal_error', f'seq {msg.seq}: {exc!r}')
 
-    def _process(self, batch: list[RawScan]) -> None:
+    def _process(self, batch: list[RawScanView]) -> None:
         if self.values['debug_echo']:
             for msg in batch:
-                self._echo_pub.publish(msg)
+                self._echo_pub.publish(msg.data)
         stage = self.stage  # one configuration per batch, even if parameters change meanwhile
         results = stage.process_messages(batch)
         clouds = [r.astype(TOF_DTYPE, copy=False) for r, _ in results if r is not None]

@@ -144,8 +144,8 @@ class ToFGraph:
         """Every cloud received so far but those of warm-up pulses."""
         return [c for c in self.points.snapshot() if key_of(c) not in self.warm]
 
-    def send(self, msgs: list[RawScan]) -> None:
-        for m in msgs:
+    def send(self, msgs: list[RawScan | bytes]) -> None:
+        for m in msgs:  # bytes: published raw, unchanged
             self.pub.publish(m)
 
     def outputs_for(self, msgs: list[RawScan], start: int) -> list[PointCloud2]:
@@ -170,9 +170,10 @@ def tof(raws: list[RawScan]) -> Iterator[ToFGraph]:
 
 
 # -- bad input (project issue 5 item 3) ---------------------------------------------------------
-def bad_pulses(good: RawScan, seq0: int) -> list[tuple[RawScan, str]]:
-    """Invalid RawScans made from a good one, each with the counter key it must produce."""
-    out: list[tuple[RawScan, str]] = []
+def bad_pulses(good: RawScan, seq0: int) -> list[tuple[RawScan | bytes, str]]:
+    """Invalid RawScans made from a good one (messages, or CDR bytes to publish raw), each
+    with the counter key it must produce."""
+    out: list[tuple[RawScan | bytes, str]] = []
 
     def make(key: str) -> RawScan:
         m = copy_raw(good, seq0 + len(out))
@@ -216,6 +217,10 @@ def bad_pulses(good: RawScan, seq0: int) -> list[tuple[RawScan, str]]:
     make('wrong_voltage_length').voltage = array.array('f', [0.0] * 12)
     make('wrong_voltage_length').voltage = good.voltage[:-1]
     make('wrong_voltage_length').voltage = good.voltage + array.array('f', [0.0])
+    # bytes that are no RawScan, published raw (what a foreign or broken publisher can send)
+    data = serialize_message(copy_raw(good, seq0 + len(out)))
+    out.append((data[:len(data) // 2], 'unreadable_rawscan'))   # truncated
+    out.append((b'\0\7' + data[2:], 'unreadable_rawscan'))      # XCDR2 encapsulation
     return out
 
 
@@ -226,7 +231,7 @@ def test_bad_rawscans_rejected_and_counted_good_ones_processed(tof: ToFGraph,
     start = len(tof.clouds())
     bad = bad_pulses(raws[0], seq0=50_000)
     good = [copy_raw(m, 1_000 + i) for i, m in enumerate(raws)]
-    stream: list[RawScan] = []
+    stream: list[RawScan | bytes] = []
     pending = iter(bad)
     for i, msg in enumerate(good):  # a bad pulse after every second good one
         stream.append(msg)
@@ -234,7 +239,7 @@ def test_bad_rawscans_rejected_and_counted_good_ones_processed(tof: ToFGraph,
             stream.append(nxt[0])
     stream += [m for m, _ in pending]
     stream.append(copy_raw(raws[1], 1_999))  # a good pulse after the last bad one
-    good_sent = [m for m in stream if m.seq < 50_000]
+    good_sent = [m for m in stream if not isinstance(m, bytes) and m.seq < 50_000]
     assert len(stream) - len(good_sent) == len(bad)
 
     tof.send(stream)
