@@ -30,6 +30,10 @@ backlog still in DDS is not cut off by the stop. Memory: RSS at the first fused 
 and at the end. OS wake-up latency (``wakeup_probe.py``, a process that sleeps 1 ms in a
 loop and records how late it woke): 5 s on the idle machine before the graph starts, and
 while the graph streams, side by side; no hop of the graph can be faster than that.
+The machine: ``machine_cpu``, the busy / user / system / steal fractions of all cores over the
+same window (``/proc/stat``; busy near 1: the run measured the machine's capacity, and its
+latency is queueing), and ``machine_speed_ms``, a fixed pure-Python loop timed before the
+graph starts (this VM's speed drifts by up to 2x over hours; compare runs with it).
 
 Each repetition of the scene is one object scan: unless ``--no-reset``, the probe calls
 ``/dmdsm/fusion/reset`` and ``/dmdsm/msm/reset`` every 2 000 fused pulses, as a robot does
@@ -80,6 +84,9 @@ from bench_util import (  # noqa: E402
     CACHE,
     arg_parser,
     cpu_seconds,
+    machine_cpu,
+    machine_jiffies,
+    machine_speed_ms,
     ring_scene,
     rss_mb,
     say,
@@ -279,6 +286,7 @@ def run_rate(rate: float, duration: float, scene_path: Path, reset_every: int | 
     shutil.rmtree(log_dir, ignore_errors=True)
     out: dict[str, Any] = {'rate': rate, 'duration_s': duration, 'count': count,
                            'params': params}
+    out['machine_speed_ms'] = machine_speed_ms()  # before the graph starts: the idle machine
     probe, diag = FusedProbe(), DiagProbe()
     # the OS wake-up latency on the idle machine, before any node runs (the peer of the one
     # measured while the graph streams)
@@ -333,6 +341,7 @@ def run_rate(rate: float, duration: float, scene_path: Path, reset_every: int | 
         out['device_start_to_first_fused_s'] = t0 - t_dev
         pids = {k: p.pid for k, p in procs.items()}
         cpu0 = {k: cpu_seconds(pid) for k, pid in pids.items()}
+        jiffies0 = machine_jiffies()
         rss0 = {k: rss_mb(pid) for k, pid in pids.items()}
         next_reset = reset_every
         n_resets = 0
@@ -389,6 +398,7 @@ def run_rate(rate: float, duration: float, scene_path: Path, reset_every: int | 
         t1 = time.monotonic()
         out['wakeup_streaming_ms'] = wakeup_result(wakeup)
         cpu1 = {k: cpu_seconds(pid) for k, pid in pids.items()}
+        out['machine_cpu'] = machine_cpu(jiffies0, machine_jiffies())
         cpu1['virtual_device'] = cpu_dev_last  # it has exited: its last reading
         rss1 = {k: rss_mb(pid) for k, pid in pids.items()}
         # let the recorder catch up with what DDS still holds for it (its counter stops
@@ -514,6 +524,8 @@ def main() -> int:
             f"{r['tof_published']}  fused {r['fused_received']}  recorded {r['recorded']}  "
             f"lost {r['lost']}  p50 {lat['p50']} p99 {lat['p99']} ms  last "
             f"{r['latency_ms_last_5pct_median']} ms  cpu {r['cpu_cores']}")
+        say(f"  machine while streaming: {r['machine_cpu']} (speed: a fixed loop "
+            f"{r['machine_speed_ms']} ms before the run)")
         pl, cl = r['publish_latency_ms'], r['consumer_latency_ms']
         say(f"  consumer process ({r['consumer_priority']}, {r['consumer_received']} received):"
             f" p50 {cl['p50']} p99 {cl['p99']} ms")
@@ -577,6 +589,8 @@ def main() -> int:
                        'live_p99_ms': f'<= {TARGET_P99_MS} (at 1000/s)'}}
     if at_1k:
         res['live_cpu_cores_1k'] = at_1k['cpu_cores']
+        res['live_machine_cpu_1k'] = at_1k['machine_cpu']
+        res['live_machine_speed_ms_1k'] = at_1k['machine_speed_ms']
         res['live_rss_mb_1k'] = at_1k['rss_mb']
     write_fragment(args.json, res)
     return 0

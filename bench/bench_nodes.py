@@ -8,13 +8,15 @@ what each node does per pulse, with the nodes' own functions and rclpy's (de)ser
 (which the DDS publish / take also pays), on the same simulated pulses, batches of 256:
 
 * driver: ``FrameParser.feed`` of the wire bytes, ``rig.forward``, ``make_raw``, serialise;
-* tof: deserialise RawScan, ``ToFStage.process_messages``, ``to_cdr`` (what it publishes);
+* tof: read the RawScan CDR (``raw_from_cdr``), ``ToFStage.process_messages``, ``to_cdr``
+  (what it publishes);
 * fusion: per batch of queued clouds as the node drains them (the batch here: 256):
   deserialise, ``to_array``, ``validate_tof_batch``, ``fuse_batch``, ``to_cdr`` per pulse,
   one ``add_fused`` (the contour thread not included);
-* msm: deserialise RawScan, BOSS ``classify``, deserialise the fused cloud, ``to_array``,
-  the per-row join;
-* recorder: ``BagWriter.write`` of the raw, tof and fused messages (zstd chunks).
+* msm: read the RawScan CDR (``raw_from_cdr``), BOSS ``classify``, decode the fused cloud
+  (``from_cdr``), the per-row join;
+* recorder: ``BagWriter.write`` of the raw, tof and fused messages (uncompressed chunks,
+  recorder_node's default).
 
 ``pulses_per_s_2_cores`` = 2 / (sum of the per-pulse costs): the most the graph could carry
 if nothing else ran (DDS transport, executors and the throttled contour/map threads excluded).
@@ -60,9 +62,9 @@ def main() -> int:
     from rclpy.serialization import deserialize_message, serialize_message
     from sensor_msgs.msg import PointCloud2
 
-    from dmdsm_common.messages import batch_to_raw, make_raw, raw_to_arrays
+    from dmdsm_common.messages import batch_to_raw, make_raw, raw_from_cdr, raw_to_arrays
     from dmdsm_common.params import resolve_table
-    from dmdsm_common.pointcloud import concat_rows, to_array, to_cdr
+    from dmdsm_common.pointcloud import concat_rows, from_cdr, to_array, to_cdr
     from dmdsm_driver import bag as bagmod
     from dmdsm_driver.protocol import Frame, FrameParser, encode_frame, quantize
     from dmdsm_driver.rig import RigParams, forward
@@ -99,7 +101,7 @@ def main() -> int:
     tof_stage = ToFStage(estimator_config(resolve_table(TABLE)))
 
     def tof() -> list[bytes]:
-        msgs = [deserialize_message(b, RawScan) for b in raw_bytes]
+        msgs = [raw_from_cdr(b) for b in raw_bytes]
         out = []
         for m, (rows, _) in zip(msgs, tof_stage.process_messages(msgs)):
             if rows is not None:
@@ -126,12 +128,12 @@ def main() -> int:
     msm_stage = MSMStage(load_model(resolve_model('water_bottle')))
 
     def msm() -> None:
-        msgs = [deserialize_message(b, RawScan) for b in raw_bytes]
+        msgs = [raw_from_cdr(b) for b in raw_bytes]
         probs = msm_stage.classify(raw_to_arrays(msgs).voltage)
         table = {int(m.seq) & 0xFFFFFFFF: a for m, a in zip(msgs, probs)}
         joined = {}
         for b in fused_bytes:
-            for row in to_array(deserialize_message(b, PointCloud2)):
+            for row in to_array(from_cdr(b)):
                 seq = int(row['seq'])
                 if seq in table:
                     joined[seq] = row
@@ -140,7 +142,7 @@ def main() -> int:
 
     def recorder() -> None:
         shutil.rmtree(work, ignore_errors=True)
-        with bagmod.BagWriter(work) as w:
+        with bagmod.BagWriter(work, compress=False) as w:  # recorder_node's default
             w.add_topic(bagmod.RAW_TOPIC, 'dmdsm_msgs/msg/RawScan')
             w.add_topic('/dmdsm/tof/points', 'sensor_msgs/msg/PointCloud2')
             w.add_topic('/dmdsm/fusion/points', 'sensor_msgs/msg/PointCloud2')
@@ -155,6 +157,9 @@ def main() -> int:
     def deserialize_raw_only() -> None:
         [deserialize_message(b, RawScan) for b in raw_bytes]
 
+    def raw_from_cdr_only() -> None:
+        [raw_from_cdr(b) for b in raw_bytes]
+
     repeat = 2 if args.quick else 3
     per_pulse_ms = {}
     for name, fn in (('driver', driver), ('tof', tof), ('fusion', fusion), ('msm', msm),
@@ -167,6 +172,7 @@ def main() -> int:
         say(f'  {name:10s} {per_pulse_ms[name]:7.3f} ms/pulse')
     parts = {'msm.classify_only': timed(msm_classify_only, repeat) / n * 1e3,
              'deserialize_rawscan': timed(deserialize_raw_only, repeat) / n * 1e3,
+             'raw_from_cdr': timed(raw_from_cdr_only, repeat) / n * 1e3,
              'raw_message_bytes': len(raw_bytes[0])}
     shutil.rmtree(work, ignore_errors=True)
     total = sum(per_pulse_ms.values())

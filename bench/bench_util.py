@@ -170,6 +170,43 @@ def rss_mb(pid: int) -> float | None:
     return None
 
 
+def machine_jiffies() -> list[int] | None:
+    """The machine's CPU time counters (``/proc/stat`` first line: user, nice, system, idle,
+    iowait, irq, softirq, steal) [clock ticks], or None off Linux."""
+    try:
+        return [int(v) for v in Path('/proc/stat').read_text().split('\n', 1)[0].split()[1:9]]
+    except (OSError, ValueError):
+        return None
+
+
+def machine_cpu(j0: list[int] | None, j1: list[int] | None) -> dict[str, float] | None:
+    """Fractions of the machine's CPU time between two :func:`machine_jiffies` readings:
+    ``busy`` (not idle / iowait), ``user``, ``system`` (+ irq, softirq) and ``steal`` (what
+    the hypervisor gave another guest). ``busy`` near 1 means every core was in use: the
+    figures of such a run measure the machine's capacity, not only the code."""
+    if j0 is None or j1 is None:
+        return None
+    d = [b - a for a, b in zip(j0, j1)]
+    total = sum(d) or 1
+    return {'busy': round(1.0 - (d[3] + d[4]) / total, 4),
+            'user': round((d[0] + d[1]) / total, 4),
+            'system': round((d[2] + d[5] + d[6]) / total, 4),
+            'steal': round(d[7] / total, 4)}
+
+
+def machine_speed_ms(n: int = 1_000_000) -> float:
+    """Milliseconds a fixed pure-Python loop takes (best of 3): this machine's speed at the
+    moment, to compare runs made hours apart (it drifts by up to 2x here)."""
+    best = float('inf')
+    for _ in range(3):
+        t = time.perf_counter()
+        s = 0
+        for i in range(n):
+            s += i
+        best = min(best, time.perf_counter() - t)
+    return round(best * 1e3, 1)
+
+
 def machine() -> dict[str, Any]:
     """Context of a measurement: time, load average, cores."""
     return {'utc': time.strftime('%Y-%m-%dT%H:%M:%SZ', time.gmtime()),

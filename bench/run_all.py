@@ -210,7 +210,8 @@ def headline(d: dict[str, Any]) -> dict[str, Any]:
         if bench in d and key in d[bench]:
             out[key] = d[bench][key]
     if 'live' in d:
-        for k in ('live_max_rate_keeps_up', 'live_cpu_cores_1k', 'live_rss_mb_1k'):
+        for k in ('live_max_rate_keeps_up', 'live_cpu_cores_1k', 'live_rss_mb_1k',
+                  'live_machine_cpu_1k', 'live_machine_speed_ms_1k'):
             if k in d['live']:
                 out[k] = d['live'][k]
     if 'startup' in d:
