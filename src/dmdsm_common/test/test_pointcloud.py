@@ -311,3 +311,25 @@ def test_from_cdr_refuses_malformed_bytes():
     huge[32:36] = (10**9).to_bytes(4, 'little')
     with pytest.raises(pc.PointCloudError):
         pc.from_cdr(bytes(huge))
+
+
+def test_from_cdr_known_layouts_are_not_confused():
+    """from_cdr remembers the field blocks it decoded: clouds of two layouts with the same
+    number of fields (other names, other types), decoded alternately, each keep their own
+    fields and values, and every truncation of a known layout's bytes is still refused."""
+    a_t = pc.make_dtype([('x', '<f4'), ('y', '<f4'), ('seq', '<u4')])
+    b_t = pc.make_dtype([('x', '<f4'), ('z', '<f8'), ('seq', '<u2')])
+    a = _random_points(a_t, 4, seed=1)
+    b = _random_points(b_t, 5, seed=2)
+    for _ in range(3):
+        for pts in (a, b):
+            view = pc.from_cdr(pc.to_cdr(pts, 'base'))
+            assert [f.name for f in view.fields] == list(pts.dtype.names)
+            out = pc.to_array(view)
+            assert out.dtype == pts.dtype and out.tobytes() == pts.tobytes()
+    data = pc.to_cdr(a, 'base')
+    pc.from_cdr(data)  # known now
+    for cut in range(len(data)):
+        with pytest.raises(pc.PointCloudError):
+            pc.from_cdr(data[:cut])
+    assert pc.from_cdr(bytearray(data)).width == 4  # not only bytes
