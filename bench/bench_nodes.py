@@ -11,7 +11,7 @@ what each node does per pulse, with the nodes' own functions and rclpy's (de)ser
 * tof: read the RawScan CDR (``raw_from_cdr``), ``ToFStage.process_messages``, ``to_cdr``
   (what it publishes);
 * fusion: per batch of queued clouds as the node drains them (the batch here: 256):
-  deserialise, ``to_array``, ``validate_tof_batch``, ``fuse_batch``, ``to_cdr`` per pulse,
+  ``from_cdr``, ``to_array``, ``validate_tof_batch``, ``fuse_batch``, ``to_cdr`` per pulse,
   one ``add_fused`` (the contour thread not included);
 * msm: read the RawScan CDR (``raw_from_cdr``), BOSS ``classify``, decode the fused cloud
   (``from_cdr``), the per-row join;
@@ -60,7 +60,6 @@ def timed(fn, repeat: int = 3) -> float:
 def main() -> int:
     args = arg_parser(__doc__).parse_args()
     from rclpy.serialization import deserialize_message, serialize_message
-    from sensor_msgs.msg import PointCloud2
 
     from dmdsm_common.messages import batch_to_raw, make_raw, raw_from_cdr, raw_to_arrays
     from dmdsm_common.params import resolve_table
@@ -113,7 +112,7 @@ def main() -> int:
     model = ContourModel()
 
     def fusion() -> list[bytes]:
-        msgs = [deserialize_message(b, PointCloud2) for b in tof_bytes]
+        msgs = [from_cdr(b) for b in tof_bytes]
         sets = [to_array(m) for m in msgs]
         assert all(why is None for why in validate_tof_batch(sets))
         out, added = [], []
