@@ -80,6 +80,13 @@ def test_scores_only_when_asked():
     assert counts.map.rows.tobytes() == full.map.rows.tobytes()  # the map is still built
 
 
+def _same_topics(reader, writer) -> None:
+    """Add every topic of ``reader``'s bag to ``writer``'s, with its type, QoS and hash."""
+    for topic, info in reader.topics.items():
+        writer.add_topic(topic, info.msgtype, info.offered_qos or None,
+                         msgdef=info.msgdef, rihs01=info.rihs01)
+
+
 def test_a_classset_after_the_pulses_gives_the_same_results(tmp_path):
     """The bag is read in chunks and classification starts once the model is known; when the
     ClassSet that names it comes after every RawScan, the pulses wait and are classified at
@@ -89,9 +96,7 @@ def test_a_classset_after_the_pulses_gives_the_same_results(tmp_path):
     src = BAGS / 'water_bottle'
     late = tmp_path / 'late'
     with BagReader(src) as reader, BagWriter(late) as writer:
-        for topic, info in reader.topics.items():
-            writer.add_topic(topic, info.msgtype, info.offered_qos or None,
-                             msgdef=info.msgdef, rihs01=info.rihs01)
+        _same_topics(reader, writer)
         records = list(reader.records())
         t_end = max(r.t_ns for r in records) + 1
         for r in records:
@@ -118,9 +123,7 @@ def test_an_unreadable_rawscan_record_is_skipped_and_counted(tmp_path):
     src = BAGS / 'water_bottle'
     bad = tmp_path / 'bad'
     with BagReader(src) as reader, BagWriter(bad) as writer:
-        for topic, info in reader.topics.items():
-            writer.add_topic(topic, info.msgtype, info.offered_qos or None,
-                             msgdef=info.msgdef, rihs01=info.rihs01)
+        _same_topics(reader, writer)
         raws = 0
         for r in reader.records():
             writer.write(r.topic, r.t_ns, r.data)

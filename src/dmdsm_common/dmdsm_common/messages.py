@@ -220,6 +220,18 @@ def raw_from_cdr(data: bytes) -> RawScanView:
                        Vector(*p), d[3:12], Vector(*v), d[15:24], data)
 
 
+def read_raws(blobs: list[bytes], reject: Any) -> list[RawScanView]:
+    """:func:`raw_from_cdr` of each of ``blobs`` in order; the bytes that are no RawScan are
+    left out and handed to ``reject(reason)`` (a node's ``diag.reject`` partial)."""
+    out = []
+    for data in blobs:
+        try:
+            out.append(raw_from_cdr(data))
+        except ValueError as exc:
+            reject(str(exc))
+    return out
+
+
 def batch_to_raw(batch: Any) -> list[Any]:
     """RawScan messages of a simulator PulseBatch (measured pose, as a rig would report)."""
     return [make_raw(batch.frame_id, int(batch.stamp_ns[i]), int(batch.seq[i]),

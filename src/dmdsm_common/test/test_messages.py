@@ -8,7 +8,14 @@ import numpy as np
 import pytest
 from rclpy.serialization import deserialize_message, serialize_message
 
-from dmdsm_common.messages import make_raw, raw_cdr, raw_from_cdr, raw_to_arrays, voltage_array
+from dmdsm_common.messages import (
+    make_raw,
+    raw_cdr,
+    raw_from_cdr,
+    raw_to_arrays,
+    read_raws,
+    voltage_array,
+)
 from dmdsm_msgs.msg import RawScan
 
 
@@ -108,3 +115,13 @@ def test_raw_from_cdr_rejects_what_is_not_a_rawscan():
     huge[12:16] = (2**31).to_bytes(4, 'little')  # frame_id length past the end
     with pytest.raises(ValueError, match='does not fit'):
         raw_from_cdr(bytes(huge))
+
+
+def test_read_raws_keeps_order_and_hands_the_rest_to_reject():
+    rng = np.random.default_rng(5)
+    good = [raw_cdr(*_args(rng, 'base', 8)) for _ in range(3)]
+    reasons = []
+    got = read_raws([good[0], good[1][:30], good[1], b'\0\7' + good[2][2:], good[2]],
+                    reasons.append)
+    assert [v.data for v in got] == good
+    assert len(reasons) == 2 and all(r.startswith('RawScan CDR') for r in reasons)

@@ -40,6 +40,7 @@ fusion's RELIABLE writer histories and holding the per-pulse path back.
 from __future__ import annotations
 
 import collections
+import functools
 import queue
 import sys
 import threading
@@ -55,7 +56,7 @@ from visualization_msgs.msg import MarkerArray
 
 from dmdsm_common.diagnostics import ERROR, OK, Diagnostics
 from dmdsm_common.memory import BacklogTrim
-from dmdsm_common.messages import RawScanView, raw_from_cdr, raw_to_arrays, voltage_array
+from dmdsm_common.messages import RawScanView, raw_to_arrays, read_raws, voltage_array
 from dmdsm_common.node import PolledIntake, run_node
 from dmdsm_common.params import (
     QUEUE_LIMIT,
@@ -322,12 +323,7 @@ class MSMNode(Node):
                         batch.append(self._queue.get_nowait())
                 except queue.Empty:
                     break
-            views = []
-            for data in batch:
-                try:
-                    views.append(raw_from_cdr(data))
-                except ValueError as exc:
-                    self.diag.reject('unreadable_rawscan', str(exc))
+            views = read_raws(batch, functools.partial(self.diag.reject, 'unreadable_rawscan'))
             try:
                 self._classify(views)
             except Exception as exc:  # noqa: BLE001 - never die on a bad batch

@@ -21,6 +21,7 @@ Counter keys of rejections are the leading words of the reason, lower case, join
 
 from __future__ import annotations
 
+import functools
 import queue
 import re
 import sys
@@ -32,7 +33,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 
 from dmdsm_common.diagnostics import Diagnostics
-from dmdsm_common.messages import RawScanView, raw_from_cdr
+from dmdsm_common.messages import RawScanView, read_raws
 from dmdsm_common.node import PolledIntake, publish_retrying, run_node
 from dmdsm_common.params import (
     ParamSpec,
@@ -158,12 +159,7 @@ class ToFNode(Node):
                     batch.append(self._queue.get_nowait())
                 except queue.Empty:
                     break
-            views = []
-            for data in batch:
-                try:
-                    views.append(raw_from_cdr(data))
-                except ValueError as exc:
-                    self.diag.reject('unreadable_rawscan', str(exc))
+            views = read_raws(batch, functools.partial(self.diag.reject, 'unreadable_rawscan'))
             try:
                 self._process(views)
             except Exception as exc:  # noqa: BLE001 - a bad batch must never kill the node
