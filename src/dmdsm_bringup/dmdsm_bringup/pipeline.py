@@ -333,7 +333,9 @@ def run(bag_path: Path, params_file: str | None = None,
         pulses, futures, msm, msm_note = _run_stages(
             _raw_chunks(reader, reading, chunk), reading, tof, model, params, pool, progress)
         if not pulses:
-            raise PipelineError(f'{bag_path} holds no {bagmod.RAW_TOPIC} messages')
+            unreadable = (f' ({reading.unreadable} records could not be read as RawScans)'
+                          if reading.unreadable else '')
+            raise PipelineError(f'{bag_path} holds no {bagmod.RAW_TOPIC} messages{unreadable}')
         inputs = reading.inputs
         if on_pulses is not None:
             on_pulses(pulses, inputs)

@@ -54,7 +54,6 @@ def voltage_array(values: Any) -> np.ndarray:
     return np.asarray(values, dtype=np.float32)
 
 
-
 def raw_to_arrays(msgs: list[Any]) -> RawArrays:
     """Stack RawScan messages into arrays.
 
