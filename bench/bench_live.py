@@ -46,9 +46,8 @@ lossless, ``--fallback-rate`` (default 100/s) is tried, so the result names a wo
 
 Priorities: every node at its default ``cpu_priority`` (``normal``; msm_node's and the
 recorder's intake threads at their default ``intake_priority`` ``realtime``), the virtual
-device at
-its default ``realtime`` (Linux ``SCHED_RR`` where this user may: it stands in for a DAQ,
-whose triggers no host load delays), the probe at the driver's priority (recorded as
+device at its default ``realtime`` (Linux ``SCHED_RR`` where this user may: it stands in for
+a DAQ, whose triggers no host load delays), the probe at the driver's priority (recorded as
 ``probe_priority``).
 
 Latency is taken twice: by the probe in this process (``latency_ms``, the headline; its
@@ -62,8 +61,7 @@ contour off (``contour_rate:=0``), to separate the per-pulse path from the conto
 intake thread so too (a grasp planner that wants the latency runs its subscriber so): what
 real-time priority for the per-pulse path buys (it is not the default: on slow stretches of
 this machine it stalls for seconds at the device -> driver hop, docs/performance.md); 100
-pulses/s with default parameters, the same
-graph at a tenth of the load.
+pulses/s with default parameters, the same graph at a tenth of the load.
 """
 
 from __future__ import annotations
@@ -111,6 +109,9 @@ SERIES = (('driver_node', 'published'), ('tof_node', 'received'), ('tof_node', '
           ('recorder_node', 'recorded/dmdsm/fusion/points'))
 #: the nodes every pulse passes through before it is a fused point (the real-time peer)
 PER_PULSE_NODES = ('driver_node', 'tof_node', 'fusion_node')
+#: overrides that put the per-pulse path at real-time priority (the peer; bench_soak --realtime)
+REALTIME_PATH: dict[str, dict[str, Any]] = {n: {'cpu_priority': 'realtime'}
+                                            for n in PER_PULSE_NODES}
 NODES = ('driver_node', 'tof_node', 'fusion_node', 'msm_node', 'recorder_node',
          'virtual_device')
 
@@ -560,8 +561,7 @@ def main() -> int:
         say(f'live peer: 1000 pulses/s for {d_peer:.0f} s with the per-pulse path at real-time '
             'priority (driver, tof, fusion cpu_priority:=realtime; the probe too) ...')
         rt = run_rate(1000.0, d_peer, scene_path, reset, work, tag='_realtime',
-                      params=with_params(**{n: {'cpu_priority': 'realtime'}
-                                            for n in PER_PULSE_NODES}))
+                      params=with_params(**REALTIME_PATH))
         pl = rt['publish_latency_ms']
         say(f"  peer: sent {rt['device_sent']} fused {rt['fused_received']} lost "
             f"{rt['lost']} p50 {rt['latency_ms']['p50']} p99 {rt['latency_ms']['p99']} ms "

@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_live import PER_PULSE_NODES, SCENE_POINTS, run_rate  # noqa: E402
+from bench_live import REALTIME_PATH, SCENE_POINTS, run_rate  # noqa: E402
 from bench_util import CACHE, arg_parser, ring_scene, say, scene_file, write_fragment  # noqa: E402
 
 
@@ -35,8 +35,7 @@ def main() -> int:
     ap.add_argument('--realtime', action='store_true',
                     help='the per-pulse path (driver, tof, fusion) at cpu_priority:=realtime')
     args = ap.parse_args()
-    params = ({n: {'cpu_priority': 'realtime'} for n in PER_PULSE_NODES} if args.realtime
-              else None)
+    params = REALTIME_PATH if args.realtime else None
     duration = args.duration or (60.0 if args.quick else 600.0)
     warmup = args.warmup or (20.0 if args.quick else 60.0)
     work = CACHE / 'soak'
