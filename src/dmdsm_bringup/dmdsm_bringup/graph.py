@@ -232,8 +232,11 @@ def _warm_up(g: Graph, opts: RunOptions, scene: Any, collectors: list, last: Any
     (discovery is asymmetric), and a VOLATILE sample published before the match is never
     delivered: a fresh graph could lose the first pulses between two stages. So one sample
     pulse (seq WARM_SEQ) is sent repeatedly until it comes out of the last stage (the map,
-    or the fused points without msm_node); then fusion and msm are reset and the probe's
-    collectors cleared. The recorder starts only after this, so it records none of it.
+    or the fused points without msm_node); then, once the last copy sent has come out too
+    (a copy still in flight when the reset is served would enter the new object's contour:
+    a CI run hung with 21 scan points in the contour for the bag's 20), fusion and msm are
+    reset and the probe's collectors cleared. The recorder starts only after this, so it
+    records none of it.
     """
     import numpy as np
     from std_srvs.srv import Trigger
@@ -245,6 +248,7 @@ def _warm_up(g: Graph, opts: RunOptions, scene: Any, collectors: list, last: Any
         return
     msg.seq = WARM_SEQ
     pub = g.publisher(RAW, RawScan)
+    sent = [0]  # copies published; copy i is stamped nanosec i, so the copies are told apart
 
     def came_out() -> bool:
         for m in last.snapshot()[-3:]:
@@ -253,14 +257,27 @@ def _warm_up(g: Graph, opts: RunOptions, scene: Any, collectors: list, last: Any
                 return True
         return False
 
+    def drained() -> bool:
+        """The last copy sent has come out of fusion (and, with msm_node, joined its map):
+        none is left in flight to enter the contour or map after the reset. Copies sent
+        before a reader matched are never delivered; after one came out, every later copy
+        is (RELIABLE, in order), so waiting for the last one is waiting for all."""
+        stamp = sent[0] - 1
+        return all(any(m.header.stamp.nanosec == stamp for m in c.snapshot())
+                   for c in {id(collectors[0]): collectors[0], id(last): last}.values())
+
     deadline = time.monotonic() + timeout
     while not came_out():
+        msg.header.stamp.nanosec = sent[0]
         pub.publish(msg)
+        sent[0] += 1
         try:
             g.wait_until(came_out, 0.5, 'the warm-up pulse', procs)
         except HarnessError:
             if time.monotonic() > deadline:
                 raise
+    g.wait_until(drained, max(deadline - time.monotonic(), 30.0), 'the last warm-up copy',
+                 procs)
     # The publisher and clients stay alive with the probe node: destroying an entity while
     # the probe's executor thread waits on it can kill that thread (rclpy InvalidHandle in
     # add_to_wait_set), after which no collector receives anything.
@@ -272,9 +289,8 @@ def _warm_up(g: Graph, opts: RunOptions, scene: Any, collectors: list, last: Any
         return all(not c.snapshot() or to_array(c.snapshot()[-1]).size == 0
                    for c in whole_state)
 
-    # The warm-up is sent more than once: a copy still in flight when a reset is served enters
-    # the new object's contour or map (the likely cause of a CI-rehearsal failure in which
-    # they did not come out empty within 30 s), so reset again until both publish empty.
+    # Reset again until both publish empty (a reset is a service call: one may be lost to a
+    # client that has not matched the service yet).
     deadline = time.monotonic() + 30.0
     while True:
         for client in clients:
