@@ -37,6 +37,7 @@ import functools
 import json
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -168,7 +169,7 @@ class Staircase:
     def __call__(self, snr: np.ndarray) -> np.ndarray:
         snr = np.asarray(snr, dtype=np.float64)
         i = np.searchsorted(self.edges, snr, side='right') - 1
-        return self.sigma[np.clip(i, 0, self.sigma.size - 1)]
+        return self.sigma[np.minimum(np.maximum(i, 0), self.sigma.size - 1)]
 
 
 def save_staircase(path: str | Path, stairs: dict[str, dict[str, Staircase]], **meta) -> None:
@@ -357,37 +358,43 @@ def validate_raw_batch(voltage: np.ndarray, sample_rate: np.ndarray | float,
     n = lengths.size
     fs = np.broadcast_to(np.asarray(sample_rate, dtype=np.float64), (n,))
     d = np.asarray(direction, dtype=np.float64).reshape(n, 3)
-    norms = np.linalg.norm(d, axis=1)
+    norms = np.sqrt(np.sum(d * d, axis=1))  # np.linalg.norm's sum, without its overhead
+    # (failing rows, reason or reason(i)) in the order reasons are reported; all masks first
+    # and the per-row reasons only if one fails: a valid batch costs no Python loop
+    checks: list[tuple[np.ndarray, Any]] = [(lengths == 0, 'empty voltage')]
+    if expected_length is not None:
+        checks.append((lengths != expected_length,
+                       lambda i: f'wrong voltage length {lengths[i]} (expected {expected_length})'))
+    checks += [(~finite_v, 'voltage contains NaN/Inf'),
+               (~np.isfinite(fs) | (fs <= 0), lambda i: f'non-positive sample rate {fs[i]!r}')]
+    if position is not None:
+        checks.append((~np.all(np.isfinite(np.asarray(position, dtype=np.float64).reshape(n, 3)),
+                               axis=1), 'position contains NaN/Inf'))
+    checks += [(~np.all(np.isfinite(d), axis=1), 'direction contains NaN/Inf'),
+               (norms == 0, 'zero direction'),
+               (np.abs(norms - 1.0) > unit_tol,
+                lambda i: f'non-unit direction (|v| = {norms[i]:.6g})')]
+    # both covariances of every row in one (2N, 3, 3) stack: position rows, then direction
+    c = np.concatenate([np.asarray(position_cov, dtype=np.float64).reshape(n, 3, 3),
+                        np.asarray(direction_cov, dtype=np.float64).reshape(n, 3, 3)])
+    finite = np.all(np.isfinite(c), axis=(1, 2))
+    c = np.where(finite[:, None, None], c, 0.0)
+    scale = np.max(np.abs(c), axis=(1, 2))
+    ct = np.swapaxes(c, 1, 2)
+    asym = np.max(np.abs(c - ct), axis=(1, 2)) > sym_tol * scale
+    not_psd = np.linalg.eigvalsh(0.5 * (c + ct))[:, 0] < -psd_tol * scale
+    for j, name in enumerate(('position_covariance', 'direction_covariance')):
+        part = slice(j * n, (j + 1) * n)
+        checks += [(~finite[part], f'{name} contains NaN/Inf'),
+                   (asym[part], f'{name} not symmetric'),
+                   (not_psd[part], f'{name} not positive semi-definite')]
     reasons: list[str | None] = [None] * n
-
-    def mark(bad: np.ndarray, msg) -> None:
+    if not np.any(np.logical_or.reduce([bad for bad, _ in checks])):
+        return reasons
+    for bad, msg in checks:
         for i in np.flatnonzero(bad):
             if reasons[i] is None:
                 reasons[i] = msg(i) if callable(msg) else msg
-
-    mark(lengths == 0, 'empty voltage')
-    if expected_length is not None:
-        mark(lengths != expected_length,
-             lambda i: f'wrong voltage length {lengths[i]} (expected {expected_length})')
-    mark(~finite_v, 'voltage contains NaN/Inf')
-    mark(~np.isfinite(fs) | (fs <= 0), lambda i: f'non-positive sample rate {fs[i]!r}')
-    if position is not None:
-        mark(~np.all(np.isfinite(np.asarray(position, dtype=np.float64).reshape(n, 3)),
-                      axis=1), 'position contains NaN/Inf')
-    mark(~np.all(np.isfinite(d), axis=1), 'direction contains NaN/Inf')
-    mark(norms == 0, 'zero direction')
-    mark(np.abs(norms - 1.0) > unit_tol, lambda i: f'non-unit direction (|v| = {norms[i]:.6g})')
-    for name, cov in (('position_covariance', position_cov),
-                      ('direction_covariance', direction_cov)):
-        c = np.asarray(cov, dtype=np.float64).reshape(n, 3, 3)
-        finite = np.all(np.isfinite(c), axis=(1, 2))
-        mark(~finite, f'{name} contains NaN/Inf')
-        c = np.where(finite[:, None, None], c, 0.0)
-        scale = np.max(np.abs(c), axis=(1, 2))
-        asym = np.max(np.abs(c - np.swapaxes(c, 1, 2)), axis=(1, 2))
-        mark(asym > sym_tol * scale, f'{name} not symmetric')
-        eig_min = np.linalg.eigvalsh(0.5 * (c + np.swapaxes(c, 1, 2)))[:, 0]
-        mark(eig_min < -psd_tol * scale, f'{name} not positive semi-definite')
     return reasons
 
 
@@ -502,7 +509,16 @@ def _lsq_vertex(win: np.ndarray, h: int, log: bool = False) -> np.ndarray:
     b = np.sum(win * pinv[1], axis=1)
     with np.errstate(divide='ignore', invalid='ignore'):
         d = np.where(a < 0, -b / (2.0 * a), 0.0)
-    return np.clip(np.nan_to_num(d), -h, h)
+    return _clip_nan0(d, h)
+
+
+_F64_MAX = float(np.finfo(np.float64).max)
+
+
+def _clip_nan0(d: np.ndarray, bound: float) -> np.ndarray:
+    """``np.clip(np.nan_to_num(d), -bound, bound)`` (NaN -> 0) in three ufunc calls: the
+    wrappers cost ~4x the arithmetic on the node's small batches."""
+    return np.minimum(np.maximum(np.where(np.isnan(d), 0.0, d), -bound), bound)
 
 
 def _refine_lsq(y: np.ndarray, k: np.ndarray, h: int, log: bool = False) -> np.ndarray:
@@ -838,7 +854,7 @@ def _refine(c: np.ndarray, k: np.ndarray, how: str) -> np.ndarray:
             ok = (y1 > 0) & (cw > -1.0) & (cw < 1.0)
             w = np.arccos(np.where(ok, cw, 0.5))
             d = np.where(ok, np.arctan((y2 - y0) / (2.0 * y1 * np.sin(w))) / w, 0.0)
-    d = np.clip(np.nan_to_num(d), -0.5, 0.5)
+    d = _clip_nan0(d, 0.5)
     return np.where(kk == k, d, 0.0)
 
 
@@ -863,6 +879,7 @@ class ToFEstimator:
         self._stairs = stairs.get(cfg.method) or stairs.get('ours') or {}
         self.windows = self._windows(cfg.sample_rate)
         self._carrier = {name: self._carrier_hz(templates[name]) for name in MODALITIES}
+        self._tnorm = {name: np.linalg.norm(templates[name].samples) for name in MODALITIES}
         ow, uw = self.windows['oa'], self.windows['us']
         if ow.arrival_hi >= uw.arrival_lo:
             raise ValueError('OA and US arrival windows overlap: narrow [d_min, d_max] or margin')
@@ -945,8 +962,8 @@ class ToFEstimator:
             res = self._band[name].peak(block)
             k = res.index
             p = w.stop - w.start - t.length + 1
-            kk = np.clip(k, ENV_HALF_WIDTH, p - 1 - ENV_HALF_WIDTH)
-            frac = np.where(kk == k, _lsq_vertex(res.window, ENV_HALF_WIDTH, log=True), 0.0)
+            inside = (k >= ENV_HALF_WIDTH) & (k <= p - 1 - ENV_HALF_WIDTH)
+            frac = np.where(inside, _lsq_vertex(res.window, ENV_HALF_WIDTH, log=True), 0.0)
             peak = res.peak
         else:
             k, frac, peak = self._peak_full(block, t, name)
@@ -954,8 +971,8 @@ class ToFEstimator:
         # |z|, so carrier-phase wobble of a genuine echo does not read as a poor match
         e = _window_energy(block, k, t.length)
         with np.errstate(divide='ignore', invalid='ignore'):
-            ncc = peak / np.sqrt(np.maximum(e, 1e-300)) / np.linalg.norm(t.samples)
-        ncc = np.nan_to_num(ncc).astype(np.float64)
+            ncc = peak / np.sqrt(np.maximum(e, 1e-300)) / self._tnorm[name]
+        ncc = _clip_nan0(ncc.astype(np.float64), _F64_MAX)  # = np.nan_to_num
         index = w.start + k + t.label + frac
         found = (snr >= cfg.snr_min) & (ncc >= cfg.ncc_min)
         return self._pack(index, snr, ncc, found, scale, name)
