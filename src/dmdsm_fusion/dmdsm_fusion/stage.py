@@ -67,7 +67,7 @@ def _row_checks(rows: np.ndarray) -> list[tuple[str, np.ndarray]]:
     return [('non-finite', nonfinite),
             ('covariance not positive semi-definite', not_psd),
             ('sigma_range exceeds the covariance along the beam', short),
-            ('modality', ~np.isin(rows['modality'], (OA, US)))]
+            ('modality', (rows['modality'] != OA) & (rows['modality'] != US))]
 
 
 def validate_tof_rows(rows: np.ndarray) -> str | None:
@@ -247,9 +247,15 @@ def fuse_batch(row_sets: list[np.ndarray], shared_pose: bool = True,
     """
     gated = 0
     errors: dict[int, str] = {}
-    seq_sets = [np.unique(r['seq']) for r in row_sets]
-    all_seq = np.concatenate(seq_sets) if seq_sets else np.zeros(0, np.uint32)
-    batchable = (len(row_sets) > 1 and np.unique(all_seq).size == all_seq.size
+    # every row's seq and cloud, sorted by seq: a seq in two clouds makes the batch unsafe
+    owner = np.repeat(np.arange(len(row_sets)), [r.size for r in row_sets])
+    all_seq = (np.concatenate([r['seq'] for r in row_sets]) if row_sets
+               else np.zeros(0, np.uint32))
+    order = np.argsort(all_seq, kind='stable')
+    seq_sorted, owner_sorted = all_seq[order], owner[order]
+    same_seq = seq_sorted[1:] == seq_sorted[:-1]
+    batchable = (len(row_sets) > 1 and not np.any(same_seq & (owner_sorted[1:]
+                                                               != owner_sorted[:-1]))
                  and len({r.dtype for r in row_sets}) == 1)
     fused = None
     if batchable:
@@ -272,11 +278,9 @@ def fuse_batch(row_sets: list[np.ndarray], shared_pose: bool = True,
             gated += st.get('gated', 0)
     else:
         # fused rows follow the first appearance of their seq, i.e. the order of row_sets
-        owner = np.repeat(np.arange(len(row_sets)), [s.size for s in seq_sets])
-        order = np.argsort(all_seq, kind='stable')
-        who = owner[order][np.searchsorted(all_seq[order], fused['seq'])]
-        bounds = np.searchsorted(who, np.arange(1, len(row_sets)))
-        out = np.split(fused, bounds)
+        who = owner_sorted[np.searchsorted(seq_sorted, fused['seq'])]
+        bounds = [0, *np.searchsorted(who, np.arange(1, len(row_sets))).tolist(), fused.size]
+        out = [fused[a:b] for a, b in zip(bounds[:-1], bounds[1:])]  # np.split, less overhead
     if stats is not None:
         stats['gated'] = gated
         stats['errors'] = errors
