@@ -261,6 +261,25 @@ def test_validate_raw_batch_vectorised():
     assert 'NaN' in r[2] and 'non-unit' in r[3]
 
 
+def test_validate_raw_batch_reasons_per_row_and_first_failing():
+    """Each row gets its own first failing check; the covariance checks of one matrix are
+    not attributed to the other (both are checked in one stacked pass)."""
+    v, fs, d, pc, dc = _good()
+    n = 5
+    volt, dirs = np.tile(v, (n, 1)), np.tile(d, (n, 1))
+    pcs, dcs = np.tile(pc, (n, 1)), np.tile(dc, (n, 1))
+    dcs[0, 4] = np.nan                                  # row 0: direction cov NaN
+    pcs[1, 1] = 5e-11                                   # row 1: position cov asymmetric
+    dcs[3] = np.diag([1e-6, -1e-6, 1e-6]).ravel()       # row 3: direction cov not PSD
+    volt[4, 7], dirs[4], pcs[4, 0] = np.nan, 0.0, np.inf  # row 4: three failures
+    r = validate_raw_batch(volt, fs, dirs, pcs, dcs, M)
+    assert r[0] == 'direction_covariance contains NaN/Inf'
+    assert r[1] == 'position_covariance not symmetric'
+    assert r[2] is None
+    assert r[3] == 'direction_covariance not positive semi-definite'
+    assert r[4] == 'voltage contains NaN/Inf'
+
+
 def test_template_extraction_recovers_waveform():
     rng = np.random.default_rng(13)
     d = rng.uniform(0.008, 0.012, 200)
