@@ -20,6 +20,8 @@ what each node does per pulse, with the nodes' own functions and rclpy's (de)ser
 
 ``pulses_per_s_2_cores`` = 2 / (sum of the per-pulse costs): the most the graph could carry
 if nothing else ran (DDS transport, executors and the throttled contour/map threads excluded).
+``per_call_ms``: tof's and fusion's path per call of ``BURST`` = 5 pulses, what they take per
+call live at 1000/s (the driver publishes a burst every 5 ms): their cost is mostly per call.
 """
 
 from __future__ import annotations
@@ -44,6 +46,7 @@ single_core()
 import numpy as np  # noqa: E402
 
 BATCH = 256
+BURST = 5  # pulses per driver publication at 1000/s (publish_period_s = 5 ms)
 
 
 def timed(fn, repeat: int = 3) -> float:
@@ -99,8 +102,8 @@ def main() -> int:
     raw_bytes = [serialize_message(m) for m in batch_to_raw(batch)]
     tof_stage = ToFStage(estimator_config(resolve_table(TABLE)))
 
-    def tof() -> list[bytes]:
-        msgs = [raw_from_cdr(b) for b in raw_bytes]
+    def tof(chunk: list[bytes] = raw_bytes) -> list[bytes]:
+        msgs = [raw_from_cdr(b) for b in chunk]
         out = []
         for m, (rows, _) in zip(msgs, tof_stage.process_messages(msgs)):
             if rows is not None:
@@ -111,8 +114,8 @@ def main() -> int:
     tof_bytes = tof()
     model = ContourModel()
 
-    def fusion() -> list[bytes]:
-        msgs = [from_cdr(b) for b in tof_bytes]
+    def fusion(chunk: list[bytes] = tof_bytes) -> list[bytes]:
+        msgs = [from_cdr(b) for b in chunk]
         sets = [to_array(m) for m in msgs]
         assert all(why is None for why in validate_tof_batch(sets))
         out, added = [], []
@@ -173,10 +176,22 @@ def main() -> int:
              'deserialize_rawscan': timed(deserialize_raw_only, repeat) / n * 1e3,
              'raw_from_cdr': timed(raw_from_cdr_only, repeat) / n * 1e3,
              'raw_message_bytes': len(raw_bytes[0])}
+    # What the live nodes pay: the driver publishes a burst every publish_period_s (5 ms), so
+    # at 1000/s tof and fusion take ~5 pulses per call, ~200 calls a second
+    calls = range(0, n, BURST)
+    per_call_ms = {}
+    for name, fn, data in (('tof', tof, raw_bytes), ('fusion', fusion, tof_bytes)):
+        def bursts(f=fn, d=data) -> None:
+            model.reset()
+            for i in calls:
+                f(d[i:i + BURST])
+        per_call_ms[name] = timed(bursts, repeat) / len(calls) * 1e3
+        say(f'  {name:10s} {per_call_ms[name]:7.3f} ms per call of {BURST} pulses')
     shutil.rmtree(work, ignore_errors=True)
     total = sum(per_pulse_ms.values())
     res = {'per_pulse_ms': per_pulse_ms, 'parts_ms': parts, 'total_ms_per_pulse': total,
-           'pulses_per_s_2_cores': 2.0 / (total / 1e3), 'batch': n}
+           'pulses_per_s_2_cores': 2.0 / (total / 1e3), 'batch': n,
+           'per_call_ms': per_call_ms, 'burst': BURST}
     say(f'  total {total:.3f} ms/pulse -> at most {res["pulses_per_s_2_cores"]:.0f} pulses/s on '
         '2 cores')
     write_fragment(args.json, res)
