@@ -248,7 +248,8 @@ def _warm_up(g: Graph, opts: RunOptions, scene: Any, collectors: list, last: Any
         return
     msg.seq = WARM_SEQ
     pub = g.publisher(RAW, RawScan)
-    sent = [0]  # copies published; copy i is stamped nanosec i, so the copies are told apart
+    sent = 0  # copies published; copy i is stamped nanosec i, so the copies are told apart
+    outputs = [collectors[0]] if last is collectors[0] else [collectors[0], last]
 
     def came_out() -> bool:
         for m in last.snapshot()[-3:]:
@@ -262,15 +263,14 @@ def _warm_up(g: Graph, opts: RunOptions, scene: Any, collectors: list, last: Any
         none is left in flight to enter the contour or map after the reset. Copies sent
         before a reader matched are never delivered; after one came out, every later copy
         is (RELIABLE, in order), so waiting for the last one is waiting for all."""
-        stamp = sent[0] - 1
-        return all(any(m.header.stamp.nanosec == stamp for m in c.snapshot())
-                   for c in {id(collectors[0]): collectors[0], id(last): last}.values())
+        return all(any(m.header.stamp.nanosec == sent - 1 for m in c.snapshot())
+                   for c in outputs)
 
     deadline = time.monotonic() + timeout
     while not came_out():
-        msg.header.stamp.nanosec = sent[0]
+        msg.header.stamp.nanosec = sent
         pub.publish(msg)
-        sent[0] += 1
+        sent += 1
         try:
             g.wait_until(came_out, 0.5, 'the warm-up pulse', procs)
         except HarnessError:
