@@ -10,6 +10,8 @@ the node's subscription on its input topic (DDS discovery on loopback). ``togeth
 five nodes started at once, as ``dmdsm run`` does, worst node. Peers: the interpreter alone
 (``python -c pass``) and a bare rclpy node (init, create_node, print) started the same way,
 and the interpreter plus the import of each node module (the import share of ready).
+``idle_cpu_cores``: each node's CPU over ``IDLE_S`` seconds once all five are up together
+and nothing flows (what an idle graph costs the robot computer: intake polling, timers).
 """
 
 from __future__ import annotations
@@ -22,9 +24,10 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_util import arg_parser, say, write_fragment  # noqa: E402
+from bench_util import arg_parser, cpu_seconds, say, write_fragment  # noqa: E402
 
 TARGET_S = 2.0
+IDLE_S = 10.0  # seconds of the idle-CPU window of the round started together
 READY = re.compile(r'\]: (ready|reading |recording )')
 BARE_NODE = ('import rclpy; rclpy.init(); n = rclpy.create_node("bench_bare"); '
              'print("[INFO] [0] [bench_bare]: ready", flush=True); rclpy.shutdown()')
@@ -53,8 +56,10 @@ def _wait_ready(proc, t0: float, timeout: float = 60.0) -> float | None:
     return None
 
 
-def one_round(names: list[str], together: bool) -> dict[str, dict[str, float | None]]:
-    """Start ``names`` (one after the other, each alone, or all at once); their times."""
+def one_round(names: list[str], together: bool, idle_s: float = 0.0
+              ) -> dict[str, dict[str, float | None]]:
+    """Start ``names`` (one after the other, each alone, or all at once); their times, and
+    with ``idle_s`` > 0 each node's CPU [cores] over ``idle_s`` seconds after all are up."""
     from dmdsm_common.testing import Graph
 
     out: dict[str, dict[str, float | None]] = {}
@@ -87,6 +92,13 @@ def one_round(names: list[str], together: bool) -> dict[str, dict[str, float | N
                     if not all(proc.alive() for _, proc, _ in started):
                         break
                     time.sleep(0.005)
+                if idle_s > 0 and all(proc.alive() for _, proc, _ in started):
+                    c0 = {name: cpu_seconds(proc.popen.pid) for name, proc, _ in started}
+                    time.sleep(idle_s)
+                    for name, proc, _ in started:
+                        c1 = cpu_seconds(proc.popen.pid)
+                        times[name]['idle_cpu_cores'] = (
+                            None if c0[name] is None or c1 is None else (c1 - c0[name]) / idle_s)
                 out.update(times)
                 for _, proc, _ in started:
                     proc.stop()
@@ -145,7 +157,7 @@ def main() -> int:
         say(f'startup: round {r + 1}/{repeat}')
         floors.append(floor_round())
         alone.append(one_round(names, together=False))
-        together.append(one_round(names, together=True))
+        together.append(one_round(names, together=True, idle_s=IDLE_S))
     res: dict = {'repeat': repeat, 'rounds_alone': alone, 'rounds_together': together,
                  'rounds_floor': floors}
     summary = {}
@@ -165,6 +177,12 @@ def main() -> int:
     say(f"  floor: {res['floor_median']}")
     worst_alone = max((s['alone_ready_s'] or float('inf')) for s in summary.values())
     worst_together = max((s['together_ready_s'] or float('inf')) for s in summary.values())
+    idle = {name: _median([t[name].get('idle_cpu_cores') for t in together]) for name in names}
+    res['idle_cpu_cores'] = idle
+    res['idle_cpu_cores_total'] = sum(v for v in idle.values() if v is not None)
+    say(f"  idle CPU over {IDLE_S:.0f} s, all five up: "
+        + ', '.join(f'{k} {v:.3f}' for k, v in idle.items() if v is not None)
+        + f" (total {res['idle_cpu_cores_total']:.3f} cores)")
     res['startup_s'] = worst_alone
     res['startup_together_s'] = worst_together
     res['startup_worst_node'] = max(summary, key=lambda k: summary[k]['alone_ready_s'] or 1e9)

@@ -12,6 +12,7 @@
 from __future__ import annotations
 
 import contextlib
+import math
 import signal
 import sys
 import time
@@ -153,6 +154,10 @@ def create_draining_subscription(node: Any, msg_type: Any, topic: str,
     return subscription[0]
 
 
+#: seconds without a message after which a :class:`PolledIntake` stops polling and waits
+INTAKE_IDLE_AFTER_S = 0.01
+
+
 class PolledIntake:
     """Subscriptions taken by one thread every ``period`` seconds instead of by the executor.
 
@@ -161,6 +166,13 @@ class PolledIntake:
     0.53 ms of CPU per message arriving alone and 0.24 ms in bursts of 10, a draining one 0.50
     / 0.11 ms; a thread that sleeps ``period`` and takes what waits took 0.10 / 0.08 ms (2 ms)
     and 0.06 / 0.04 ms (20 ms). The price is up to ``period`` of latency per hop.
+
+    Idle, it does not poll: after ``idle_after`` seconds of rounds that took nothing it waits
+    in an rcl wait set on its subscriptions until one holds a message (then takes at once) or
+    ``subscribe`` / ``close`` wakes it. A wake-up costs ~70 us of CPU on this machine, so a
+    2 ms poll alone was ~0.04 cores per node with nothing arriving (``bench_startup.py``'s
+    ``idle_cpu_cores``). ``idle_after`` (default 10 ms) is above the driver's 5 ms publish
+    period, so a stream at any rate keeps the intake polling and its batches as they were.
 
     The subscriptions live on a hidden helper node (``_<node>_intake``, no parameter services,
     no rosout) that no executor spins, so nothing else takes from them: each is taken in
@@ -172,7 +184,8 @@ class PolledIntake:
     :meth:`close` before destroying the owning node.
     """
 
-    def __init__(self, node: Any, period: float, diag: Any = None, limit: int = 256) -> None:
+    def __init__(self, node: Any, period: float, diag: Any = None, limit: int = 256,
+                 idle_after: float = INTAKE_IDLE_AFTER_S) -> None:
         import threading
 
         from rclpy.node import Node
@@ -180,6 +193,10 @@ class PolledIntake:
         if not period > 0:
             raise ValueError(f'intake period must be > 0 s, got {period!r}')
         self.period, self.limit, self._diag = float(period), int(limit), diag
+        # empty rounds in a row after which the thread waits for a message instead of polling
+        self._idle_rounds = max(1, math.ceil(float(idle_after) / self.period))
+        #: True while the thread waits for a message (idle); for tests and diagnostics
+        self.waiting = False
         self._logger = node.get_logger()
         self._resolve = node.resolve_topic_name
         self._helper = Node(f'_{node.get_name()}_intake', namespace=node.get_namespace(),
@@ -189,6 +206,8 @@ class PolledIntake:
         self._subs: list[tuple[Any, Any, bool, Callable[..., None], bool, bool]] = []
         self._lock = threading.Lock()
         self._stop = threading.Event()
+        self._wake = self._helper.create_guard_condition(lambda: None)  # subscribe / close
+        self._wait_failed = False
         self._thread = threading.Thread(target=self._run, name='intake', daemon=True)
         self._thread.start()
 
@@ -207,6 +226,7 @@ class PolledIntake:
                                                lambda _msg: None, qos, raw=raw)
         with self._lock:
             self._subs.append((sub, msg_type, raw, callback, with_info, batch))
+        self._wake.trigger()  # a thread waiting for a message waits on the new one too
         return sub
 
     def _call(self, sub: Any, callback: Callable[..., None], *args: Any) -> None:
@@ -221,12 +241,21 @@ class PolledIntake:
         from rclpy.exceptions import InvalidHandle
 
         full = False
-        while full or not self._stop.wait(self.period):
-            if self._stop.is_set():
-                return
+        empty = 0  # rounds in a row that took nothing
+        while not self._stop.is_set():
+            if not full:
+                if empty >= self._idle_rounds:
+                    self._wait_for_message()
+                else:
+                    # time.sleep, not self._stop.wait(period): a Condition wait with a
+                    # timeout costs ~2x the CPU per wake-up (55 vs 29 us here)
+                    time.sleep(self.period)
+                if self._stop.is_set():
+                    return
             with self._lock:
                 subs = list(self._subs)
             full = False
+            took = False
             for sub, msg_type, raw, callback, with_info, batch in subs:
                 got = []
                 for _ in range(self.limit):
@@ -237,6 +266,7 @@ class PolledIntake:
                         return
                     if taken is None:
                         break
+                    took = True
                     item = taken if with_info else taken[0]
                     if batch:
                         got.append(item)
@@ -248,10 +278,46 @@ class PolledIntake:
                     full = True  # the limit was reached: the next round follows at once
                 if got:
                     self._call(sub, callback, got)
+            empty = 0 if took else empty + 1
+
+    def _wait_for_message(self) -> None:
+        """Block until a subscription holds a message, the guard condition is triggered, or
+        1 s passed (rcl_wait on a wait set of our own; the executor's Python machinery is not
+        involved). If the wait set cannot be used the intake goes back to polling."""
+        if self._wait_failed:
+            time.sleep(self.period)
+            return
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+        with self._lock:
+            subs = [entry[0] for entry in self._subs]
+        try:
+            with contextlib.ExitStack() as held:
+                for sub in subs:
+                    held.enter_context(sub.handle)
+                held.enter_context(self._wake.handle)
+                held.enter_context(self._helper.context.handle)
+                wait_set = _rclpy.WaitSet(len(subs), 1, 0, 0, 0, 0,
+                                          self._helper.context.handle)
+                wait_set.clear_entities()
+                for sub in subs:
+                    wait_set.add_subscription(sub.handle)
+                wait_set.add_guard_condition(self._wake.handle)
+                self.waiting = True
+                wait_set.wait(1_000_000_000)
+        except Exception as exc:  # noqa: BLE001 - e.g. shutting down; never die, poll instead
+            if not self._stop.is_set():
+                self._wait_failed = True
+                self._logger.warning(f'intake: waiting for messages failed ({exc!r}); '
+                                     'polling every period instead')
+            time.sleep(self.period)
+        finally:
+            self.waiting = False
 
     def close(self) -> None:
         """Stop the thread (after the round in progress) and destroy the helper node."""
         self._stop.set()
+        self._wake.trigger()
         self._thread.join(timeout=5.0)
         self._helper.destroy_node()
 

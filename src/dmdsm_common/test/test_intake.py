@@ -142,3 +142,61 @@ def test_close_removes_the_helper_node():
             assert _wait(lambda: '_intake_close_intake' not in names())
         finally:
             node.destroy_node()
+
+
+def test_idle_intake_waits_for_a_message_and_takes_it():
+    """With nothing arriving the thread stops polling and waits in a wait set; a message, a
+    new subscription and close() each wake it."""
+    got, late = [], []
+    with rclpy.init():
+        node = rclpy.create_node('intake_idle')
+        intake = PolledIntake(node, 0.01, idle_after=0.02)
+        try:
+            sub = intake.subscribe(UInt64, _topic('idle'), lambda m: got.append(m.data),
+                                   reliable_keep_all())
+            pub = node.create_publisher(UInt64, _topic('idle'), reliable_keep_all())
+            assert _wait(lambda: pub.get_subscription_count() >= 1
+                         and sub.get_publisher_count() >= 1)
+            assert _wait(lambda: intake.waiting)  # idle: blocked, not polling
+            pub.publish(UInt64(data=7))
+            assert _wait(lambda: got == [7])
+            assert _wait(lambda: intake.waiting)  # idle again after the message
+            # a subscription added while it waits is waited on too
+            sub2 = intake.subscribe(UInt64, _topic('idle_late'), lambda m: late.append(m.data),
+                                    reliable_keep_all())
+            pub2 = node.create_publisher(UInt64, _topic('idle_late'), reliable_keep_all())
+            assert _wait(lambda: pub2.get_subscription_count() >= 1
+                         and sub2.get_publisher_count() >= 1)
+            assert _wait(lambda: intake.waiting)
+            pub2.publish(UInt64(data=8))
+            assert _wait(lambda: late == [8])
+            assert _wait(lambda: intake.waiting)
+        finally:
+            intake.close()
+            assert not intake._thread.is_alive()  # close() woke the waiting thread
+            node.destroy_node()
+    assert got == [7] and late == [8]
+
+
+def test_bursts_with_idle_gaps_arrive_whole_and_in_order():
+    """Bursts separated by more than ``idle_after``: the intake waits in every gap and wakes
+    for the next burst; nothing is lost, repeated or reordered across the transitions."""
+    lists = []
+    with rclpy.init():
+        node = rclpy.create_node('intake_bursts')
+        intake = PolledIntake(node, 0.005, idle_after=0.02)
+        try:
+            sub = intake.subscribe(UInt64, _topic('bursts'), lists.append,
+                                   reliable_keep_all(), batch=True)
+            pub = node.create_publisher(UInt64, _topic('bursts'), reliable_keep_all())
+            assert _wait(lambda: pub.get_subscription_count() >= 1
+                         and sub.get_publisher_count() >= 1)
+            for burst in range(5):
+                assert _wait(lambda: intake.waiting)  # the gap: waiting, not polling
+                for i in range(20):
+                    pub.publish(UInt64(data=20 * burst + i))
+                assert _wait(lambda b=burst: sum(map(len, lists)) >= 20 * (b + 1))
+        finally:
+            intake.close()
+            node.destroy_node()
+    assert [m.data for lst in lists for m in lst] == list(range(100))
