@@ -154,7 +154,8 @@ def intake_period(default: float) -> ParamSpec:
     :class:`dmdsm_common.node.PolledIntake`: one definition, the default per node."""
     return ParamSpec(default, 'period of taking what waits on the per-pulse input topics [s] '
                      '(a polling thread, not the executor: ~4x less CPU per message; adds at '
-                     'most this much latency)', 0.0005, 1.0, read_only=True)
+                     'most this much latency; after 10 ms without a message it waits for '
+                     'one instead)', 0.0005, 1.0, read_only=True)
 
 
 def cpu_priority(default: str) -> ParamSpec:

@@ -36,7 +36,7 @@ fusion_node:
     contour_process: true
     # most messages waiting for the worker; beyond it a message is rejected and counted, never silently dropped [1, 100000000] (read-only)
     queue_limit: 1000000
-    # period of taking what waits on the per-pulse input topics [s] (a polling thread, not the executor: ~4x less CPU per message; adds at most this much latency) [0.0005, 1.0] (read-only)
+    # period of taking what waits on the per-pulse input topics [s] (a polling thread, not the executor: ~4x less CPU per message; adds at most this much latency; after 10 ms without a message it waits for one instead) [0.0005, 1.0] (read-only)
     intake_period: 0.002
     # CPU scheduling of this node's threads: 'realtime' (Linux SCHED_RR priority 10: wakes up ahead of all normal work; for the per-pulse path when the machine has headroom: on slow stretches of a loaded 2-core machine its device -> driver hop stalled for seconds (docs/performance.md); needs root or an rtprio limit, else the node warns and runs at normal priority), 'idle' (Linux SCHED_IDLE: runs only on a core normal work leaves free; falls behind under a sustained load near the machine's capacity) or 'normal' (as started) (normal | idle | realtime) (read-only)
     cpu_priority: normal

@@ -32,7 +32,7 @@ msm_node:
     map_rate: 2.0
     # rebuild the map in a child process at idle CPU priority (SCHED_IDLE; shares no GIL or core with the intake, the classification or the per-pulse path); false: in a thread of this process (read-only)
     map_process: true
-    # period of taking what waits on the per-pulse input topics [s] (a polling thread, not the executor: ~4x less CPU per message; adds at most this much latency) [0.0005, 1.0] (read-only)
+    # period of taking what waits on the per-pulse input topics [s] (a polling thread, not the executor: ~4x less CPU per message; adds at most this much latency; after 10 ms without a message it waits for one instead) [0.0005, 1.0] (read-only)
     intake_period: 0.02
     # CPU scheduling of this node's threads: 'realtime' (Linux SCHED_RR priority 10: wakes up ahead of all normal work; for the per-pulse path when the machine has headroom: on slow stretches of a loaded 2-core machine its device -> driver hop stalled for seconds (docs/performance.md); needs root or an rtprio limit, else the node warns and runs at normal priority), 'idle' (Linux SCHED_IDLE: runs only on a core normal work leaves free; falls behind under a sustained load near the machine's capacity) or 'normal' (as started) (normal | idle | realtime) (read-only)
     cpu_priority: normal

@@ -22,7 +22,7 @@ tof_node:
     qos: reliable
     # republish every received RawScan on /dmdsm/tof/debug/raw
     debug_echo: false
-    # period of taking what waits on the per-pulse input topics [s] (a polling thread, not the executor: ~4x less CPU per message; adds at most this much latency) [0.0005, 1.0] (read-only)
+    # period of taking what waits on the per-pulse input topics [s] (a polling thread, not the executor: ~4x less CPU per message; adds at most this much latency; after 10 ms without a message it waits for one instead) [0.0005, 1.0] (read-only)
     intake_period: 0.002
     # most pulses the worker processes in one vectorised batch [1, 100000]
     batch_max: 256
