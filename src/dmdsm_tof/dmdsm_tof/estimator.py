@@ -972,7 +972,7 @@ class ToFEstimator:
         e = _window_energy(block, k, t.length)
         with np.errstate(divide='ignore', invalid='ignore'):
             ncc = peak / np.sqrt(np.maximum(e, 1e-300)) / self._tnorm[name]
-        ncc = _clip_nan0(ncc.astype(np.float64), _F64_MAX)  # = np.nan_to_num
+        ncc = _clip_nan0(ncc, _F64_MAX)  # = np.nan_to_num; peak and e are float64 already
         index = w.start + k + t.label + frac
         found = (snr >= cfg.snr_min) & (ncc >= cfg.ncc_min)
         return self._pack(index, snr, ncc, found, scale, name)
