@@ -88,7 +88,15 @@ def extra_points(x: np.ndarray, per: int = 3) -> np.ndarray:
 def msm_breakdown(x: np.ndarray, A: np.ndarray, extra: np.ndarray, cfg) -> dict[str, float]:
     """Wall time [s] of each step of msm_labels (same calls, same order)."""
     from dmdsm_msm.lnf import lnf
-    from dmdsm_msm.mbs import assign_labels, cost_block, cost_matrix, find_bccs, fit_boundaries
+    from dmdsm_msm.mbs import (
+        assign_labels,
+        cost_block,
+        cost_matrix,
+        find_bccs,
+        fit_boundaries,
+        restore_mask,
+        svm_weights,
+    )
 
     out = {}
     t = time.perf_counter()
@@ -101,11 +109,13 @@ def msm_breakdown(x: np.ndarray, A: np.ndarray, extra: np.ndarray, cfg) -> dict[
         C = cost_matrix(x, A_hat, cfg.lam, cfg.dist_scale)
     _, _, final = find_bccs(C, np.argmax(A_hat, axis=1), cfg.k_c, cfg.k_s, cfg.pam_max_n,
                             cfg.seed)
-    A_hat[final] = A[final]
+    restored = restore_mask(A, final, cfg.restore_min)
+    A_hat[restored] = A[restored]
     out['mbs_pam'] = time.perf_counter() - t
     t = time.perf_counter()
     l11 = np.argmax(A_hat, axis=1)
-    planes = fit_boundaries(x, l11, cfg.svm_c, cfg.svm_loss, cfg.svm_trim)
+    planes = fit_boundaries(x, l11, cfg.svm_c, cfg.svm_loss, cfg.svm_trim,
+                            svm_weights(A_hat, cfg.svm_weight))
     out['svm'] = time.perf_counter() - t
     t = time.perf_counter()
     assign_labels(x, x, l11, planes)

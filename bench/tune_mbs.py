@@ -31,34 +31,42 @@ from dmdsm_msm.mbs import MBSConfig, msm_labels  # noqa: E402
 from dmdsm_msm.model_io import load_model  # noqa: E402
 from dmdsm_msm.train import LABEL_SETS, simulate_training_set, training_scenes  # noqa: E402
 
-CANDIDATES: dict[str, dict] = {
-    'trim0 C10': dict(svm_trim=0, svm_c=10.0),
-    'trim1 C10': dict(svm_trim=1, svm_c=10.0),
-    'trim3 C10': dict(svm_trim=3, svm_c=10.0),
-    'trim3 C1': dict(svm_trim=3, svm_c=1.0),
-    'trim0 C100': dict(svm_trim=0, svm_c=100.0),
-    'trim3 C100': dict(svm_trim=3, svm_c=100.0),
-    'trim0 C1000': dict(svm_trim=0, svm_c=1000.0),
-    'trim3 C1000': dict(svm_trim=3, svm_c=1000.0),
-    'trim9 C100': dict(svm_trim=9, svm_c=100.0),
+CANDIDATES: dict[str, dict] = {  # overrides of MBSConfig(); 'default' = as shipped
+    'default': {},
+    'paper restore, unweighted': dict(restore_min=0.0, svm_weight='none'),
+    'trim0 C10 paper': dict(restore_min=0.0, svm_weight='none', svm_trim=0, svm_c=10.0),
+    'trim3 C100 paper': dict(restore_min=0.0, svm_weight='none', svm_c=100.0),
+    'paper restore, weighted': dict(restore_min=0.0),
+    'restore 0.7': dict(restore_min=0.7),
+    'restore 0.8, unweighted': dict(svm_weight='none'),
+    'restore 0.9 (never, k=5)': dict(restore_min=0.9),
+    'weighted C100': dict(svm_c=100.0),
 }
 VARIANTS = {'lnf': (True, False), 'mbs': (False, True), 'lnf_mbs': (True, True)}
 
 
-def cases(seeds: int) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:
-    """(label set, A, truth, positions) for every held-out scene, seed and spacing."""
+def cases(seeds: int, protocol: str = 'cross'
+          ) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:
+    """(label set, A, truth, positions) for every held-out scene, seed and spacing.
+
+    ``cross``: model fitted on the other training scene; ``copies``: the shipped model (fitted
+    on all training scenes, seed offsets 0 and 1000) on fresh simulations of each of them.
+    """
     out = []
     rng = np.random.default_rng(0)
     for ls in LABEL_SETS:
         paths = training_scenes(ls)
-        if len(paths) < 2:
+        if protocol == 'cross' and len(paths) < 2:
             continue
-        params = load_model(ROOT / 'src/dmdsm_msm/config' / f'{ls}.model.npz').get_params()
-        ts = simulate_training_set(paths, repeats=2)
+        shipped = load_model(ROOT / 'src/dmdsm_msm/config' / f'{ls}.model.npz')
+        ts = simulate_training_set(paths, repeats=2) if protocol == 'cross' else None
         for p in paths:
             scene = load_scene(p)
-            train = ts.source != scene.name
-            clf = BOSSClassifier(**params).fit(ts.voltage[train], ts.y[train])
+            if ts is None:
+                clf = shipped
+            else:
+                train = ts.source != scene.name
+                clf = BOSSClassifier(**shipped.get_params()).fit(ts.voltage[train], ts.y[train])
             for k in range(seeds):
                 b = Simulator(scene, scene.seed + 555 + k).run()
                 keep = np.asarray(b.hit, bool)
@@ -75,9 +83,13 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--seeds', type=int, default=3)
     ap.add_argument('--only', default='', help='comma list of candidate names')
+    ap.add_argument('--protocol', choices=['cross', 'copies'], default='cross',
+                    help='cross: model from the other training scene; copies: shipped model '
+                         'on fresh simulations of its training scenes')
+    ap.add_argument('--by-set', action='store_true', help='also print each label set')
     a = ap.parse_args(argv)
     warnings.filterwarnings('ignore', module='sklearn')
-    data = cases(a.seeds)
+    data = cases(a.seeds, a.protocol)
     print(f'{len(data)} cases (label sets x held-out scene x seed x spacing)')
     print(f'{"candidate":12s} {"initial":>8s} {"lnf":>8s} {"mbs":>8s} {"lnf_mbs":>8s} below')
     for name, over in CANDIDATES.items():
@@ -95,6 +107,13 @@ def main(argv: list[str] | None = None) -> None:
         below = int(np.sum(rows[:, 3] < rows[:, 1:3].max(axis=1) - 1e-12))
         print(f'{name:12s} ' + ' '.join(f'{v:8.2f}' for v in m) + f' {below:3d}/{len(rows)}',
               flush=True)
+        if a.by_set:
+            sets = np.array([d[0] for d in data])
+            for ls in dict.fromkeys(sets):
+                sub = rows[sets == ls]
+                bl = int(np.sum(sub[:, 3] < sub[:, 1:3].max(axis=1) - 1e-12))
+                print(f'  {ls:22s} ' + ' '.join(f'{v:8.2f}' for v in 100 * sub.mean(axis=0))
+                      + f' {bl:3d}/{len(sub)}', flush=True)
 
 
 if __name__ == '__main__':

@@ -80,7 +80,7 @@ def test_table2_lnf_mbs_never_below_boss_alone(name, offline):
 # Objects on which the paper's Table II target (LNF + MBS >= 98 % and >= the paper's own
 # figure, and not below either ablation) is met today; a regression guard. The others fall
 # short and are reported as such (README, bench/table2.py), not hidden.
-TARGET_MET = ('wire_cutter', 'conditioner_bottle')
+TARGET_MET = ('water_bottle', 'multi_material_blocks', 'wire_cutter', 'conditioner_bottle')
 
 
 @pytest.mark.parametrize('name', TARGET_MET)

@@ -22,10 +22,14 @@ msm_node:
     mbs.lambda: 1.0
     # distance normalisation of eq. 9 [m] [1e-06, 10.0]
     mbs.dist_scale: 0.005
+    # LNF is undone for a member of a remaining boundary-crossing cluster only when its own top class probability is at least this (0 = every member, as in the paper) [0.0, 1.0]
+    mbs.restore_min: 0.8
     # soft-margin penalty of the boundary SVM [1e-06, 1000000.0]
     svm.C: 1000.0
     # boundary SVM refits without the scan points the previous hyperplane misclassifies (0 = one soft-margin fit) [0, 20]
     svm.trim: 3
+    # slack weight of each scan point in the boundary SVM: margin = gap between its two largest class probabilities, none = every point 1 (eq. 12 as printed) (margin | none)
+    svm.weight: margin
     # QoS of the per-pulse input topics (reliable | sensor_data) (read-only)
     qos: reliable
     # most map rebuilds per second [Hz] [0.01, 100.0]

@@ -22,8 +22,12 @@ Steps (``msm_labels``):
 4. ``k_s``-stage bisecting PAM: at each stage every current BCC (with >= 2 members) is split
    into 2 by PAM on its own sub-matrix of C; children that are BCCs go to the next stage,
    the others are final.  Members of the BCCs left after ``k_s`` stages get A_hat_i := a_i
-   (LNF undone).  ``k_s = 0`` restores all initial BCC members.  (Switch ``use_mbs``; off:
-   no clustering, no restore.)
+   (LNF undone) when their own a_i puts at least ``restore_min`` (default 0.8) on its top
+   class; ``restore_min = 0`` restores every member, as the paper does.  The restore is
+   there to protect a boundary point's own evidence from its neighbours across the
+   boundary; a member whose own evidence is weak has none to protect and restoring it only
+   brings its classification noise back (chosen on the training scenes, docs/msm.md).
+   ``k_s = 0`` uses the initial BCCs.  (Switch ``use_mbs``; off: no clustering, no restore.)
 5. Scan labels eq. (11): ``l_i = argmax_h a_hat_i`` (ties: lowest class index).
 6. Medium boundaries eq. (12): one linear soft-margin SVM (``sklearn.svm.LinearSVC``) per
    pair: coordinates centred on the pair's mean and divided by their RMS spread (isotropic,
@@ -34,7 +38,11 @@ Steps (``msm_labels``):
    dragged towards such a point, so the fit is *trimmed*: the points the plane puts on the
    wrong side are left out and the SVM refitted, up to ``svm_trim`` (default 3) times,
    stopping when nothing changes or a class would be left without points.  The left-out
-   points still get their label from the plane in step 7.
+   points still get their label from the plane in step 7.  Each point's slack is weighted
+   by how sure its label is (``svm_weight='margin'``: the gap between the two largest
+   entries of its final a_hat, floored at 1e-3), so a near-tie such as 0.54 / 0.46 costs
+   little when the plane leaves it on the other side; ``svm_weight='none'`` is eq. 12's
+   unweighted fit.
    Measured on 5,000 noisy collinear points: libsvm ``SVC(kernel='linear')`` 60 s, hinge dual
    0.3 s, squared hinge primal 4 ms, all three at the same boundary (+-0.1 mm).  One SVM
    per *adjacent* pair of classes present in the scan labels.  Classes c and c' are adjacent
@@ -65,8 +73,8 @@ from .lnf import DEFAULT_N, DEFAULT_SCALE, lnf, median_spacing
 from .pam import PAMResult, clara, pam
 
 __all__ = ['KL_FLOOR', 'MBSConfig', 'Hyperplane', 'MBSResult', 'kl_matrix', 'cost_matrix',
-           'cost_block',
-           'find_bccs', 'fit_boundaries', 'assign_labels', 'msm_labels']
+           'cost_block', 'find_bccs', 'restore_mask', 'svm_weights', 'fit_boundaries',
+           'assign_labels', 'msm_labels']
 
 KL_FLOOR = 1e-6
 
@@ -88,6 +96,10 @@ class MBSConfig:
     svm_loss: str = 'squared_hinge'       # or 'hinge' (slower dual solver)
     svm_trim: int = 3                     # refits without the points the last plane
                                           # misclassifies (0 = one plain soft-margin fit)
+    restore_min: float = 0.8              # LNF undone for a final-BCC member only when its
+                                          # own max a_i >= this (0 = every member, the paper)
+    svm_weight: str = 'margin'            # slack weight per scan point: 'margin' = top-two
+                                          # margin of its final a_hat; 'none' = eq. 12 as is
     pam_max_n: int = 400                  # above this many points PAM runs as CLARA
     seed: int = 0                         # CLARA sampling seed
 
@@ -110,9 +122,10 @@ class Hyperplane:
 class MBSResult:
     """labels: final scan-point labels (eq. 13) (N,); labels_eq11: argmax of the final
     distributions (N,); labels_extra: labels of the extra points (N_extra,); probabilities:
-    final a_hat (N, H); hyperplanes: medium boundaries; bcc_member: points whose LNF was undone
-    (members of the BCCs left after k_s stages) (N,); bcc_initial: members of the initial
-    BCCs (N,); clusters: initial PAM cluster of each point (N,), -1 when MBS is off."""
+    final a_hat (N, H); hyperplanes: medium boundaries; bcc_member: members of the BCCs left
+    after k_s stages (N,); bcc_initial: members of the initial BCCs (N,); clusters: initial
+    PAM cluster of each point (N,), -1 when MBS is off; restored: the points whose LNF was
+    undone (bcc_member with max a_i >= restore_min) (N,)."""
 
     labels: np.ndarray
     labels_eq11: np.ndarray
@@ -122,6 +135,25 @@ class MBSResult:
     bcc_member: np.ndarray | None = None
     bcc_initial: np.ndarray | None = None
     clusters: np.ndarray | None = None
+    restored: np.ndarray | None = None
+
+
+def restore_mask(A: np.ndarray, bcc_final: np.ndarray, min_p: float) -> np.ndarray:
+    """The final-BCC members whose LNF is undone: those whose own distribution a_i puts at
+    least ``min_p`` on its top class (``min_p = 0``: every member, as in the paper)."""
+    return np.asarray(bcc_final, bool) & (np.asarray(A).max(axis=1) >= min_p)
+
+
+def svm_weights(A_hat: np.ndarray, rule: str = 'margin') -> np.ndarray | None:
+    """Per-point slack weights of the boundary SVM: ``'margin'`` = the gap between the two
+    largest entries of the final a_hat (floored at 1e-3, so a tie still counts a little);
+    ``'none'`` (or fewer than two classes) = None, every point weighs 1 (eq. 12 as is)."""
+    if rule == 'none' or A_hat.shape[1] < 2:
+        return None
+    if rule != 'margin':
+        raise ValueError(f"svm_weight must be 'margin' or 'none', got {rule!r}")
+    top2 = np.partition(A_hat, -2, axis=1)[:, -2:]
+    return np.maximum(top2[:, 1] - top2[:, 0], 1e-3)
 
 
 def _floor(A: np.ndarray) -> np.ndarray:
@@ -229,22 +261,24 @@ def _nearest_other(x: np.ndarray, labels: np.ndarray, q: np.ndarray, q_labels: n
     return out
 
 
-def _fit_pair(z: np.ndarray, y: np.ndarray, C: float, loss: str, trim: int
-              ) -> tuple[np.ndarray, float]:
+def _fit_pair(z: np.ndarray, y: np.ndarray, C: float, loss: str, trim: int,
+              weight: np.ndarray | None = None) -> tuple[np.ndarray, float]:
     """(w, w0) of ``w . z + w0 >= 0 <=> y == 1`` on normalised coordinates z (n, 3).
 
     Eq. (12) is a hard margin, infeasible when a label is wrong far from the boundary; a
     soft margin lets such a point drag the plane towards it (squared hinge: by its squared
     distance).  So after each fit the points the plane puts on the wrong side are left out
     and the SVM is refitted, at most ``trim`` times, stopping when nothing changes or one
-    class would be left out entirely.
+    class would be left out entirely.  ``weight`` (n,): per-point slack weights (None = 1).
     """
     from sklearn.svm import LinearSVC  # here: importing scikit-learn costs ~1 s
 
     keep = np.ones(y.size, dtype=bool)
     for _ in range(max(int(trim), 0) + 1):
         svm = LinearSVC(C=C, loss=loss, dual=(loss == 'hinge'), intercept_scaling=10.0,
-                        max_iter=20000).fit(z[keep], y[keep])
+                        max_iter=20000).fit(
+                            z[keep], y[keep],
+                            sample_weight=None if weight is None else weight[keep])
         w, w0 = svm.coef_[0], float(svm.intercept_[0])
         right = (z @ w + w0 >= 0.0) == (y == 1)
         if np.array_equal(right, keep) or np.unique(y[right]).size < 2:
@@ -254,9 +288,11 @@ def _fit_pair(z: np.ndarray, y: np.ndarray, C: float, loss: str, trim: int
 
 
 def fit_boundaries(x: np.ndarray, labels: np.ndarray, C: float = 1.0,
-                   loss: str = 'squared_hinge', trim: int = 0) -> list[Hyperplane]:
+                   loss: str = 'squared_hinge', trim: int = 0,
+                   weight: np.ndarray | None = None) -> list[Hyperplane]:
     """Eq. (12): one linear SVM hyperplane per adjacent pair of labels (see module doc);
-    ``trim`` refits without the points the previous plane misclassifies (:func:`_fit_pair`)."""
+    ``trim`` refits without the points the previous plane misclassifies (:func:`_fit_pair`);
+    ``weight`` (N,): per-point slack weights (:func:`svm_weights`; None = all 1)."""
     x = np.asarray(x, dtype=np.float64)
     labels = np.asarray(labels)
     if np.unique(labels).size < 2:
@@ -272,7 +308,8 @@ def fit_boundaries(x: np.ndarray, labels: np.ndarray, C: float = 1.0,
         xs = x[sel]
         mu = xs.mean(axis=0)
         unit = float(np.sqrt(((xs - mu) ** 2).sum(axis=1).mean())) or 1.0  # RMS spread [m]
-        wz, wz0 = _fit_pair((xs - mu) / unit, (labels[sel] == b).astype(int), C, loss, trim)
+        wz, wz0 = _fit_pair((xs - mu) / unit, (labels[sel] == b).astype(int), C, loss, trim,
+                            None if weight is None else weight[sel])
         w = wz / unit                                # [1/m]
         off = wz0 - float(w @ mu)                    # w . x + off >= 0 -> b
         nrm = float(np.linalg.norm(w))
@@ -317,11 +354,12 @@ def msm_labels(x: np.ndarray, A: np.ndarray, x_extra: np.ndarray | None = None,
     if N == 0:
         z = np.zeros(0, dtype=np.int64)
         return MBSResult(z, z, np.zeros(extra.shape[0], np.int64), A.copy(), [],
-                         np.zeros(0, bool), np.zeros(0, bool), z)
+                         np.zeros(0, bool), np.zeros(0, bool), z, np.zeros(0, bool))
     A_hat = lnf(x, A, cfg.lnf_n, cfg.lnf_scale) if cfg.use_lnf else A.copy()
     clusters = np.full(N, -1, dtype=np.int64)
     bcc_initial = np.zeros(N, dtype=bool)
     bcc_final = np.zeros(N, dtype=bool)
+    restored = np.zeros(N, dtype=bool)
     if cfg.use_mbs and N >= 2:
         ds = cfg.dist_scale
         if ds is None:
@@ -332,9 +370,12 @@ def msm_labels(x: np.ndarray, A: np.ndarray, x_extra: np.ndarray | None = None,
             C = cost_matrix(x, A_hat, cfg.lam, ds)
         clusters, bcc_initial, bcc_final = find_bccs(C, np.argmax(A_hat, axis=1), cfg.k_c,
                                                      cfg.k_s, cfg.pam_max_n, cfg.seed)
-        A_hat[bcc_final] = A[bcc_final]
+        restored = restore_mask(A, bcc_final, cfg.restore_min)
+        A_hat[restored] = A[restored]
     l11 = np.argmax(A_hat, axis=1).astype(np.int64)
-    planes = fit_boundaries(x, l11, cfg.svm_c, cfg.svm_loss, cfg.svm_trim)
+    planes = fit_boundaries(x, l11, cfg.svm_c, cfg.svm_loss, cfg.svm_trim,
+                            svm_weights(A_hat, cfg.svm_weight))
     labels = assign_labels(x, x, l11, planes)
     labels_extra = assign_labels(extra, x, l11, planes)
-    return MBSResult(labels, l11, labels_extra, A_hat, planes, bcc_final, bcc_initial, clusters)
+    return MBSResult(labels, l11, labels_extra, A_hat, planes, bcc_final, bcc_initial, clusters,
+                     restored)

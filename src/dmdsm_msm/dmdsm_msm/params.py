@@ -26,7 +26,15 @@ TABLE: dict[str, ParamSpec] = {
     'mbs.lambda': ParamSpec(float(_D.lam), 'weight lambda of the KL term of eq. 9', 0.0, 1e6),
     'mbs.dist_scale': ParamSpec(float(_D.dist_scale), 'distance normalisation of eq. 9 [m]',
                                 1e-6, 10.0),
+    'mbs.restore_min': ParamSpec(float(_D.restore_min), 'LNF is undone for a member of a '
+                                 'remaining boundary-crossing cluster only when its own '
+                                 'top class probability is at least this (0 = every member, '
+                                 'as in the paper)', 0.0, 1.0),
     'svm.C': ParamSpec(float(_D.svm_c), 'soft-margin penalty of the boundary SVM', 1e-6, 1e6),
     'svm.trim': ParamSpec(_D.svm_trim, 'boundary SVM refits without the scan points the '
                           'previous hyperplane misclassifies (0 = one soft-margin fit)', 0, 20),
+    'svm.weight': ParamSpec(_D.svm_weight, 'slack weight of each scan point in the boundary '
+                            'SVM: margin = gap between its two largest class probabilities, '
+                            'none = every point 1 (eq. 12 as printed)',
+                            choices=('margin', 'none')),
 }

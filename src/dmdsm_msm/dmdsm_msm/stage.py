@@ -166,8 +166,9 @@ def mbs_config(values: dict[str, Any]) -> MBSConfig:
     return MBSConfig(use_lnf=values['lnf.enable'], use_mbs=values['mbs.enable'],
                      lnf_n=values['lnf.n'], lnf_scale=scale if scale > 0 else None,
                      k_c=values['mbs.k_c'], k_s=values['mbs.k_s'], lam=values['mbs.lambda'],
-                     dist_scale=values['mbs.dist_scale'], svm_c=values['svm.C'],
-                     svm_trim=values['svm.trim'])
+                     dist_scale=values['mbs.dist_scale'],
+                     restore_min=values['mbs.restore_min'], svm_c=values['svm.C'],
+                     svm_trim=values['svm.trim'], svm_weight=values['svm.weight'])
 
 
 def load_stage(values: dict[str, Any]) -> MSMStage:

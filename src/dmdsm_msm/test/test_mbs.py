@@ -13,6 +13,8 @@ from dmdsm_msm.mbs import (
     fit_boundaries,
     kl_matrix,
     msm_labels,
+    restore_mask,
+    svm_weights,
 )
 
 
@@ -221,3 +223,56 @@ def test_moderate_map_uses_the_sampled_pam_path():
     r = msm_labels(x, A)
     assert r.labels.shape == (1000,)
     assert (r.labels == truth).mean() >= 0.95
+
+
+def test_svm_weights_by_hand():
+    A = np.array([[0.7, 0.2, 0.1], [0.4, 0.4, 0.2], [0.1, 0.3, 0.6]])
+    np.testing.assert_allclose(svm_weights(A), [0.5, 1e-3, 0.3])  # a tie keeps the floor
+    assert svm_weights(A, 'none') is None
+    assert svm_weights(np.ones((4, 1))) is None                    # one class: nothing to weigh
+    with pytest.raises(ValueError, match='margin'):
+        svm_weights(A, 'confidence')
+
+
+def _boundary_neighbour(conf_wrong):
+    """21 points on a line (x jitter 20 um), class 1 above z = 10.5 mm; the last class-0
+    point (z = 9 mm) labelled 1 with confidence conf_wrong."""
+    rng = np.random.default_rng(1)
+    z = np.linspace(0.0, 0.02, 21)
+    x = np.c_[0.03 + rng.normal(0, 2e-5, 21), np.zeros(21), z]
+    truth = (z > 0.0105).astype(int)
+    lab = truth.copy()
+    lab[9] = 1
+    A = np.where(lab[:, None] == np.arange(2), 0.85, 0.15)
+    A[9] = [1 - conf_wrong, conf_wrong]
+    return x, lab, A, truth
+
+
+def test_weighted_svm_does_not_follow_an_unsure_label_at_the_boundary():
+    x, lab, A, truth = _boundary_neighbour(0.55)
+    plain = fit_boundaries(x, lab, 1000.0, trim=3)[0]
+    weighted = fit_boundaries(x, lab, 1000.0, trim=3, weight=svm_weights(A))[0]
+    # unweighted, the (separable) wrong label pulls the boundary below z = 9 mm (+ margin)
+    assert plain.b < 0.0095
+    assert np.sum((plain.side(x) >= 0) != truth) == 1
+    # weighted by the 0.1 margin it is outvoted: the boundary stays between 10 and 11 mm
+    assert 0.010 < weighted.b < 0.011
+    np.testing.assert_array_equal((weighted.side(x) >= 0).astype(int), truth)
+    # a sure label at the same place is followed as before: the weight is what decides
+    x, lab, A, _ = _boundary_neighbour(0.85)
+    assert fit_boundaries(x, lab, 1000.0, trim=3, weight=svm_weights(A))[0].b < 0.0095
+
+
+def test_restore_only_members_sure_of_themselves():
+    x, A, _ = _line(n=30, flip=(14, 15))
+    A[15] = [0.45, 0.55]                        # a weak (wrong) member of the boundary cluster
+    paper = msm_labels(x, A, config=MBSConfig(k_s=0, restore_min=0.0))
+    gated = msm_labels(x, A, config=MBSConfig(k_s=0))
+    assert paper.bcc_member[15] and gated.bcc_member[15]
+    np.testing.assert_array_equal(paper.restored, paper.bcc_member)
+    np.testing.assert_array_equal(gated.restored, paper.bcc_member & (A.max(axis=1) >= 0.8))
+    assert not gated.restored[15] and gated.restored.any()
+    np.testing.assert_allclose(gated.probabilities[gated.restored], A[gated.restored])
+    lnf_only = msm_labels(x, A, config=MBSConfig(use_mbs=False))
+    np.testing.assert_allclose(gated.probabilities[15], lnf_only.probabilities[15])
+    np.testing.assert_array_equal(restore_mask(A, paper.bcc_member, 0.5), paper.bcc_member)
