@@ -254,14 +254,16 @@ def stage_latency(bag: Path) -> dict[str, Any]:
 
 def run_rate(rate: float, duration: float, scene_path: Path, reset_every: int | None,
              work: Path, params: dict[str, dict[str, Any]] | None = None, tag: str = '',
-             keep_bag: bool = False) -> dict[str, Any]:
+             keep_bag: bool = False, composed: bool = False) -> dict[str, Any]:
     """One run of the graph at ``rate`` pulses/s for ``duration`` s; see module doc.
     ``params``: parameter overrides per node name (``{'fusion_node': {'contour_rate': 0.0}}``);
     ``tag``: suffix of this run's files in ``work`` (a peer run). The probe's intake thread
     runs at driver_node's ``cpu_priority`` when that is ``realtime`` (a grasp planner that
     wants the latency runs its subscriber so as well), else at normal priority.
     ``keep_bag``: leave the recorded bag in ``work`` (``rec_<rate><tag>``) for a look at
-    single pulses; otherwise it is removed."""
+    single pulses; otherwise it is removed. ``composed``: tof, fusion and msm in one process
+    (``dmdsm run --composed``'s ``stages``; CPU reported as ``stages``)."""
+    import yaml
     from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import PointCloud2
     from std_srvs.srv import Trigger
@@ -314,12 +316,20 @@ def run_rate(rate: float, duration: float, scene_path: Path, reset_every: int | 
              'realtime' if driver_priority == 'realtime' else 'normal'], 'latency_probe')
         procs = {'recorder_node': g.start('dmdsm_driver', 'recorder_node', params={
             'output': str(record), **params.get('recorder_node', {})})}
-        procs['tof_node'] = g.start('dmdsm_tof', 'tof_node',
-                                    params=params.get('tof_node') or None)
-        procs['fusion_node'] = g.start('dmdsm_fusion', 'fusion_node',
-                                       params=params.get('fusion_node') or None)
-        procs['msm_node'] = g.start('dmdsm_msm', 'msm_node', params={
-            'model': 'water_bottle', **params.get('msm_node', {})})
+        stage_params = {'tof_node': params.get('tof_node') or {},
+                        'fusion_node': params.get('fusion_node') or {},
+                        'msm_node': {'model': 'water_bottle', **params.get('msm_node', {})}}
+        if composed:
+            # per-node values in a parameter file: a -p would reach all three nodes
+            overrides = log_dir / 'stages_overrides.yaml'
+            overrides.write_text(yaml.safe_dump({n: {'ros__parameters': p}
+                                                 for n, p in stage_params.items() if p}))
+            procs['stages'] = g.start('dmdsm_bringup', 'stages',
+                                      ros_args=['--params-file', str(overrides)])
+        else:
+            for node, pkg in (('tof_node', 'dmdsm_tof'), ('fusion_node', 'dmdsm_fusion'),
+                              ('msm_node', 'dmdsm_msm')):
+                procs[node] = g.start(pkg, node, params=stage_params[node] or None)
         plist = list(procs.values())
         g.wait_until(lambda: g.node.count_subscribers(RAW) >= 2, 60.0, 'tof + msm on raw', plist)
         g.wait_until(lambda: g.node.count_publishers(FUSED) >= 1, 60.0, 'fusion_node', plist)
@@ -434,8 +444,9 @@ def run_rate(rate: float, duration: float, scene_path: Path, reset_every: int | 
         out['counter_series'] = series
         # stop in pipeline order, the recorder last (it closes the bag)
         for name in ('virtual_device', 'driver_node', 'tof_node', 'fusion_node', 'msm_node',
-                     'recorder_node'):
-            procs[name].stop(timeout=20.0)
+                     'stages', 'recorder_node'):
+            if name in procs:
+                procs[name].stop(timeout=20.0)
         consumer.stop(timeout=20.0)
         intake.close()
     recv, pub, stamp = probe.arrays()
@@ -501,6 +512,8 @@ def main() -> int:
                     help='never reset fusion / msm (contour and map keep growing)')
     ap.add_argument('--keep-bags', action='store_true',
                     help='keep the recorded bags (out/bench/live/rec_<rate>)')
+    ap.add_argument('--composed', action='store_true',
+                    help='tof, fusion and msm in one process (dmdsm run --composed)')
     args = ap.parse_args()
     duration = args.duration or (10.0 if args.quick else 60.0)
     rates = [float(r) for r in args.rates.split(',') if r.strip()]
@@ -519,7 +532,7 @@ def main() -> int:
     for rate in rates:
         say(f'live: {rate:.0f} pulses/s for {duration:.0f} s ...')
         r = run_rate(rate, duration, scene_path, None if args.no_reset else SCENE_POINTS, work,
-                     params=base, keep_bag=args.keep_bags)
+                     params=base, keep_bag=args.keep_bags, composed=args.composed)
         lat = r['latency_ms']
         say(f"  sent {r['device_sent']}  driver {r['driver_published']}  tof "
             f"{r['tof_published']}  fused {r['fused_received']}  recorded {r['recorded']}  "
