@@ -9,6 +9,9 @@ and publishes one PointCloud2 per accepted pulse with 0, 1 or 2 points (OA, US) 
 pulse's header (trigger stamp, frame {B}). A bad RawScan is rejected: no output, a warning
 with the reason, and a ``rejected.<reason>`` counter on /diagnostics. The node keeps going.
 With ``debug_echo`` every received RawScan is republished unchanged on /dmdsm/tof/debug/raw.
+After a backlog (more than ``TRIM_AFTER_PULSES`` pending) has drained the worker returns the
+heap's free pages to the OS once (``dmdsm_common.memory.BacklogTrim``; ``memory_trims``
+counter), so RSS follows what is in use instead of the backlog's high-water mark.
 
 Parameters that are not read-only may be changed at run time (``set_parameters``): a new
 value is checked against its range / choices and, with the other values, must give a valid
@@ -33,6 +36,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 
 from dmdsm_common.diagnostics import Diagnostics
+from dmdsm_common.memory import BacklogTrim
 from dmdsm_common.messages import RawScanView, read_raws
 from dmdsm_common.node import PolledIntake, publish_retrying, run_node
 from dmdsm_common.params import (
@@ -47,6 +51,10 @@ from dmdsm_common.qos import QOS_CHOICES, stream_profile
 from dmdsm_msgs.msg import RawScan
 from dmdsm_tof.params import TABLE, estimator_config
 from dmdsm_tof.stage import TOF_DTYPE, ToFStage
+
+#: pending pulses (queued + in the batch taken) above which the worker trims the heap once it
+#: has caught up: 64 ms of backlog at 1000/s, a batch of at least this size
+TRIM_AFTER_PULSES = 64
 
 NODE_TABLE = {
     **TABLE,
@@ -94,6 +102,9 @@ class ToFNode(Node):
         self.diag = Diagnostics(self)
         self.diag.set('cpu_priority', priority)
         self._queue: queue.Queue = queue.Queue()
+        # a backlog queues 16 KB per pulse (and is worked off in large batches); glibc keeps
+        # the heap that grew for it: trim once the worker has caught up (dmdsm_common.memory)
+        self._trim = BacklogTrim(TRIM_AFTER_PULSES)
         self._pub = self.create_publisher(PointCloud2, '/dmdsm/tof/points', qos)
         self._echo_pub = self.create_publisher(RawScan, '/dmdsm/tof/debug/raw', qos)
         self._intake = PolledIntake(self, self.values['intake_period'], self.diag)
@@ -159,12 +170,15 @@ class ToFNode(Node):
                     batch.append(self._queue.get_nowait())
                 except queue.Empty:
                     break
+            self._trim.note(len(batch) + self._queue.qsize())  # arms after a backlog
             views = read_raws(batch, functools.partial(self.diag.reject, 'unreadable_rawscan'))
             try:
                 self._process(views)
             except Exception as exc:  # noqa: BLE001 - a bad batch must never kill the node
                 for msg in views:
                     self.diag.reject('internal_error', f'seq {msg.seq}: {exc!r}')
+            if self._trim.note(self._queue.qsize()):  # the backlog is gone: RSS back down
+                self.diag.count('memory_trims')
 
     def _process(self, batch: list[RawScanView]) -> None:
         if self.values['debug_echo']:
