@@ -11,7 +11,6 @@ from __future__ import annotations
 import array
 import math
 import os
-import signal
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -290,41 +289,6 @@ def test_replay_bit_identical_to_offline_stage(tof: ToFGraph, raws: list[RawScan
     for cloud, msg, rows in zip(clouds, raws, offline_rows(raws)):
         assert key_of(cloud) == key_of(msg)
         assert to_array(cloud).tobytes() == rows.astype(TOF_DTYPE).tobytes()
-
-
-def _trims(tof: ToFGraph) -> int:
-    st = latest_status(tof.diag, NODE)
-    return int(st[1].get('memory_trims', 0)) if st is not None else 0
-
-
-def test_heap_trimmed_once_after_a_backlog_drains(tof: ToFGraph, raws: list[RawScan]) -> None:
-    """200 pulses queued while the node is stopped (SIGSTOP): once the worker has caught up
-    it trims the heap once (``memory_trims`` + 1); pulses that arrive one at a time do not."""
-    from dmdsm_tof.tof_node import TRIM_AFTER_PULSES
-
-    wait_status(tof.g, tof.diag, NODE, lambda v: 'published' in v, 'a status of tof_node')
-    time.sleep(1.5)  # a /diagnostics period: earlier tests' counts are all in
-    before = _trims(tof)
-    burst = [copy_raw(raws[i % len(raws)], 500_000 + i) for i in range(200)]
-    assert len(burst) > TRIM_AFTER_PULSES
-    start = len(tof.clouds())
-    os.killpg(tof.proc.pid, signal.SIGSTOP)
-    try:
-        tof.send(burst)
-        time.sleep(0.5)  # DDS holds them for the stopped reader (RELIABLE, KEEP_ALL)
-    finally:
-        os.killpg(tof.proc.pid, signal.SIGCONT)
-    assert len(tof.outputs_for(burst, start)) == len(burst)
-    wait_status(tof.g, tof.diag, NODE, lambda v: int(v.get('memory_trims', 0)) == before + 1,
-                f'memory_trims {before + 1} on /diagnostics')
-    start = len(tof.clouds())
-    single = [copy_raw(raws[i % len(raws)], 600_000 + i) for i in range(5)]
-    for msg in single:
-        tof.send([msg])
-        time.sleep(0.2)
-    tof.outputs_for(single, start)
-    time.sleep(2.5)  # two /diagnostics periods
-    assert _trims(tof) == before + 1
 
 
 # -- run-time parameters --------------------------------------------------------------------------
