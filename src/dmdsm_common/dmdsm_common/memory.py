@@ -11,6 +11,16 @@ arena (``madvise(MADV_DONTNEED)`` on the free chunks), so RSS follows what is in
 
 Elsewhere than glibc (musl, macOS) the call does not exist: :func:`release_free_memory`
 returns False and nothing else changes.
+
+Two more pieces, applied to every dmdsm node process by ``dmdsm_common.node.run_nodes``:
+
+* :func:`use_dynamic_dds_history`: Fast DDS endpoints with DYNAMIC history memory
+  (``config/fastdds_profiles.xml``). rmw_fastrtps's default keeps every payload buffer a
+  writer's or reader's history ever held, so a backlog's DDS histories (the driver's writer
+  holding what a stalled reader has not acknowledged, the reader's own) stayed allocated.
+* :class:`GrowthTrim`: a trim whenever the process's RSS grew by more than a threshold since
+  the last one (checked every ``GROWTH_CHECK_S``), for the memory no queue of ours can see
+  (the DDS histories above, freed into glibc's heap).
 """
 
 from __future__ import annotations
@@ -18,9 +28,17 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import functools
+import os
 from collections.abc import Callable
+from pathlib import Path
 
-__all__ = ['BacklogTrim', 'release_free_memory']
+__all__ = ['BacklogTrim', 'DDS_PROFILES', 'GROWTH_CHECK_S', 'GrowthTrim', 'release_free_memory',
+           'rss_mb', 'use_dynamic_dds_history']
+
+#: dmdsm's Fast DDS endpoint profiles (DYNAMIC history memory), beside this package
+DDS_PROFILES = Path(__file__).resolve().parent.parent / 'config' / 'fastdds_profiles.xml'
+#: period [s] of each node process's :class:`GrowthTrim` check
+GROWTH_CHECK_S = 5.0
 
 @functools.cache
 def _malloc_trim() -> Callable[[int], int] | None:
@@ -65,3 +83,75 @@ class BacklogTrim:
             self.trims += 1
             return True
         return False
+
+
+def _profiles_path() -> Path | None:
+    if DDS_PROFILES.is_file():  # source tree / symlink install
+        return DDS_PROFILES
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        p = Path(get_package_share_directory('dmdsm_common')) / 'config' / DDS_PROFILES.name
+    except Exception:  # noqa: BLE001 - not installed as a ROS package
+        return None
+    return p if p.is_file() else None
+
+
+def use_dynamic_dds_history(environ: dict[str, str] | None = None) -> bool:
+    """Point Fast DDS at dmdsm's endpoint profiles (``FASTDDS_DEFAULT_PROFILES_FILE`` and
+    ``RMW_FASTRTPS_USE_QOS_FROM_XML=1``) unless the environment already names a profiles file
+    or sets that switch (the user's configuration wins). Call before ``rclpy.init``: Fast DDS
+    reads them when it creates the participant. Returns whether it set them."""
+    env = os.environ if environ is None else environ
+    keys = ('FASTDDS_DEFAULT_PROFILES_FILE', 'FASTRTPS_DEFAULT_PROFILES_FILE',
+            'RMW_FASTRTPS_USE_QOS_FROM_XML')
+    if any(env.get(k) for k in keys):
+        return False
+    path = _profiles_path()
+    if path is None:
+        return False
+    env['FASTDDS_DEFAULT_PROFILES_FILE'] = str(path)
+    env['RMW_FASTRTPS_USE_QOS_FROM_XML'] = '1'
+    return True
+
+
+def rss_mb() -> float | None:
+    """Resident set size of this process [MB] (Linux ``/proc/self/statm``), None elsewhere."""
+    try:
+        with open('/proc/self/statm') as f:
+            pages = int(f.read().split()[1])
+    except (OSError, ValueError, IndexError):
+        return None
+    return pages * os.sysconf('SC_PAGE_SIZE') / 1e6
+
+
+class GrowthTrim:
+    """Trims the heap when RSS grew by more than ``threshold_mb`` since the last trim (or
+    the first :meth:`check`); RSS that only grows with what is in use costs one trim per
+    ``threshold_mb`` of growth, a process that does not grow none."""
+
+    def __init__(self, threshold_mb: float = 8.0,
+                 rss: Callable[[], float | None] = rss_mb,
+                 trim: Callable[[], bool] = release_free_memory) -> None:
+        if not threshold_mb > 0:
+            raise ValueError(f'threshold_mb must be > 0, got {threshold_mb!r}')
+        self.threshold_mb, self._rss, self._trim = float(threshold_mb), rss, trim
+        self._base: float | None = None
+        self.trims = 0
+
+    def check(self) -> bool:
+        """Read RSS; trim when it grew past the threshold; returns True when this call
+        trimmed."""
+        now = self._rss()
+        if now is None:
+            return False
+        if self._base is None or now < self._base:
+            self._base = now
+            return False
+        if now - self._base <= self.threshold_mb:
+            return False
+        self._trim()
+        self.trims += 1
+        after = self._rss()
+        self._base = now if after is None else after
+        return True

@@ -46,6 +46,21 @@ def _construct(factory: Callable[[], Any]) -> Any:
     return node
 
 
+def attach_growth_trim(node: Any) -> Any:
+    """Check this process's RSS every ``GROWTH_CHECK_S`` on ``node``'s executor and trim the
+    heap when it grew (:class:`dmdsm_common.memory.GrowthTrim`; counted as ``memory_trims``
+    on the node's diagnostics when it has them). One per process. Returns the timer."""
+    from dmdsm_common.memory import GROWTH_CHECK_S, GrowthTrim
+
+    trim = GrowthTrim()
+
+    def check() -> None:
+        if trim.check() and getattr(node, 'diag', None) is not None:
+            node.diag.count('memory_trims')
+
+    return node.create_timer(GROWTH_CHECK_S, check)
+
+
 def run_node(factory: Callable[[], Any], name: str, args: list[str] | None = None,
              threads: int = 1) -> int:
     """Create the node with ``factory`` and spin it until shutdown; returns the exit code."""
@@ -60,6 +75,8 @@ def run_nodes(factories: Sequence[Callable[[], Any]], name: str,
     Each node reads its parameters from the context's arguments as it would alone
     (``--params-file`` sections per node name). Exit codes as for :func:`run_node`; a bad
     parameter of any node refuses the whole process (the nodes created so far are destroyed).
+    The process gets dmdsm's DDS endpoint profiles and a heap trim on RSS growth
+    (:mod:`dmdsm_common.memory`).
     """
     import rclpy
     from rclpy.exceptions import ParameterException
@@ -70,7 +87,10 @@ def run_nodes(factories: Sequence[Callable[[], Any]], name: str,
     )
     from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
+    from dmdsm_common.memory import use_dynamic_dds_history
+
     signal.signal(signal.SIGTERM, _interrupt)
+    use_dynamic_dds_history()
     try:
         with rclpy.init(args=args):
             nodes: list[Any] = []
@@ -83,6 +103,7 @@ def run_nodes(factories: Sequence[Callable[[], Any]], name: str,
                 for node in reversed(nodes):
                     node.destroy_node()
                 return 2
+            attach_growth_trim(nodes[0])
             executor = (MultiThreadedExecutor(num_threads=threads) if threads > 1
                         else SingleThreadedExecutor())
             for node in nodes:

@@ -8,7 +8,13 @@ import textwrap
 
 import pytest
 
-from dmdsm_common.memory import BacklogTrim
+from dmdsm_common.memory import (
+    DDS_PROFILES,
+    BacklogTrim,
+    GrowthTrim,
+    rss_mb,
+    use_dynamic_dds_history,
+)
 
 
 def test_trims_once_per_backlog_and_never_while_keeping_up() -> None:
@@ -53,3 +59,96 @@ def test_release_free_memory_lowers_rss_of_a_fragmented_heap() -> None:
     before, after, released = float(out[0]), float(out[1]), out[2] == 'True'
     assert before > 250.0, before                  # the freed blocks still resident
     assert released and before - after > 200.0, (before, after)
+
+
+def test_growth_trim_only_when_rss_grew_past_the_threshold() -> None:
+    # each check reads RSS once, and once more after a trim (the new base)
+    readings = iter([100.0, 105.0, 108.0, 109.0, 101.0, 90.0, 99.0, 97.0, 95.0, 140.0, 96.0,
+                     None])
+    calls: list[int] = []
+    t = GrowthTrim(threshold_mb=8.0, rss=lambda: next(readings),
+                   trim=lambda: calls.append(1) or True)
+    # base 100; +5 and +8 (not above 8) no; +9 trims, base 101; 90 < base: new base; 99 = +9
+    # trims, base 97; 95 no (new base); 140 trims; no RSS reading: nothing
+    assert [t.check() for _ in range(9)] == [False, False, False, True, False, True, False,
+                                             True, False]
+    assert t.trims == 3 and len(calls) == 3
+    with pytest.raises(ValueError, match='threshold'):
+        GrowthTrim(threshold_mb=0)
+
+
+def test_rss_mb_reads_this_process() -> None:
+    r = rss_mb()
+    if sys.platform.startswith('linux'):
+        assert r is not None and 5.0 < r < 100_000.0
+    else:
+        assert r is None
+
+
+def test_dds_profiles_set_unless_the_user_configured_fast_dds() -> None:
+    env: dict[str, str] = {'ROS_DOMAIN_ID': '7'}
+    assert use_dynamic_dds_history(env)
+    assert env['FASTDDS_DEFAULT_PROFILES_FILE'] == str(DDS_PROFILES)
+    assert env['RMW_FASTRTPS_USE_QOS_FROM_XML'] == '1' and env['ROS_DOMAIN_ID'] == '7'
+    for key in ('FASTDDS_DEFAULT_PROFILES_FILE', 'FASTRTPS_DEFAULT_PROFILES_FILE',
+                'RMW_FASTRTPS_USE_QOS_FROM_XML'):
+        user = {key: 'theirs'}
+        assert not use_dynamic_dds_history(user) and user == {key: 'theirs'}
+
+
+def test_dds_profiles_file_declares_dynamic_history_for_writers_and_readers() -> None:
+    import xml.etree.ElementTree as ET
+
+    root = ET.parse(DDS_PROFILES).getroot()
+    ns = {'d': 'http://www.eprosima.com'}
+    for tag in ('data_writer', 'data_reader'):
+        (prof,) = root.findall(f'd:profiles/d:{tag}', ns)
+        assert prof.get('is_default_profile') == 'true'
+        assert prof.find('d:historyMemoryPolicy', ns).text == 'DYNAMIC'
+    kind = root.find('d:profiles/d:data_writer/d:qos/d:publishMode/d:kind', ns)
+    assert kind is not None and kind.text == 'SYNCHRONOUS'
+
+
+_PROBE = textwrap.dedent('''
+    import os
+    import rclpy
+    from rclpy.node import Node
+    from std_msgs.msg import String
+    from dmdsm_common.node import run_node
+
+    class Probe(Node):
+        def __init__(self):
+            super().__init__('dds_profiles_probe')
+            print('PROFILES', os.environ.get('FASTDDS_DEFAULT_PROFILES_FILE'), flush=True)
+            self.pub = self.create_publisher(String, 'dds_profiles_probe', 10)
+            self.sub = self.create_subscription(String, 'dds_profiles_probe', print, 10)
+            self.create_timer(0.3, rclpy.shutdown)
+
+    raise SystemExit(run_node(Probe, 'dds_profiles_probe'))
+''')
+
+
+def _run_probe(env_extra: dict[str, str]) -> subprocess.CompletedProcess:
+    import os
+
+    env = {k: v for k, v in os.environ.items()
+           if k not in ('FASTDDS_DEFAULT_PROFILES_FILE', 'FASTRTPS_DEFAULT_PROFILES_FILE',
+                        'RMW_FASTRTPS_USE_QOS_FROM_XML')}
+    env.update(env_extra)
+    return subprocess.run([sys.executable, '-c', _PROBE], env=env, capture_output=True,
+                          text=True, timeout=60)
+
+
+def test_a_node_process_loads_the_profiles_and_fast_dds_accepts_them(tmp_path) -> None:
+    """run_node points Fast DDS at the shipped profiles, which parse without an error; a
+    broken copy named by the user's environment is read instead, and Fast DDS says so."""
+    ok = _run_probe({})
+    assert ok.returncode == 0, ok.stderr
+    assert f'PROFILES {DDS_PROFILES}' in ok.stdout
+    assert 'XMLPARSER' not in ok.stderr and 'Error' not in ok.stderr
+    bad = tmp_path / 'bad.xml'
+    bad.write_text(DDS_PROFILES.read_text().replace('>DYNAMIC<', '>DYNAMIC_NOT<'))
+    broken = _run_probe({'FASTDDS_DEFAULT_PROFILES_FILE': str(bad),
+                         'RMW_FASTRTPS_USE_QOS_FROM_XML': '1'})
+    assert f'PROFILES {bad}' in broken.stdout
+    assert 'XMLPARSER' in broken.stderr

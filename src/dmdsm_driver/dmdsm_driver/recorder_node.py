@@ -53,8 +53,8 @@ from rosbags.interfaces import (
 )
 
 from dmdsm_common.diagnostics import ERROR, OK, Diagnostics
-from dmdsm_common.memory import BacklogTrim
-from dmdsm_common.node import PolledIntake
+from dmdsm_common.memory import BacklogTrim, use_dynamic_dds_history
+from dmdsm_common.node import PolledIntake, attach_growth_trim
 from dmdsm_common.params import (
     ParamSpec,
     apply_cpu_priority,
@@ -325,12 +325,14 @@ def run(overrides: dict[str, Any] | None = None, args: list[str] | None = None) 
     params = [Parameter(k, value=v) for k, v in (overrides or {}).items()]
     code = 0
     try:
+        use_dynamic_dds_history()
         with rclpy.init(args=args):
             try:
                 node = RecorderNode(parameter_overrides=params)
             except (RecorderError, BagError, ValueError) as exc:
                 _LOG.error(str(exc))
                 return 2
+            attach_growth_trim(node)
             try:
                 rclpy.spin(node)
             except (KeyboardInterrupt, ExternalShutdownException):
