@@ -40,6 +40,7 @@ DDS_PROFILES = Path(__file__).resolve().parent.parent / 'config' / 'fastdds_prof
 #: period [s] of each node process's :class:`GrowthTrim` check
 GROWTH_CHECK_S = 5.0
 
+
 @functools.cache
 def _malloc_trim() -> Callable[[int], int] | None:
     try:
