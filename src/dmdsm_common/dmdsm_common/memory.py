@@ -18,9 +18,12 @@ Two more pieces, applied to every dmdsm node process by ``dmdsm_common.node.run_
   (``config/fastdds_profiles.xml``). rmw_fastrtps's default keeps every payload buffer a
   writer's or reader's history ever held, so a backlog's DDS histories (the driver's writer
   holding what a stalled reader has not acknowledged, the reader's own) stayed allocated.
-* :class:`GrowthTrim`: a trim whenever the process's RSS grew by more than a threshold since
-  the last one (checked every ``GROWTH_CHECK_S``), for the memory no queue of ours can see
-  (the DDS histories above, freed into glibc's heap).
+* a trim every ``TRIM_PERIOD_S`` (``dmdsm_common.node.attach_periodic_trim``), for the memory
+  no queue of ours sees drain (the DDS histories above, the driver's outbox, freed into
+  glibc's heap). A trim triggered by RSS *growth* was tried first and missed exactly this:
+  during a long backlog the memory is in use, and once it is freed RSS no longer grows
+  (20-minute soak, docs/performance.md, "Tenth session"). A trim costs ~2 ms on a 100 MB heap
+  with nothing to return (~13 ms returning 50 MB).
 """
 
 from __future__ import annotations
@@ -32,13 +35,13 @@ import os
 from collections.abc import Callable
 from pathlib import Path
 
-__all__ = ['BacklogTrim', 'DDS_PROFILES', 'GROWTH_CHECK_S', 'GrowthTrim', 'release_free_memory',
-           'rss_mb', 'use_dynamic_dds_history']
+__all__ = ['BacklogTrim', 'DDS_PROFILES', 'TRIM_PERIOD_S', 'release_free_memory', 'rss_mb',
+           'use_dynamic_dds_history']
 
 #: dmdsm's Fast DDS endpoint profiles (DYNAMIC history memory), beside this package
 DDS_PROFILES = Path(__file__).resolve().parent.parent / 'config' / 'fastdds_profiles.xml'
-#: period [s] of each node process's :class:`GrowthTrim` check
-GROWTH_CHECK_S = 5.0
+#: period [s] of each node process's heap trim (``dmdsm_common.node.attach_periodic_trim``)
+TRIM_PERIOD_S = 10.0
 
 
 @functools.cache
@@ -124,35 +127,3 @@ def rss_mb() -> float | None:
     except (OSError, ValueError, IndexError):
         return None
     return pages * os.sysconf('SC_PAGE_SIZE') / 1e6
-
-
-class GrowthTrim:
-    """Trims the heap when RSS grew by more than ``threshold_mb`` since the last trim (or
-    the first :meth:`check`); RSS that only grows with what is in use costs one trim per
-    ``threshold_mb`` of growth, a process that does not grow none."""
-
-    def __init__(self, threshold_mb: float = 8.0,
-                 rss: Callable[[], float | None] = rss_mb,
-                 trim: Callable[[], bool] = release_free_memory) -> None:
-        if not threshold_mb > 0:
-            raise ValueError(f'threshold_mb must be > 0, got {threshold_mb!r}')
-        self.threshold_mb, self._rss, self._trim = float(threshold_mb), rss, trim
-        self._base: float | None = None
-        self.trims = 0
-
-    def check(self) -> bool:
-        """Read RSS; trim when it grew past the threshold; returns True when this call
-        trimmed."""
-        now = self._rss()
-        if now is None:
-            return False
-        if self._base is None or now < self._base:
-            self._base = now
-            return False
-        if now - self._base <= self.threshold_mb:
-            return False
-        self._trim()
-        self.trims += 1
-        after = self._rss()
-        self._base = now if after is None else after
-        return True

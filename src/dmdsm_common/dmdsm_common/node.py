@@ -46,19 +46,21 @@ def _construct(factory: Callable[[], Any]) -> Any:
     return node
 
 
-def attach_growth_trim(node: Any) -> Any:
-    """Check this process's RSS every ``GROWTH_CHECK_S`` on ``node``'s executor and trim the
-    heap when it grew (:class:`dmdsm_common.memory.GrowthTrim`; counted as ``memory_trims``
-    on the node's diagnostics when it has them). One per process. Returns the timer."""
-    from dmdsm_common.memory import GROWTH_CHECK_S, GrowthTrim
+def attach_periodic_trim(node: Any, period: float | None = None,
+                         trim: Callable[[], bool] | None = None) -> Any:
+    """Return this process's free heap pages to the OS every ``period`` seconds (default
+    ``TRIM_PERIOD_S``) on ``node``'s executor; a trim that released memory is counted as
+    ``memory_trims`` on the node's diagnostics when it has them (:mod:`dmdsm_common.memory`).
+    One per process. Returns the timer."""
+    from dmdsm_common.memory import TRIM_PERIOD_S, release_free_memory
 
-    trim = GrowthTrim()
+    do_trim = trim or release_free_memory
 
-    def check() -> None:
-        if trim.check() and getattr(node, 'diag', None) is not None:
+    def tick() -> None:
+        if do_trim() and getattr(node, 'diag', None) is not None:
             node.diag.count('memory_trims')
 
-    return node.create_timer(GROWTH_CHECK_S, check)
+    return node.create_timer(TRIM_PERIOD_S if period is None else period, tick)
 
 
 def run_node(factory: Callable[[], Any], name: str, args: list[str] | None = None,
@@ -75,7 +77,7 @@ def run_nodes(factories: Sequence[Callable[[], Any]], name: str,
     Each node reads its parameters from the context's arguments as it would alone
     (``--params-file`` sections per node name). Exit codes as for :func:`run_node`; a bad
     parameter of any node refuses the whole process (the nodes created so far are destroyed).
-    The process gets dmdsm's DDS endpoint profiles and a heap trim on RSS growth
+    The process gets dmdsm's DDS endpoint profiles and a periodic heap trim
     (:mod:`dmdsm_common.memory`).
     """
     import rclpy
@@ -103,7 +105,7 @@ def run_nodes(factories: Sequence[Callable[[], Any]], name: str,
                 for node in reversed(nodes):
                     node.destroy_node()
                 return 2
-            attach_growth_trim(nodes[0])
+            attach_periodic_trim(nodes[0])
             executor = (MultiThreadedExecutor(num_threads=threads) if threads > 1
                         else SingleThreadedExecutor())
             for node in nodes:

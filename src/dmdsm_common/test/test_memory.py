@@ -11,7 +11,6 @@ import pytest
 from dmdsm_common.memory import (
     DDS_PROFILES,
     BacklogTrim,
-    GrowthTrim,
     rss_mb,
     use_dynamic_dds_history,
 )
@@ -59,22 +58,6 @@ def test_release_free_memory_lowers_rss_of_a_fragmented_heap() -> None:
     before, after, released = float(out[0]), float(out[1]), out[2] == 'True'
     assert before > 250.0, before                  # the freed blocks still resident
     assert released and before - after > 200.0, (before, after)
-
-
-def test_growth_trim_only_when_rss_grew_past_the_threshold() -> None:
-    # each check reads RSS once, and once more after a trim (the new base)
-    readings = iter([100.0, 105.0, 108.0, 109.0, 101.0, 90.0, 99.0, 97.0, 95.0, 140.0, 96.0,
-                     None])
-    calls: list[int] = []
-    t = GrowthTrim(threshold_mb=8.0, rss=lambda: next(readings),
-                   trim=lambda: calls.append(1) or True)
-    # base 100; +5 and +8 (not above 8) no; +9 trims, base 101; 90 < base: new base; 99 = +9
-    # trims, base 97; 95 no (new base); 140 trims; no RSS reading: nothing
-    assert [t.check() for _ in range(9)] == [False, False, False, True, False, True, False,
-                                             True, False]
-    assert t.trims == 3 and len(calls) == 3
-    with pytest.raises(ValueError, match='threshold'):
-        GrowthTrim(threshold_mb=0)
 
 
 def test_rss_mb_reads_this_process() -> None:
@@ -153,3 +136,36 @@ def test_a_node_process_loads_the_profiles_and_fast_dds_accepts_them(tmp_path) -
                          'RMW_FASTRTPS_USE_QOS_FROM_XML': '1'})
     assert f'PROFILES {bad}' in broken.stdout
     assert 'XMLPARSER' in broken.stderr
+
+
+def test_periodic_trim_runs_on_the_executor_and_counts_what_released() -> None:
+    """attach_periodic_trim: the timer calls the trim each period; only trims that released
+    memory are counted on the node's diagnostics."""
+    import time
+
+    import rclpy
+
+    from dmdsm_common.diagnostics import Diagnostics
+    from dmdsm_common.node import attach_periodic_trim
+
+    results = iter([True, False, True, True, False] + [False] * 100)
+    calls: list[float] = []
+
+    def trim() -> bool:
+        calls.append(time.monotonic())
+        return next(results)
+
+    with rclpy.init():
+        node = rclpy.create_node('periodic_trim_test')
+        node.diag = Diagnostics(node)
+        try:
+            attach_periodic_trim(node, period=0.05, trim=trim)
+            end = time.monotonic() + 10.0
+            while len(calls) < 5 and time.monotonic() < end:
+                rclpy.spin_once(node, timeout_sec=0.1)
+        finally:
+            node.destroy_node()
+    assert len(calls) >= 5
+    assert min(b - a for a, b in zip(calls, calls[1:])) > 0.02  # paced by the timer
+    # the first five trims: 3 released memory (the counter may have seen a sixth, False)
+    assert node.diag.get('memory_trims') == 3
