@@ -35,7 +35,7 @@ import os
 from collections.abc import Callable
 from pathlib import Path
 
-__all__ = ['BacklogTrim', 'DDS_PROFILES', 'TRIM_PERIOD_S', 'release_free_memory', 'rss_mb',
+__all__ = ['BacklogTrim', 'DDS_PROFILES', 'TRIM_PERIOD_S', 'release_free_memory',
            'use_dynamic_dds_history']
 
 #: dmdsm's Fast DDS endpoint profiles (DYNAMIC history memory), beside this package
@@ -117,13 +117,3 @@ def use_dynamic_dds_history(environ: dict[str, str] | None = None) -> bool:
     env['FASTDDS_DEFAULT_PROFILES_FILE'] = str(path)
     env['RMW_FASTRTPS_USE_QOS_FROM_XML'] = '1'
     return True
-
-
-def rss_mb() -> float | None:
-    """Resident set size of this process [MB] (Linux ``/proc/self/statm``), None elsewhere."""
-    try:
-        with open('/proc/self/statm') as f:
-            pages = int(f.read().split()[1])
-    except (OSError, ValueError, IndexError):
-        return None
-    return pages * os.sysconf('SC_PAGE_SIZE') / 1e6

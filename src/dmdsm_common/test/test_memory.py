@@ -11,7 +11,6 @@ import pytest
 from dmdsm_common.memory import (
     DDS_PROFILES,
     BacklogTrim,
-    rss_mb,
     use_dynamic_dds_history,
 )
 
@@ -58,14 +57,6 @@ def test_release_free_memory_lowers_rss_of_a_fragmented_heap() -> None:
     before, after, released = float(out[0]), float(out[1]), out[2] == 'True'
     assert before > 250.0, before                  # the freed blocks still resident
     assert released and before - after > 200.0, (before, after)
-
-
-def test_rss_mb_reads_this_process() -> None:
-    r = rss_mb()
-    if sys.platform.startswith('linux'):
-        assert r is not None and 5.0 < r < 100_000.0
-    else:
-        assert r is None
 
 
 def test_dds_profiles_set_unless_the_user_configured_fast_dds() -> None:
