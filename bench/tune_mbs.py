@@ -6,7 +6,9 @@ Protocol (docs/msm.md, "Parameters chosen on the training scenes"): for every la
 two training scenes, a BOSS model with the label set's shipped view parameters is fitted on
 one scene's training pulses and applied to fresh simulations (other seeds) of the other scene;
 positions are the simulator's true surface points + N(0, (0.1 mm)^2) noise; every scan point
-and every 5th point (fixture-like spacing).  Printed: mean TPR of initial / LNF / MBS /
+and every 5th point (fixture-like spacing).  ``--protocol copies`` instead applies each label
+set's shipped model (fitted on all its training scenes) to fresh simulations of those scenes,
+whose initial TPR lies in the fixtures' range.  Printed: mean TPR of initial / LNF / MBS /
 LNF + MBS per candidate configuration, and in how many cases LNF + MBS is below an ablation.
 """
 
@@ -79,6 +81,11 @@ def cases(seeds: int, protocol: str = 'cross'
     return out
 
 
+def _below(rows: np.ndarray) -> int:
+    """Cases (rows: initial, lnf, mbs, lnf_mbs) where LNF + MBS is below an ablation."""
+    return int(np.sum(rows[:, 3] < rows[:, 1:3].max(axis=1) - 1e-12))
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--seeds', type=int, default=3)
@@ -104,16 +111,15 @@ def main(argv: list[str] | None = None) -> None:
             rows.append(r)
         m = 100 * np.mean(rows, axis=0)
         rows = np.asarray(rows)
-        below = int(np.sum(rows[:, 3] < rows[:, 1:3].max(axis=1) - 1e-12))
+        below = _below(rows)
         print(f'{name:12s} ' + ' '.join(f'{v:8.2f}' for v in m) + f' {below:3d}/{len(rows)}',
               flush=True)
         if a.by_set:
             sets = np.array([d[0] for d in data])
             for ls in dict.fromkeys(sets):
                 sub = rows[sets == ls]
-                bl = int(np.sum(sub[:, 3] < sub[:, 1:3].max(axis=1) - 1e-12))
                 print(f'  {ls:22s} ' + ' '.join(f'{v:8.2f}' for v in 100 * sub.mean(axis=0))
-                      + f' {bl:3d}/{len(sub)}', flush=True)
+                      + f' {_below(sub):3d}/{len(sub)}', flush=True)
 
 
 if __name__ == '__main__':
