@@ -511,8 +511,11 @@ class BOSSClassifier(ClassifierMixin, BaseEstimator):
     def predict_proba(self, X: np.ndarray) -> np.ndarray:
         """Multinomial a_i over classes_ (n, H): rows sum to 1, entries >= prob_floor / H."""
         check_is_fitted(self, 'vocabulary_')
+        return self._proba_views(self._fitted_views(X))
+
+    def _proba_views(self, views: list[np.ndarray]) -> np.ndarray:
+        """:meth:`predict_proba` of series already turned into views (``_fitted_views``)."""
         n_cls = self.classes_.size
-        views = self._fitted_views(X)
         n = views[0].shape[0]
         if n_cls == 1:
             return np.ones((n, 1))

@@ -1,4 +1,5 @@
-"""Model files for :class:`dmdsm_msm.boss.BOSSClassifier` (format ``dmdsm-msm-boss``, v2).
+"""Model files for :class:`dmdsm_msm.boss.BOSSClassifier` and
+:class:`dmdsm_msm.ensemble.BOSSEnsemble` (format ``dmdsm-msm-boss``, v2 and v3).
 
 A model file is a single ``.npz`` (zip of ``.npy``) read with ``allow_pickle=False``; it is
 untrusted input: every array is checked for presence, dtype, shape and finiteness, and the
@@ -28,6 +29,14 @@ Members:
 Version 2 added the ``level_bins`` parameter and ``seg_level_edges``.  Version 1 files (no
 level symbol) still load, as ``level_bins = 0``; any other version is rejected.
 
+Version 3 holds a :class:`~dmdsm_msm.ensemble.BOSSEnsemble`: the header's ``params``,
+``n_segments``, ``temperature`` and ``n_features_in`` move into ``"members"`` (a list, one
+object per member, at most 16), ``"window_sizes"`` lists the members' windows, and every
+array above is stored once per member as ``m<i>_<name>`` (``m0_vocabulary``, ...), each
+checked as in v2.  The members must agree on every parameter but ``window_size`` and on
+``n_features_in``.  A single BOSSClassifier is still written as v2; ``load_model`` returns a
+BOSSClassifier for v1 / v2 and a BOSSEnsemble for v3.
+
 ``classes`` are the estimator's ``classes_`` (the y values it was fitted on: integers or
 strings).  ``class_names`` (one non-empty unique string per class) is what a ClassSet
 publishes: column h of ``predict_proba`` is the class ``class_names[h]``.  Models trained by
@@ -45,12 +54,16 @@ from typing import Any
 import numpy as np
 
 from .boss import BOSSClassifier, SFASegment
+from .ensemble import BOSSEnsemble
 
-__all__ = ['FORMAT', 'VERSION', 'ModelFormatError', 'save_model', 'load_model']
+__all__ = ['FORMAT', 'VERSION', 'ENSEMBLE_VERSION', 'ModelFormatError', 'save_model',
+           'load_model']
 
 FORMAT = 'dmdsm-msm-boss'
-VERSION = 2
-_READABLE = (1, 2)
+VERSION = 2           # a single BOSSClassifier
+ENSEMBLE_VERSION = 3  # a BOSSEnsemble
+_READABLE = (1, 2, 3)
+_MAX_MEMBERS = 16
 _MAX_HEADER = 1_000_000
 _ARRAYS = ('seg_bounds', 'seg_support', 'seg_edges', 'vocabulary', 'idf', 'class_tfidf',
            'train_hist', 'train_y')
@@ -81,10 +94,33 @@ def _jsonable(v: Any) -> Any:
     return v
 
 
-def save_model(path: str | os.PathLike, clf: BOSSClassifier,
+def _member_header(clf: BOSSClassifier) -> dict[str, Any]:
+    return {'params': {k: _jsonable(v) for k, v in clf.get_params().items()},
+            'n_segments': len(clf.sfa_), 'temperature': float(clf.temperature_),
+            'n_features_in': int(clf.n_features_in_)}
+
+
+def _member_arrays(clf: BOSSClassifier) -> dict[str, np.ndarray]:
+    return {
+        'seg_bounds': np.array([[s.start, s.stop] for s in clf.sfa_], dtype=np.int64),
+        'seg_support': np.stack([s.support for s in clf.sfa_]).astype(np.int64),
+        'seg_edges': np.stack([s.bin_edges for s in clf.sfa_]).astype(np.float64),
+        'seg_level_edges': np.stack([np.asarray(s.level_edges, np.float64).reshape(-1)
+                                     for s in clf.sfa_]),
+        'vocabulary': clf.vocabulary_.astype(np.int64),
+        'idf': clf.idf_.astype(np.float64),
+        'class_tfidf': clf.class_tfidf_.astype(np.float64),
+        'train_hist': clf.train_hist_.astype(np.float64),
+        'train_y': clf.train_y_.astype(np.int64),
+    }
+
+
+def save_model(path: str | os.PathLike, clf: BOSSClassifier | BOSSEnsemble,
                metadata: dict[str, Any] | None = None) -> None:
-    """Write a fitted classifier to ``path`` (``.npz``).  Class names must be str or int."""
-    if not hasattr(clf, 'vocabulary_'):
+    """Write a fitted classifier to ``path`` (``.npz``): a BOSSClassifier as v2, a
+    BOSSEnsemble as v3.  Class names must be str or int."""
+    members = getattr(clf, 'estimators_', None) if isinstance(clf, BOSSEnsemble) else [clf]
+    if not members or not all(hasattr(m, 'vocabulary_') for m in members):
         raise ValueError('classifier is not fitted')
     classes = clf.classes_
     if classes.dtype.kind in 'iu' or (
@@ -98,26 +134,17 @@ def save_model(path: str | os.PathLike, clf: BOSSClassifier,
     if len(cnames) != len(names) or len(set(cnames)) != len(cnames) or not all(
             isinstance(c, str) and c for c in cnames):
         raise ValueError('class_names_ must hold one unique non-empty string per class')
-    params = {k: _jsonable(v) for k, v in clf.get_params().items()}
-    header = {
-        'format': FORMAT, 'version': VERSION, 'params': params, 'classes': names,
-        'classes_kind': kind, 'class_names': cnames, 'n_segments': len(clf.sfa_),
-        'temperature': float(clf.temperature_), 'n_features_in': int(clf.n_features_in_),
-        'metadata': metadata or {},
-    }
-    arrays = {
-        'header': np.array(json.dumps(header, sort_keys=True)),
-        'seg_bounds': np.array([[s.start, s.stop] for s in clf.sfa_], dtype=np.int64),
-        'seg_support': np.stack([s.support for s in clf.sfa_]).astype(np.int64),
-        'seg_edges': np.stack([s.bin_edges for s in clf.sfa_]).astype(np.float64),
-        'seg_level_edges': np.stack([np.asarray(s.level_edges, np.float64).reshape(-1)
-                                     for s in clf.sfa_]),
-        'vocabulary': clf.vocabulary_.astype(np.int64),
-        'idf': clf.idf_.astype(np.float64),
-        'class_tfidf': clf.class_tfidf_.astype(np.float64),
-        'train_hist': clf.train_hist_.astype(np.float64),
-        'train_y': clf.train_y_.astype(np.int64),
-    }
+    header: dict[str, Any] = {'format': FORMAT, 'classes': names, 'classes_kind': kind,
+                              'class_names': cnames, 'metadata': metadata or {}}
+    if isinstance(clf, BOSSEnsemble):
+        header.update(version=ENSEMBLE_VERSION, members=[_member_header(m) for m in members],
+                      window_sizes=[int(m.window_size) for m in members])
+        arrays = {f'm{i}_{k}': a for i, m in enumerate(members)
+                  for k, a in _member_arrays(m).items()}
+    else:
+        header.update(version=VERSION, **_member_header(clf))
+        arrays = _member_arrays(clf)
+    arrays['header'] = np.array(json.dumps(header, sort_keys=True))
     with open(path, 'wb') as f:
         np.savez_compressed(f, **arrays)
 
@@ -127,33 +154,33 @@ def _fail(path: Any, msg: str) -> ModelFormatError:
 
 
 def _check_array(path: Any, name: str, a: np.ndarray, kind: str,
-                 shape: tuple[int | None, ...]) -> None:
+                 shape: tuple[int | None, ...], where: str = '') -> None:
     if a.dtype.kind != kind:
-        raise _fail(path, f'array {name!r} has dtype {a.dtype}, expected kind {kind!r}')
+        raise _fail(path, f'{where}array {name!r} has dtype {a.dtype}, expected kind {kind!r}')
     if a.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, a.shape)):
-        raise _fail(path, f'array {name!r} has shape {a.shape}, expected {shape}')
+        raise _fail(path, f'{where}array {name!r} has shape {a.shape}, expected {shape}')
     if kind == 'f' and not np.all(np.isfinite(a)):
-        raise _fail(path, f'array {name!r} contains NaN or inf')
+        raise _fail(path, f'{where}array {name!r} contains NaN or inf')
 
 
-def load_model(path: str | os.PathLike) -> BOSSClassifier:
-    """Read and validate a model file; raises :class:`ModelFormatError` on any defect."""
+def _read_npz(path: Any) -> dict[str, np.ndarray]:
+    """Every member of the ``.npz`` (at most one member file's arrays x _MAX_MEMBERS)."""
     try:
         with np.load(path, allow_pickle=False) as z:
-            names = set(z.files)
-            missing = {'header', *_ARRAYS} - names
-            if missing:
-                raise _fail(path, f'missing members {sorted(missing)}')
-            raw = {k: z[k] for k in ('header', *_ARRAYS)}
-            if 'seg_level_edges' in names:
-                raw['seg_level_edges'] = z['seg_level_edges']
+            if 'header' not in z.files:
+                raise _fail(path, "missing members ['header']")
+            if len(z.files) > 1 + (len(_ARRAYS) + 1) * _MAX_MEMBERS:
+                raise _fail(path, f'too many members ({len(z.files)})')
+            return {k: z[k] for k in z.files}
     except ModelFormatError:
         raise
     except FileNotFoundError:
         raise
     except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as e:
         raise _fail(path, f'not a readable .npz model file ({type(e).__name__}: {e})') from e
-    hdr_arr = raw['header']
+
+
+def _header(path: Any, hdr_arr: np.ndarray) -> dict[str, Any]:
     if hdr_arr.dtype.kind != 'U' or hdr_arr.ndim != 0 or len(str(hdr_arr)) > _MAX_HEADER:
         raise _fail(path, 'header must be a 0-d unicode string')
     try:
@@ -168,31 +195,10 @@ def load_model(path: str | os.PathLike) -> BOSSClassifier:
     if isinstance(version, bool) or version not in _READABLE:
         raise _fail(path, f'unsupported model version {version!r} '
                           f'(this code reads versions {list(_READABLE)})')
-    params = hdr.get('params')
-    expected = set(_PARAM_TYPES) - (set(_V2_ONLY_PARAMS) if version == 1 else set())
-    if not isinstance(params, dict) or set(params) != expected:
-        raise _fail(path, f'header params missing or with unknown keys (version {version})')
-    if version == 1:  # v1: plain BOSS, no level symbol
-        params = {**params, 'level_bins': 0}
-        if 'seg_level_edges' in raw:
-            raise _fail(path, "version 1 file with a 'seg_level_edges' member")
-    elif 'seg_level_edges' not in raw:
-        raise _fail(path, "missing members ['seg_level_edges']")
-    for k, types in _PARAM_TYPES.items():
-        v = params[k]
-        if not isinstance(v, types) or (bool not in types and isinstance(v, bool)):
-            raise _fail(path, f'param {k!r} has invalid type {type(v).__name__}')
-    if params['segments'] is not None:
-        segs = params['segments']
-        if not all(isinstance(s, list) and len(s) == 2 and all(isinstance(i, int) for i in s)
-                   for s in segs):
-            raise _fail(path, 'param segments must be a list of [start, stop] integer pairs')
-        params['segments'] = [tuple(s) for s in segs]
-    clf = BOSSClassifier(**params)
-    try:
-        clf._check_params()
-    except ValueError as e:
-        raise _fail(path, f'invalid parameters: {e}') from e
+    return hdr
+
+
+def _classes(path: Any, hdr: dict[str, Any]) -> tuple[np.ndarray, list[str]]:
     classes = hdr.get('classes')
     kind = hdr.get('classes_kind')
     if not isinstance(classes, list) or not classes:
@@ -210,47 +216,139 @@ def load_model(path: str | os.PathLike) -> BOSSClassifier:
             or not all(isinstance(c, str) and c for c in cnames)
             or len(set(cnames)) != len(cnames)):
         raise _fail(path, 'class_names must list one unique non-empty string per class')
+    return cls_arr, list(cnames)
+
+
+def load_model(path: str | os.PathLike) -> BOSSClassifier | BOSSEnsemble:
+    """Read and validate a model file; raises :class:`ModelFormatError` on any defect.
+
+    v1 / v2: a BOSSClassifier; v3: a BOSSEnsemble.  Either has ``class_names_`` and
+    ``metadata_``.
+    """
+    raw = _read_npz(path)
+    hdr = _header(path, raw['header'])
+    cls_arr, cnames = _classes(path, hdr)
+    clf: BOSSClassifier | BOSSEnsemble
+    if hdr['version'] == ENSEMBLE_VERSION:
+        clf = _ensemble(path, hdr, raw, cls_arr)
+    else:
+        clf = _member(path, hdr, raw, int(hdr['version']), cls_arr, '')
+    clf.class_names_ = cnames
+    clf.metadata_ = hdr.get('metadata', {})
+    return clf
+
+
+def _ensemble(path: Any, hdr: dict[str, Any], raw: dict[str, np.ndarray],
+              cls_arr: np.ndarray) -> BOSSEnsemble:
+    specs, ws = hdr.get('members'), hdr.get('window_sizes')
+    if not isinstance(specs, list) or not 1 <= len(specs) <= _MAX_MEMBERS:
+        raise _fail(path, f'members must be a list of 1..{_MAX_MEMBERS} objects')
+    if (not isinstance(ws, list) or len(ws) != len(specs)
+            or not all(isinstance(w, int) and not isinstance(w, bool) for w in ws)):
+        raise _fail(path, 'window_sizes must list one integer per member')
+    members = []
+    for i, spec in enumerate(specs):
+        if not isinstance(spec, dict):
+            raise _fail(path, f'member {i}: not a JSON object')
+        arrays = {k[len(f'm{i}_'):]: a for k, a in raw.items() if k.startswith(f'm{i}_')}
+        members.append(_member(path, spec, arrays, 2, cls_arr, f'member {i}: '))
+    first = {k: v for k, v in members[0].get_params().items() if k != 'window_size'}
+    for i, m in enumerate(members):
+        if int(m.window_size) != ws[i]:
+            raise _fail(path, f'member {i}: window_size {m.window_size} != window_sizes[{i}] '
+                              f'{ws[i]}')
+        if {k: v for k, v in m.get_params().items() if k != 'window_size'} != first:
+            raise _fail(path, f'member {i}: parameters other than window_size differ from '
+                              'member 0')
+        if m.n_features_in_ != members[0].n_features_in_:
+            raise _fail(path, f'member {i}: n_features_in differs from member 0')
+    ens = BOSSEnsemble(window_sizes=tuple(ws), base_params=first)
+    try:
+        ens._member_params()
+    except ValueError as e:
+        raise _fail(path, str(e)) from e
+    ens.estimators_ = members
+    ens.classes_ = cls_arr
+    ens.n_features_in_ = members[0].n_features_in_
+    return ens
+
+
+def _member(path: Any, hdr: dict[str, Any], raw: dict[str, np.ndarray], version: int,
+            cls_arr: np.ndarray, where: str) -> BOSSClassifier:
+    """One BOSSClassifier from its header fields (params, n_segments, temperature,
+    n_features_in) and arrays (v1 / v2 names); ``where`` prefixes every error."""
+    def fail(msg: str) -> ModelFormatError:
+        return _fail(path, where + msg)
+
+    missing = set(_ARRAYS) - set(raw)
+    if version >= 2 and 'seg_level_edges' not in raw:
+        missing.add('seg_level_edges')
+    if missing:
+        raise fail(f'missing members {sorted(missing)}')
+    params = hdr.get('params')
+    expected = set(_PARAM_TYPES) - (set(_V2_ONLY_PARAMS) if version == 1 else set())
+    if not isinstance(params, dict) or set(params) != expected:
+        raise fail(f'header params missing or with unknown keys (version {version})')
+    if version == 1:  # v1: plain BOSS, no level symbol
+        params = {**params, 'level_bins': 0}
+        if 'seg_level_edges' in raw:
+            raise fail("version 1 file with a 'seg_level_edges' member")
+    for k, types in _PARAM_TYPES.items():
+        v = params[k]
+        if not isinstance(v, types) or (bool not in types and isinstance(v, bool)):
+            raise fail(f'param {k!r} has invalid type {type(v).__name__}')
+    if params['segments'] is not None:
+        segs = params['segments']
+        if not all(isinstance(s, list) and len(s) == 2 and all(isinstance(i, int) for i in s)
+                   for s in segs):
+            raise fail('param segments must be a list of [start, stop] integer pairs')
+        params['segments'] = [tuple(s) for s in segs]
+    clf = BOSSClassifier(**params)
+    try:
+        clf._check_params()
+    except ValueError as e:
+        raise fail(f'invalid parameters: {e}') from e
     n_seg = hdr.get('n_segments')
     temp = hdr.get('temperature')
     n_in = hdr.get('n_features_in')
     if not isinstance(n_seg, int) or n_seg < 1:
-        raise _fail(path, 'n_segments must be a positive integer')
+        raise fail('n_segments must be a positive integer')
     if not isinstance(temp, (int, float)) or not np.isfinite(temp) or temp <= 0:
-        raise _fail(path, 'temperature must be a positive finite number')
+        raise fail('temperature must be a positive finite number')
     if not isinstance(n_in, int) or n_in < 1:
-        raise _fail(path, 'n_features_in must be a positive integer')
-    H, ws, nb = len(classes), params['word_size'], params['n_bins']
+        raise fail('n_features_in must be a positive integer')
+    H, ws, nb = len(cls_arr), params['word_size'], params['n_bins']
     nl = params['level_bins']
     lev = raw.get('seg_level_edges', np.zeros((n_seg, 0)))
     V = raw['vocabulary'].shape[0] if raw['vocabulary'].ndim == 1 else -1
-    _check_array(path, 'seg_bounds', raw['seg_bounds'], 'i', (n_seg, 2))
-    _check_array(path, 'seg_support', raw['seg_support'], 'i', (n_seg, ws))
-    _check_array(path, 'seg_edges', raw['seg_edges'], 'f', (n_seg, ws, nb - 1))
-    _check_array(path, 'seg_level_edges', lev, 'f', (n_seg, max(nl - 1, 0)))
-    _check_array(path, 'vocabulary', raw['vocabulary'], 'i', (None,))
-    _check_array(path, 'idf', raw['idf'], 'f', (V,))
-    _check_array(path, 'class_tfidf', raw['class_tfidf'], 'f', (H, V))
-    _check_array(path, 'train_hist', raw['train_hist'], 'f', (None, V))
+    _check_array(path, 'seg_bounds', raw['seg_bounds'], 'i', (n_seg, 2), where=where)
+    _check_array(path, 'seg_support', raw['seg_support'], 'i', (n_seg, ws), where=where)
+    _check_array(path, 'seg_edges', raw['seg_edges'], 'f', (n_seg, ws, nb - 1), where=where)
+    _check_array(path, 'seg_level_edges', lev, 'f', (n_seg, max(nl - 1, 0)), where=where)
+    _check_array(path, 'vocabulary', raw['vocabulary'], 'i', (None,), where=where)
+    _check_array(path, 'idf', raw['idf'], 'f', (V,), where=where)
+    _check_array(path, 'class_tfidf', raw['class_tfidf'], 'f', (H, V), where=where)
+    _check_array(path, 'train_hist', raw['train_hist'], 'f', (None, V), where=where)
     n_tr = raw['train_hist'].shape[0]
-    _check_array(path, 'train_y', raw['train_y'], 'i', (n_tr,))
+    _check_array(path, 'train_y', raw['train_y'], 'i', (n_tr,), where=where)
     voc = raw['vocabulary']
     if V and (np.any(np.diff(voc) <= 0) or voc[0] < 0 or voc[-1] >= n_seg * nb ** ws * max(nl, 1)):
-        raise _fail(path, 'vocabulary must be sorted, unique and within the word space')
+        raise fail('vocabulary must be sorted, unique and within the word space')
     if np.any(np.diff(raw['seg_edges'], axis=2) < 0):
-        raise _fail(path, 'seg_edges must be non-decreasing')
+        raise fail('seg_edges must be non-decreasing')
     if np.any(np.diff(lev, axis=1) < 0):
-        raise _fail(path, 'seg_level_edges must be non-decreasing')
+        raise fail('seg_level_edges must be non-decreasing')
     b = raw['seg_bounds']
     if np.any(b[:, 0] < 0) or np.any(b[:, 1] <= b[:, 0]):
-        raise _fail(path, 'seg_bounds must be non-negative, non-empty intervals')
+        raise fail('seg_bounds must be non-negative, non-empty intervals')
     if np.any(b[:, 1] > n_in):
-        raise _fail(path, 'seg_bounds exceed n_features_in')
+        raise fail('seg_bounds exceed n_features_in')
     if not np.array_equal(raw['seg_support'], np.broadcast_to(np.arange(ws), (n_seg, ws))):
-        raise _fail(path, 'seg_support must be 0..word_size-1 (no ANOVA selection in this format)')
+        raise fail('seg_support must be 0..word_size-1 (no ANOVA selection in this format)')
     if n_tr and (raw['train_y'].min() < 0 or raw['train_y'].max() >= H):
-        raise _fail(path, 'train_y out of range')
+        raise fail('train_y out of range')
     if params['method'] == 'knn' and n_tr == 0:
-        raise _fail(path, "method 'knn' needs training histograms")
+        raise fail("method 'knn' needs training histograms")
     clf.classes_ = cls_arr
     clf.n_features_in_ = n_in
     clf.temperature_ = float(temp)
@@ -262,6 +360,4 @@ def load_model(path: str | os.PathLike) -> BOSSClassifier:
     clf.class_tfidf_ = raw['class_tfidf'].astype(np.float64)
     clf.train_hist_ = raw['train_hist'].astype(np.float64)
     clf.train_y_ = raw['train_y'].astype(np.int64)
-    clf.class_names_ = list(cnames)
-    clf.metadata_ = hdr.get('metadata', {})
     return clf

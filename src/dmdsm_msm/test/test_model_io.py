@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from dmdsm_msm.boss import BOSSClassifier
-from dmdsm_msm.model_io import VERSION, ModelFormatError, load_model, save_model
+from dmdsm_msm.ensemble import BOSSEnsemble
+from dmdsm_msm.model_io import ENSEMBLE_VERSION, VERSION, ModelFormatError, load_model, save_model
 
 
 def _data(seed=0):
@@ -69,14 +70,14 @@ def _write(tmp_path, members, name='bad.npz'):
     return p
 
 
-def _with_header(members, **changes):
-    hdr = json.loads(str(members['header']))
+def _with_header(arrays, **changes):
+    hdr = json.loads(str(arrays['header']))
     for k, v in changes.items():
         if v is None:
             hdr.pop(k)
         else:
             hdr[k] = v
-    return {**members, 'header': np.array(json.dumps(hdr))}
+    return {**arrays, 'header': np.array(json.dumps(hdr))}
 
 
 def test_truncated_file_rejected(tmp_path, saved):
@@ -197,3 +198,53 @@ def test_pickled_member_rejected(tmp_path, saved):
             z.writestr(k + '.npy', b.getvalue())
     with pytest.raises(ModelFormatError, match='not a readable'):
         load_model(p)
+
+
+@pytest.fixture
+def saved_ensemble(tmp_path):
+    X, y = _data()
+    ens = BOSSEnsemble(window_sizes=(16, 20, 28),
+                       base_params=dict(method='knn', n_neighbors=3, level_bins=4)).fit(X, y)
+    ens.class_names_ = ['pet|air', 'pet|water']
+    path = tmp_path / 'ens.npz'
+    save_model(path, ens, metadata={'note': 'ensemble'})
+    with np.load(path, allow_pickle=False) as z:
+        members = {k: z[k] for k in z.files}
+    return ens, path, members
+
+
+def test_ensemble_round_trip_identical(saved_ensemble):
+    ens, path, m = saved_ensemble
+    assert json.loads(str(m['header']))['version'] == ENSEMBLE_VERSION
+    assert 'm2_train_hist' in m and 'vocabulary' not in m
+    back = load_model(path)
+    assert isinstance(back, BOSSEnsemble) and back.window_sizes == (16, 20, 28)
+    Xt, _ = _data(1)
+    np.testing.assert_array_equal(back.predict_proba(Xt), ens.predict_proba(Xt))
+    assert back.class_names_ == ['pet|air', 'pet|water']
+    assert back.metadata_ == {'note': 'ensemble'}
+    assert back.get_params()['base_params']['level_bins'] == 4
+
+
+def test_ensemble_file_defects_rejected(tmp_path, saved_ensemble):
+    _, _, m = saved_ensemble
+    hdr = json.loads(str(m['header']))
+    with pytest.raises(ModelFormatError, match="member 1: missing members \\['idf'\\]"):
+        load_model(_write(tmp_path, {k: v for k, v in m.items() if k != 'm1_idf'}))
+    with pytest.raises(ModelFormatError, match="member 2: array 'idf' has shape"):
+        load_model(_write(tmp_path, {**m, 'm2_idf': m['m2_idf'][:-1]}))
+    with pytest.raises(ModelFormatError, match='window_sizes'):
+        load_model(_write(tmp_path, _with_header(m, window_sizes=[16, 20])))
+    with pytest.raises(ModelFormatError, match=r'member 1: window_size 20 != window_sizes\[1\]'):
+        load_model(_write(tmp_path, _with_header(m, window_sizes=[16, 24, 28])))
+    other = [dict(s) for s in hdr['members']]
+    other[1] = {**other[1], 'params': {**other[1]['params'], 'n_neighbors': 5}}
+    with pytest.raises(ModelFormatError, match='member 1: parameters other than window_size'):
+        load_model(_write(tmp_path, _with_header(m, members=other)))
+    with pytest.raises(ModelFormatError, match='members must be a list'):
+        load_model(_write(tmp_path, _with_header(m, members=[])))
+    same = [hdr['members'][0]] * 2
+    with pytest.raises(ModelFormatError, match='unique'):
+        load_model(_write(tmp_path, _with_header(m, members=same, window_sizes=[16, 16])))
+    with pytest.raises(ModelFormatError, match='too many members'):
+        load_model(_write(tmp_path, {**m, **{f'x{i}': np.zeros(1) for i in range(200)}}))
