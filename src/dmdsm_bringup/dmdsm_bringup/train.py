@@ -38,22 +38,25 @@ def labelled_pulses(bags: list[Path], progress: Any = None) -> tuple[np.ndarray,
     return np.concatenate(voltages), names
 
 
-def train_from_bags(bags: list[Path], out: Path, params: dict[str, Any] | None = None
-                    ) -> tuple[Any, int]:
+def train_from_bags(bags: list[Path], out: Path, params: dict[str, Any] | None = None,
+                    window_sizes: tuple[int, ...] | None = None) -> tuple[Any, int]:
     """Fit on the labelled pulses of ``bags`` and save the model to ``out``.
 
+    ``params``: overrides of ``dmdsm_msm.train.DEFAULT_PARAMS``; ``window_sizes``: the BOSS
+    ensemble's windows (None: ``ENSEMBLE_WINDOWS``, as the shipped models; empty: one model).
     Class order: sorted class names (documented in docs/msm.md); returns (model, pulses).
     """
     from dmdsm_bringup.progress import Progress
     from dmdsm_msm.model_io import save_model
-    from dmdsm_msm.train import fit_classifier
+    from dmdsm_msm.train import ENSEMBLE_WINDOWS, fit_classifier
 
     with Progress(len(bags), 'read bags') as prog:
         voltage, names = labelled_pulses(bags, prog.advance)
     classes = sorted(set(names))
     index = {n: i for i, n in enumerate(classes)}
     y = np.array([index[n] for n in names], dtype=np.int64)
-    clf = fit_classifier(voltage, y, classes, params)
+    windows = ENSEMBLE_WINDOWS if window_sizes is None else tuple(window_sizes)
+    clf = fit_classifier(voltage, y, classes, params, windows)
     save_model(out, clf, metadata={'training_bags': [str(b) for b in bags],
-                                   'n_train': int(y.size)})
+                                   'n_train': int(y.size), 'window_sizes': list(windows)})
     return clf, int(y.size)

@@ -7,6 +7,8 @@ import numpy as np
 from dmdsm_bringup.cli import EXIT_USAGE, main
 from dmdsm_bringup.train import labelled_pulses
 from dmdsm_driver.bag import BagWriter
+from dmdsm_msm.boss import BOSSClassifier
+from dmdsm_msm.ensemble import BOSSEnsemble
 from dmdsm_msm.model_io import load_model
 
 BAGS = Path(__file__).resolve().parents[3] / 'bags'
@@ -21,6 +23,20 @@ def test_train_writes_a_model_with_the_bags_classes(tmp_path):
     proba = model.predict_proba(voltage)
     assert proba.shape == (len(names), 2)
     np.testing.assert_allclose(proba.sum(axis=1), 1.0)
+    assert isinstance(model, BOSSEnsemble) and model.window_sizes == (24, 32, 48)
+
+
+def test_train_windows_option(tmp_path, capsys):
+    one = tmp_path / 'one.model.npz'
+    assert main(['train', str(BAGS / 'water_bottle'), '-o', str(one), '--windows', '']) == 0
+    assert isinstance(load_model(one), BOSSClassifier)
+    assert 'one BOSS model' in capsys.readouterr().out
+    two = tmp_path / 'two.model.npz'
+    assert main(['train', str(BAGS / 'water_bottle'), '-o', str(two), '--windows', '16,40']) == 0
+    assert load_model(two).window_sizes == (16, 40)
+    assert main(['train', str(BAGS / 'water_bottle'), '-o', str(two), '--windows', 'x']) \
+        == EXIT_USAGE
+    assert '--windows' in capsys.readouterr().err
 
 
 def test_train_refuses_a_bag_without_truth(tmp_path, capsys):

@@ -6,8 +6,12 @@ import numpy as np
 import pytest
 
 import dmdsm_driver.scene as scene_mod  # noqa: E402 - a dependency, never a skip
+from dmdsm_msm.boss import BOSSClassifier
+from dmdsm_msm.ensemble import BOSSEnsemble
 from dmdsm_msm.model_io import load_model
 from dmdsm_msm.train import (
+    DEFAULT_PARAMS,
+    ENSEMBLE_WINDOWS,
     LABEL_SETS,
     PARAM_GRID,
     TrainingSet,
@@ -44,6 +48,9 @@ def test_training_set_and_fit_on_simulated_pulses():
     assert ts.voltage.shape[0] == ts.y.size and ts.voltage.shape[1] == 4096
     assert ts.class_names == ['steel', 'rubber']
     clf = fit_classifier(ts.voltage, ts.y, ts.class_names)
+    assert isinstance(clf, BOSSEnsemble) and clf.class_names_ == ts.class_names
+    single = fit_classifier(ts.voltage, ts.y, ts.class_names, window_sizes=())
+    assert isinstance(single, BOSSClassifier) and single.window_size == 32
     P = clf.predict_proba(ts.voltage[:10])
     np.testing.assert_allclose(P.sum(axis=1), 1.0)
     assert (clf.predict(ts.voltage) == ts.y).mean() > 0.8  # training fit, sanity only
@@ -67,4 +74,11 @@ def test_shipped_model_records_its_selection(label_set):
     clf = load_model(CONFIG / f'{label_set}.model.npz')
     sel = clf.metadata_['selected_params']
     assert sel in [dict(p) for p in PARAM_GRID]
-    assert all(clf.get_params()[k] == v for k, v in sel.items())
+    # shipped models are BOSS ensembles over ENSEMBLE_WINDOWS with the selected view
+    assert isinstance(clf, BOSSEnsemble)
+    assert clf.window_sizes == ENSEMBLE_WINDOWS == tuple(clf.metadata_['window_sizes'])
+    for m, w in zip(clf.estimators_, ENSEMBLE_WINDOWS):
+        params = m.get_params()
+        assert params['window_size'] == w
+        assert all(params[k] == v for k, v in {**DEFAULT_PARAMS, **sel}.items()
+                   if k != 'window_size')
