@@ -20,6 +20,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
+from sklearn.base import clone
 
 ROOT = Path(__file__).resolve().parent.parent
 for pkg in ('dmdsm_msm', 'dmdsm_driver'):
@@ -28,7 +29,6 @@ for pkg in ('dmdsm_msm', 'dmdsm_driver'):
 
 from dmdsm_driver.scene import load_scene  # noqa: E402
 from dmdsm_driver.simulator import Simulator  # noqa: E402
-from dmdsm_msm.boss import BOSSClassifier  # noqa: E402
 from dmdsm_msm.mbs import MBSConfig, msm_labels  # noqa: E402
 from dmdsm_msm.model_io import load_model  # noqa: E402
 from dmdsm_msm.train import LABEL_SETS, simulate_training_set, training_scenes  # noqa: E402
@@ -39,10 +39,19 @@ CANDIDATES: dict[str, dict] = {  # overrides of MBSConfig(); 'default' = as ship
     'trim0 C10 paper': dict(restore_min=0.0, svm_weight='none', svm_trim=0, svm_c=10.0),
     'trim3 C100 paper': dict(restore_min=0.0, svm_weight='none', svm_c=100.0),
     'paper restore, weighted': dict(restore_min=0.0),
+    'restore 0.6': dict(restore_min=0.6),
     'restore 0.7': dict(restore_min=0.7),
+    'restore 0.74': dict(restore_min=0.74),
     'restore 0.8, unweighted': dict(svm_weight='none'),
-    'restore 0.9 (never, k=5)': dict(restore_min=0.9),
+    'restore 0.9 (never)': dict(restore_min=0.9),
     'weighted C100': dict(svm_c=100.0),
+    'lnf n1': dict(lnf_n=1),
+    'lnf n2': dict(lnf_n=2),
+    'lnf n2 restore 0.7': dict(lnf_n=2, restore_min=0.7),
+    'lnf n2 k_s 3': dict(lnf_n=2, k_s=3),
+    'lnf n3': dict(lnf_n=3),
+    'lnf n6': dict(lnf_n=6),
+    'k_s 3': dict(k_s=3),
 }
 VARIANTS = {'lnf': (True, False), 'mbs': (False, True), 'lnf_mbs': (True, True)}
 
@@ -68,7 +77,7 @@ def cases(seeds: int, protocol: str = 'cross'
                 clf = shipped
             else:
                 train = ts.source != scene.name
-                clf = BOSSClassifier(**shipped.get_params()).fit(ts.voltage[train], ts.y[train])
+                clf = clone(shipped).fit(ts.voltage[train], ts.y[train])
             for k in range(seeds):
                 b = Simulator(scene, scene.seed + 555 + k).run()
                 keep = np.asarray(b.hit, bool)

@@ -9,7 +9,7 @@ msm_node:
     # local noise filtering (eq. 7-8)
     lnf.enable: true
     # LNF nearest neighbours n [1, 1000]
-    lnf.n: 4
+    lnf.n: 2
     # LNF distance scale s of the sigmoid weight 1/(1+exp(d/s)) [m]; 0 = the median nearest-neighbour spacing of the scan points [0.0, 1.0]
     lnf.scale: 0.0
     # medium boundary search (PAM clustering, BCC split, LNF undo)

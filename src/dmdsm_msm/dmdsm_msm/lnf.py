@@ -22,7 +22,7 @@ from scipy.special import expit
 
 __all__ = ['DEFAULT_N', 'DEFAULT_SCALE', 'lnf_weights', 'median_spacing', 'lnf']
 
-DEFAULT_N = 4
+DEFAULT_N = 2  # chosen on the training scenes with the BOSS ensemble (docs/msm.md)
 DEFAULT_SCALE: float | None = None  # None: median nearest-neighbour spacing of the scan
 
 
