@@ -44,6 +44,9 @@ from dmdsm_tof.stage import TOF_DTYPE, ToFStage
 #: threads for the GP contour's chunks offline (the machine's two cores; fusion_node computes
 #: its contour in one thread so that it leaves the cores to the per-pulse path)
 CONTOUR_THREADS = 2
+#: threads classifying chunks offline (scipy's sparse products and numpy's FFTs drop the GIL;
+#: a pulse's a_i does not depend on its chunk)
+BOSS_THREADS = 2
 SCENE_TOPIC = '/dmdsm/sim/scene'
 CLASSES_TOPIC = '/dmdsm/sim/classes'
 TOF_TOPIC = '/dmdsm/tof/points'
@@ -325,7 +328,7 @@ def run(bag_path: Path, params_file: str | None = None,
     # do not depend on what it is batched with), the contour's chunks on two more threads
     # (identical rows: each chunk is independent).
     with bagmod.BagReader(bag_path) as reader, \
-            (ThreadPoolExecutor(max_workers=1, thread_name_prefix='boss') if threads
+            (ThreadPoolExecutor(max_workers=BOSS_THREADS, thread_name_prefix='boss') if threads
              else _InlinePool()) as pool, \
             (ThreadPoolExecutor(max_workers=CONTOUR_THREADS, thread_name_prefix='contour')
              if threads else contextlib.nullcontext()) as contour_pool:

@@ -60,6 +60,7 @@ __all__ = ['SFASegment', 'BOSSClassifier', 'sfa_coefficients', 'boss_distance']
 
 _FALLBACK_TEMPERATURE = 0.05
 _CHUNK_ELEMENTS = 2_000_000  # window samples per rfft batch (bounds memory)
+_LUT_MAX = 1 << 22  # largest word space given a code -> column table (32 MB)
 
 
 @dataclass
@@ -115,53 +116,34 @@ def sfa_coefficients(
 
 
 #: integers up to this are exact in float32
-_F32_EXACT = float(2 ** 24)
-
-
 class _TrainTerms:
-    """t.T and (t*t).T of training histograms t (n_train, V), C-contiguous, in float32, and
-    the largest row sum of t (the bound that decides whether float32 is exact); the float64
-    pair is made only if a query needs it (it is twice the memory: 40 MB for a shipped
-    model)."""
+    """The training histograms t (n_train, V) as R = [t*t ; -2 t]^T (2V, n_train), CSR: the
+    BOSS distance is then one sparse-sparse product.  A training series holds a few percent of
+    the vocabulary, so R keeps only those non-zeros (2.4 MB for a shipped member)."""
 
     def __init__(self, train: np.ndarray) -> None:
-        self._t = np.asarray(train, dtype=np.float64)
-        self.t_t32 = np.ascontiguousarray(self._t.T, dtype=np.float32)
-        self.t_sq_t32 = np.ascontiguousarray((self._t * self._t).T, dtype=np.float32)
-        self.max_row_sum = float(self._t.sum(axis=1).max(initial=0.0))
-
-    @functools.cached_property
-    def float64(self) -> tuple[np.ndarray, np.ndarray]:
-        return np.ascontiguousarray(self._t.T), np.ascontiguousarray((self._t * self._t).T)
+        t = sparse.csr_matrix(np.asarray(train, dtype=np.float64))
+        self.r = sparse.vstack([t.multiply(t).T, -2.0 * t.T], format='csr')
 
 
 def boss_distance(query: np.ndarray | sparse.spmatrix, train: np.ndarray,
                   terms: _TrainTerms | None = None) -> np.ndarray:
     """BOSS distance matrix (n_query, n_train): sum over words with query count > 0 of (q-t)^2.
 
-    ``sum_w q_w^2 - 2 q . t + sum_{w: q_w > 0} t_w^2`` with the query as a sparse matrix (a
-    pulse uses a few dozen of thousands of words), so the cost is nnz(query) x n_train.
-    Histograms are word counts, so every product and partial result is an integer of
-    magnitude at most (row sum of q + row sum of t)^2: below 2^24 that is exact in float32,
-    which halves the memory the product streams through (2x faster on 2 560 pulses x 400
-    training series), else float64 is used. Either way the result is exact and does not
-    depend on the summation order. ``terms``: ``_TrainTerms(train)``, made once per model.
+    ``sum_w q_w^2 + sum_{w: q_w > 0} (t_w^2 - 2 q_w t_w)`` = ``|q|^2 + [mask(q) | q] @ R``
+    (:class:`_TrainTerms`), both sides sparse (a pulse uses a few hundred of thousands of
+    words), so the cost is the number of (query word, training series holding it) pairs.
+    Histograms are word counts: every product and partial sum is an integer far below 2^53,
+    exact in float64 in any summation order, so the result is exact. ``terms``:
+    ``_TrainTerms(train)``, made once per model.
     """
     q = sparse.csr_matrix(query, dtype=np.float64, copy=True)  # never touch the caller's
     q.eliminate_zeros()
     terms = _TrainTerms(train) if terms is None else terms
-    q_max = float(np.asarray(q.sum(axis=1)).max(initial=0.0))
-    # every term and partial result is an integer of magnitude <= (sum q + sum t)^2
-    if (q_max + terms.max_row_sum) ** 2 < _F32_EXACT:
-        q = q.astype(np.float32)
-        tT, tsqT = terms.t_t32, terms.t_sq_t32
-    else:
-        tT, tsqT = terms.float64
-    mask = q.copy()
-    mask.data[:] = 1.0
+    mask = sparse.csr_matrix((np.ones_like(q.data), q.indices, q.indptr), shape=q.shape)
     qq = np.asarray(q.multiply(q).sum(axis=1)).ravel()
-    d = qq[:, None] - 2.0 * np.asarray(q @ tT) + np.asarray(mask @ tsqT)
-    return np.maximum(d, 0.0).astype(np.float64, copy=False)
+    s = (sparse.hstack([mask, q], format='csr') @ terms.r).toarray()
+    return np.maximum(qq[:, None] + s, 0.0)
 
 
 class BOSSClassifier(ClassifierMixin, BaseEstimator):
@@ -390,16 +372,39 @@ class BOSSClassifier(ClassifierMixin, BaseEstimator):
         return out
 
     def _sparse_histograms(self, views: list[np.ndarray]) -> sparse.csr_matrix:
-        """Word counts (n_series, n_vocabulary) as CSR (duplicates summed)."""
+        """Word counts (n_series, n_vocabulary) as CSR (a row's columns sorted and unique).
+
+        Word codes go to vocabulary columns through a lookup table over the whole word space
+        (``S * n_bins**l * max(level_bins, 1)`` entries, 8 192 for a shipped view, made once
+        per fitted vocabulary; above ``_LUT_MAX`` a binary search); codes outside the
+        vocabulary and removed words (-1) are dropped.
+        """
         words = np.concatenate(self._word_matrix(views), axis=1)
         vocab = self.vocabulary_
         n, v = words.shape[0], vocab.size
-        col = np.searchsorted(vocab, words)
-        colc = np.minimum(col, max(v - 1, 0))
-        ok = (words >= 0) & (v > 0) & (vocab[colc] == words if v else False)
-        rows = np.broadcast_to(np.arange(n)[:, None], words.shape)
-        return sparse.csr_matrix((np.ones(int(ok.sum())), (rows[ok], colc[ok])),
-                                 shape=(n, v), dtype=np.float64)
+        if len(self.sfa_) * self._word_space() <= _LUT_MAX:
+            col = self._vocabulary_lut()[words]  # -1 indexes the last slot, which holds -1
+        else:  # a word space too large for a table: binary search in the sorted vocabulary
+            col = np.searchsorted(vocab, words)
+            colc = np.minimum(col, max(v - 1, 0))
+            col = np.where((words >= 0) & (v > 0) & (vocab[colc] == words if v else False),
+                           colc, -1)
+        keys = (np.arange(n, dtype=np.int64)[:, None] * max(v, 1) + col)[col >= 0]
+        uniq, counts = np.unique(keys, return_counts=True)
+        indptr = np.zeros(n + 1, dtype=np.int64)
+        np.cumsum(np.bincount(uniq // max(v, 1), minlength=n), out=indptr[1:])
+        return sparse.csr_matrix((counts.astype(np.float64), uniq % max(v, 1), indptr),
+                                 shape=(n, v))
+
+    def _vocabulary_lut(self) -> np.ndarray:
+        """int64 (word space + 1,): code -> vocabulary column, -1 where not in it."""
+        cache = getattr(self, '_lut_cache', None)
+        if cache is None or cache[0] is not self.vocabulary_:
+            lut = np.full(len(self.sfa_) * self._word_space() + 1, -1, dtype=np.int64)
+            lut[self.vocabulary_] = np.arange(self.vocabulary_.size)
+            cache = (self.vocabulary_, lut)
+            self._lut_cache = cache
+        return cache[1]
 
     def _histograms(self, views: list[np.ndarray]) -> np.ndarray:
         return self._sparse_histograms(views).toarray()

@@ -222,21 +222,36 @@ def test_gunpoint_accuracy():
     assert acc >= 0.99, acc
 
 
-def test_boss_distance_float32_path_and_its_fallback_are_exact():
-    """Small counts take the float32 path, counts whose sums reach 2^24 the float64 one;
-    both equal the brute force exactly (integers)."""
+def test_boss_distance_exact_for_large_counts():
+    """Counts whose sums reach 2^24 (beyond float32) still give the brute force exactly."""
     from scipy import sparse
 
-    from dmdsm_msm import boss as boss_mod
-
     rng = np.random.default_rng(5)
-    for scale in (1, 3000):  # (sum q + sum t)^2 well below, and above, 2^24
+    for scale in (1, 3000):
         q = rng.integers(0, 4, (6, 40)) * (rng.random((6, 40)) < 0.3) * scale
         t = rng.integers(0, 5, (8, 40)) * (rng.random((8, 40)) < 0.4) * scale
         brute = np.array([[sum(float(qi[w] - tj[w]) ** 2 for w in range(40) if qi[w] > 0)
                            for tj in t] for qi in q])
-        bound = (q.sum(1).max() + t.sum(1).max()) ** 2
-        assert (bound < boss_mod._F32_EXACT) == (scale == 1)
         got = boss_distance(sparse.csr_matrix(q), t)
         assert got.dtype == np.float64
         np.testing.assert_array_equal(got, brute)
+
+
+def test_histograms_lookup_table_and_binary_search_agree(monkeypatch):
+    """The code -> column table and the binary search (large word spaces) give the same
+    histograms, with words outside the vocabulary dropped."""
+    from dmdsm_msm import boss as boss_mod
+
+    X, y = _toy(seed=0)
+    clf = BOSSClassifier(window_size=16, word_size=4, level_bins=3).fit(X, y)
+    Xq, _ = _toy(seed=1)
+    views = clf._fitted_views(Xq)
+    table = clf._sparse_histograms(views)
+    monkeypatch.setattr(boss_mod, '_LUT_MAX', 0)
+    search = clf._sparse_histograms(views)
+    assert (table != search).nnz == 0 and table.nnz > 0
+    np.testing.assert_array_equal(table.indptr, search.indptr)
+    words = np.concatenate(clf._word_matrix(views), axis=1)
+    assert not np.isin(words[words >= 0], clf.vocabulary_).all()  # unseen words exist
+    np.testing.assert_array_equal(table.sum(axis=1).A1,
+                                  np.isin(words, clf.vocabulary_).sum(axis=1))
