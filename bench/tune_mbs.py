@@ -3,10 +3,11 @@
     PYTHONPATH=src/dmdsm_msm:src/dmdsm_driver .venv/bin/python bench/tune_mbs.py [--seeds 3]
 
 Protocol (docs/msm.md, "Parameters chosen on the training scenes"): for every label set with
-two training scenes, a BOSS model with the label set's shipped view parameters is fitted on
-one scene's training pulses and applied to fresh simulations (other seeds) of the other scene;
-positions are the simulator's true surface points + N(0, (0.1 mm)^2) noise; every scan point
-and every 5th point (fixture-like spacing).  ``--protocol copies`` instead applies each label
+two training scenes, a model like the label set's shipped one (``sklearn.base.clone``: the
+same view and BOSS ensemble windows) is fitted on one scene's training pulses and applied
+to fresh simulations (other seeds) of the other scene; positions are the simulator's true
+surface points + N(0, (0.1 mm)^2) noise; every scan point and every 5th point (fixture-like
+spacing).  ``--protocol copies`` instead applies each label
 set's shipped model (fitted on all its training scenes) to fresh simulations of those scenes,
 whose initial TPR lies in the fixtures' range.  Printed: mean TPR of initial / LNF / MBS /
 LNF + MBS per candidate configuration, and in how many cases LNF + MBS is below an ablation.

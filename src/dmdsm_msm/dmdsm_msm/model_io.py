@@ -33,9 +33,12 @@ Version 3 holds a :class:`~dmdsm_msm.ensemble.BOSSEnsemble`: the header's ``para
 ``n_segments``, ``temperature`` and ``n_features_in`` move into ``"members"`` (a list, one
 object per member, at most 16), ``"window_sizes"`` lists the members' windows, and every
 array above is stored once per member as ``m<i>_<name>`` (``m0_vocabulary``, ...), each
-checked as in v2.  The members must agree on every parameter but ``window_size`` and on
-``n_features_in``.  A single BOSSClassifier is still written as v2; ``load_model`` returns a
-BOSSClassifier for v1 / v2 and a BOSSEnsemble for v3.
+checked as in v2, except that ``train_hist`` is stored as CSR: ``train_hist_data`` float64
+(nnz,) positive counts, ``train_hist_indices`` int64 (nnz,) columns sorted and unique per row,
+``train_hist_indptr`` int64 (n_train + 1,) with n_train = len(``train_y``) (a training series
+holds a few percent of the vocabulary).  The members must agree on every parameter but
+``window_size`` and on ``n_features_in``.  A single BOSSClassifier is still written as v2;
+``load_model`` returns a BOSSClassifier for v1 / v2 and a BOSSEnsemble for v3.
 
 ``classes`` are the estimator's ``classes_`` (the y values it was fitted on: integers or
 strings).  ``class_names`` (one non-empty unique string per class) is what a ClassSet
@@ -52,12 +55,13 @@ import zipfile
 from typing import Any
 
 import numpy as np
+from scipy import sparse
 
 from .boss import BOSSClassifier, SFASegment
 from .ensemble import BOSSEnsemble
 
 __all__ = ['FORMAT', 'VERSION', 'ENSEMBLE_VERSION', 'ModelFormatError', 'save_model',
-           'load_model']
+           'load_model', 'read_class_names']
 
 FORMAT = 'dmdsm-msm-boss'
 VERSION = 2           # a single BOSSClassifier
@@ -67,6 +71,7 @@ _MAX_MEMBERS = 16
 _MAX_HEADER = 1_000_000
 _ARRAYS = ('seg_bounds', 'seg_support', 'seg_edges', 'vocabulary', 'idf', 'class_tfidf',
            'train_hist', 'train_y')
+_HIST_CSR = ('train_hist_data', 'train_hist_indices', 'train_hist_indptr')  # v3 members
 _PARAM_TYPES: dict[str, tuple[type, ...]] = {
     'word_size': (int,), 'n_bins': (int,), 'window_size': (int,), 'window_step': (int,),
     'norm_mean': (bool,), 'norm_std': (bool,), 'drop_sum': (bool,),
@@ -100,8 +105,8 @@ def _member_header(clf: BOSSClassifier) -> dict[str, Any]:
             'n_features_in': int(clf.n_features_in_)}
 
 
-def _member_arrays(clf: BOSSClassifier) -> dict[str, np.ndarray]:
-    return {
+def _member_arrays(clf: BOSSClassifier, csr_hist: bool = False) -> dict[str, np.ndarray]:
+    out = {
         'seg_bounds': np.array([[s.start, s.stop] for s in clf.sfa_], dtype=np.int64),
         'seg_support': np.stack([s.support for s in clf.sfa_]).astype(np.int64),
         'seg_edges': np.stack([s.bin_edges for s in clf.sfa_]).astype(np.float64),
@@ -113,6 +118,13 @@ def _member_arrays(clf: BOSSClassifier) -> dict[str, np.ndarray]:
         'train_hist': clf.train_hist_.astype(np.float64),
         'train_y': clf.train_y_.astype(np.int64),
     }
+    if csr_hist:
+        h = sparse.csr_matrix(out.pop('train_hist'))
+        h.sort_indices()
+        out.update(train_hist_data=h.data.astype(np.float64),
+                   train_hist_indices=h.indices.astype(np.int64),
+                   train_hist_indptr=h.indptr.astype(np.int64))
+    return out
 
 
 def save_model(path: str | os.PathLike, clf: BOSSClassifier | BOSSEnsemble,
@@ -140,7 +152,7 @@ def save_model(path: str | os.PathLike, clf: BOSSClassifier | BOSSEnsemble,
         header.update(version=ENSEMBLE_VERSION, members=[_member_header(m) for m in members],
                       window_sizes=[int(m.window_size) for m in members])
         arrays = {f'm{i}_{k}': a for i, m in enumerate(members)
-                  for k, a in _member_arrays(m).items()}
+                  for k, a in _member_arrays(m, csr_hist=True).items()}
     else:
         header.update(version=VERSION, **_member_header(clf))
         arrays = _member_arrays(clf)
@@ -169,7 +181,7 @@ def _read_npz(path: Any) -> dict[str, np.ndarray]:
         with np.load(path, allow_pickle=False) as z:
             if 'header' not in z.files:
                 raise _fail(path, "missing members ['header']")
-            if len(z.files) > 1 + (len(_ARRAYS) + 1) * _MAX_MEMBERS:
+            if len(z.files) > 1 + (len(_ARRAYS) + 3) * _MAX_MEMBERS:
                 raise _fail(path, f'too many members ({len(z.files)})')
             return {k: z[k] for k in z.files}
     except ModelFormatError:
@@ -219,6 +231,23 @@ def _classes(path: Any, hdr: dict[str, Any]) -> tuple[np.ndarray, list[str]]:
     return cls_arr, list(cnames)
 
 
+def read_class_names(path: str | os.PathLike) -> list[str]:
+    """The class names of a model file from its header alone (format, version and classes
+    checked; the arrays are not read: ~1 ms against ~0.3 s for a full v3 load)."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if 'header' not in z.files:
+                raise _fail(path, "missing members ['header']")
+            hdr_arr = z['header']
+    except ModelFormatError:
+        raise
+    except FileNotFoundError:
+        raise
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as e:
+        raise _fail(path, f'not a readable .npz model file ({type(e).__name__}: {e})') from e
+    return _classes(path, _header(path, hdr_arr))[1]
+
+
 def load_model(path: str | os.PathLike) -> BOSSClassifier | BOSSEnsemble:
     """Read and validate a model file; raises :class:`ModelFormatError` on any defect.
 
@@ -251,7 +280,7 @@ def _ensemble(path: Any, hdr: dict[str, Any], raw: dict[str, np.ndarray],
         if not isinstance(spec, dict):
             raise _fail(path, f'member {i}: not a JSON object')
         arrays = {k[len(f'm{i}_'):]: a for k, a in raw.items() if k.startswith(f'm{i}_')}
-        members.append(_member(path, spec, arrays, 2, cls_arr, f'member {i}: '))
+        members.append(_member(path, spec, arrays, 3, cls_arr, f'member {i}: '))
     first = {k: v for k, v in members[0].get_params().items() if k != 'window_size'}
     for i, m in enumerate(members):
         if int(m.window_size) != ws[i]:
@@ -273,6 +302,23 @@ def _ensemble(path: Any, hdr: dict[str, Any], raw: dict[str, np.ndarray],
     return ens
 
 
+def _csr_hist(fail: Any, raw: dict[str, np.ndarray], n_tr: int, V: int, where: str,
+              path: Any) -> np.ndarray:
+    """The dense (n_tr, V) training histograms of a v3 member's CSR arrays, checked."""
+    data, ind, ptr = (raw[k] for k in _HIST_CSR)
+    _check_array(path, 'train_hist_data', data, 'f', (None,), where=where)
+    _check_array(path, 'train_hist_indices', ind, 'i', (data.size,), where=where)
+    _check_array(path, 'train_hist_indptr', ptr, 'i', (n_tr + 1,), where=where)
+    if ptr[0] != 0 or ptr[-1] != data.size or np.any(np.diff(ptr) < 0):
+        raise fail('train_hist_indptr must rise from 0 to the number of entries')
+    if data.size and (ind.min() < 0 or ind.max() >= V or np.any(data <= 0)):
+        raise fail('train_hist entries must be positive counts in columns 0..V-1')
+    h = sparse.csr_matrix((data, ind, ptr), shape=(n_tr, V))
+    if not h.has_canonical_format:
+        raise fail('train_hist columns must be sorted and unique within a row')
+    return h.toarray()
+
+
 def _member(path: Any, hdr: dict[str, Any], raw: dict[str, np.ndarray], version: int,
             cls_arr: np.ndarray, where: str) -> BOSSClassifier:
     """One BOSSClassifier from its header fields (params, n_segments, temperature,
@@ -280,7 +326,8 @@ def _member(path: Any, hdr: dict[str, Any], raw: dict[str, np.ndarray], version:
     def fail(msg: str) -> ModelFormatError:
         return _fail(path, where + msg)
 
-    missing = set(_ARRAYS) - set(raw)
+    needed = set(_ARRAYS) if version < 3 else (set(_ARRAYS) - {'train_hist'}) | set(_HIST_CSR)
+    missing = needed - set(raw)
     if version >= 2 and 'seg_level_edges' not in raw:
         missing.add('seg_level_edges')
     if missing:
@@ -328,8 +375,14 @@ def _member(path: Any, hdr: dict[str, Any], raw: dict[str, np.ndarray], version:
     _check_array(path, 'vocabulary', raw['vocabulary'], 'i', (None,), where=where)
     _check_array(path, 'idf', raw['idf'], 'f', (V,), where=where)
     _check_array(path, 'class_tfidf', raw['class_tfidf'], 'f', (H, V), where=where)
-    _check_array(path, 'train_hist', raw['train_hist'], 'f', (None, V), where=where)
-    n_tr = raw['train_hist'].shape[0]
+    if version < 3:
+        _check_array(path, 'train_hist', raw['train_hist'], 'f', (None, V), where=where)
+        n_tr = raw['train_hist'].shape[0]
+        hist = raw['train_hist'].astype(np.float64)
+    else:
+        _check_array(path, 'train_y', raw['train_y'], 'i', (None,), where=where)
+        n_tr = raw['train_y'].shape[0]
+        hist = _csr_hist(fail, raw, n_tr, V, where, path)
     _check_array(path, 'train_y', raw['train_y'], 'i', (n_tr,), where=where)
     voc = raw['vocabulary']
     if V and (np.any(np.diff(voc) <= 0) or voc[0] < 0 or voc[-1] >= n_seg * nb ** ws * max(nl, 1)):
@@ -358,6 +411,6 @@ def _member(path: Any, hdr: dict[str, Any], raw: dict[str, np.ndarray], version:
     clf.vocabulary_ = voc.astype(np.int64)
     clf.idf_ = raw['idf'].astype(np.float64)
     clf.class_tfidf_ = raw['class_tfidf'].astype(np.float64)
-    clf.train_hist_ = raw['train_hist'].astype(np.float64)
+    clf.train_hist_ = hist
     clf.train_y_ = raw['train_y'].astype(np.int64)
     return clf

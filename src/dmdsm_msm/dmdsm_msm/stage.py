@@ -65,16 +65,16 @@ def class_names_of(model: Any) -> list[str]:
     return [str(c) for c in getattr(model, 'class_names_', model.classes_)]
 
 
-
 def model_for_classes(wanted: list[str]) -> Path | None:
-    """The shipped model whose class list equals ``wanted`` (None if there is none)."""
-    from dmdsm_msm.model_io import load_model
+    """The shipped model whose class list equals ``wanted`` (None if there is none), found
+    by the files' headers alone; the caller loads (and fully validates) the one it takes."""
+    from dmdsm_msm.model_io import read_class_names
 
     for path in sorted(shipped_model_dir().glob('*.model.npz')):
         try:
-            if class_names_of(load_model(path)) == list(wanted):
+            if read_class_names(path) == list(wanted):
                 return path
-        except Exception:  # noqa: BLE001 - a bad file is not a match
+        except Exception:  # noqa: BLE001 - an unreadable header is not a match
             continue
     return None
 

@@ -9,7 +9,14 @@ import pytest
 
 from dmdsm_msm.boss import BOSSClassifier
 from dmdsm_msm.ensemble import BOSSEnsemble
-from dmdsm_msm.model_io import ENSEMBLE_VERSION, VERSION, ModelFormatError, load_model, save_model
+from dmdsm_msm.model_io import (
+    ENSEMBLE_VERSION,
+    VERSION,
+    ModelFormatError,
+    load_model,
+    read_class_names,
+    save_model,
+)
 
 
 def _data(seed=0):
@@ -216,7 +223,7 @@ def saved_ensemble(tmp_path):
 def test_ensemble_round_trip_identical(saved_ensemble):
     ens, path, m = saved_ensemble
     assert json.loads(str(m['header']))['version'] == ENSEMBLE_VERSION
-    assert 'm2_train_hist' in m and 'vocabulary' not in m
+    assert 'm2_train_hist_indptr' in m and 'm2_train_hist' not in m and 'vocabulary' not in m
     back = load_model(path)
     assert isinstance(back, BOSSEnsemble) and back.window_sizes == (16, 20, 28)
     Xt, _ = _data(1)
@@ -246,5 +253,38 @@ def test_ensemble_file_defects_rejected(tmp_path, saved_ensemble):
     same = [hdr['members'][0]] * 2
     with pytest.raises(ModelFormatError, match='unique'):
         load_model(_write(tmp_path, _with_header(m, members=same, window_sizes=[16, 16])))
+    with pytest.raises(ModelFormatError, match="member 0: missing members \\['train_hist_data'\\]"):
+        load_model(_write(tmp_path, {k: v for k, v in m.items() if k != 'm0_train_hist_data'}))
+    ptr = m['m0_train_hist_indptr'].copy()
+    ptr[-1] -= 1
+    with pytest.raises(ModelFormatError, match='member 0: train_hist_indptr must rise'):
+        load_model(_write(tmp_path, {**m, 'm0_train_hist_indptr': ptr}))
+    ind = m['m1_train_hist_indices'].copy()
+    ind[0] = 10 ** 6
+    with pytest.raises(ModelFormatError, match='member 1: train_hist entries'):
+        load_model(_write(tmp_path, {**m, 'm1_train_hist_indices': ind}))
+    data = m['m1_train_hist_data'].copy()
+    data[3] = -1.0
+    with pytest.raises(ModelFormatError, match='member 1: train_hist entries'):
+        load_model(_write(tmp_path, {**m, 'm1_train_hist_data': data}))
+    ind = m['m2_train_hist_indices'].copy()
+    row = slice(*m['m2_train_hist_indptr'][:2])
+    ind[row] = ind[row][::-1].copy()  # unsorted columns within row 0
+    with pytest.raises(ModelFormatError, match='sorted and unique'):
+        load_model(_write(tmp_path, {**m, 'm2_train_hist_indices': ind}))
     with pytest.raises(ModelFormatError, match='too many members'):
         load_model(_write(tmp_path, {**m, **{f'x{i}': np.zeros(1) for i in range(200)}}))
+
+
+def test_read_class_names_from_the_header_alone(tmp_path, saved_ensemble, saved):
+    _, path, m = saved_ensemble
+    assert read_class_names(path) == ['pet|air', 'pet|water']
+    # the arrays are not read: a file whose arrays are broken still names its classes
+    broken = _write(tmp_path, {k: v for k, v in m.items() if k != 'm1_idf'}, 'broken.npz')
+    assert read_class_names(broken) == ['pet|air', 'pet|water']
+    with pytest.raises(ModelFormatError, match='member 1'):
+        load_model(broken)
+    with pytest.raises(ModelFormatError, match='class_names'):
+        read_class_names(_write(tmp_path, _with_header(m, class_names=['a'])))
+    with pytest.raises(ModelFormatError, match='unsupported model version'):
+        read_class_names(_write(tmp_path, _with_header(saved[1], version=7)))
