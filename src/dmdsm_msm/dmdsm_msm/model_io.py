@@ -175,12 +175,15 @@ def _check_array(path: Any, name: str, a: np.ndarray, kind: str,
         raise _fail(path, f'{where}array {name!r} contains NaN or inf')
 
 
-def _read_npz(path: Any) -> dict[str, np.ndarray]:
-    """Every member of the ``.npz`` (at most one member file's arrays x _MAX_MEMBERS)."""
+def _read_npz(path: Any, header_only: bool = False) -> dict[str, np.ndarray]:
+    """Every member of the ``.npz`` (at most one member file's arrays x _MAX_MEMBERS), or
+    only its ``header`` (the other members are then not decompressed)."""
     try:
         with np.load(path, allow_pickle=False) as z:
             if 'header' not in z.files:
                 raise _fail(path, "missing members ['header']")
+            if header_only:
+                return {'header': z['header']}
             if len(z.files) > 1 + (len(_ARRAYS) + 3) * _MAX_MEMBERS:
                 raise _fail(path, f'too many members ({len(z.files)})')
             return {k: z[k] for k in z.files}
@@ -233,19 +236,9 @@ def _classes(path: Any, hdr: dict[str, Any]) -> tuple[np.ndarray, list[str]]:
 
 def read_class_names(path: str | os.PathLike) -> list[str]:
     """The class names of a model file from its header alone (format, version and classes
-    checked; the arrays are not read: ~1 ms against ~0.3 s for a full v3 load)."""
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            if 'header' not in z.files:
-                raise _fail(path, "missing members ['header']")
-            hdr_arr = z['header']
-    except ModelFormatError:
-        raise
-    except FileNotFoundError:
-        raise
-    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError) as e:
-        raise _fail(path, f'not a readable .npz model file ({type(e).__name__}: {e})') from e
-    return _classes(path, _header(path, hdr_arr))[1]
+    checked; the arrays are not read: ~1 ms against ~0.1 s for a full v3 load)."""
+    raw = _read_npz(path, header_only=True)
+    return _classes(path, _header(path, raw['header']))[1]
 
 
 def load_model(path: str | os.PathLike) -> BOSSClassifier | BOSSEnsemble:
