@@ -153,17 +153,20 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from dmdsm_driver.bag import BagError
 
     out = Path(args.output)
-    try:
-        windows = tuple(int(w) for w in args.windows.split(',') if w.strip())
-    except ValueError as exc:
-        raise UsageError(f'--windows: comma-separated integers expected, got '
-                         f'{args.windows!r}') from exc
+    windows = None  # None: the shipped models' ensemble windows
+    if args.windows is not None:
+        try:
+            windows = tuple(int(w) for w in args.windows.split(',') if w.strip())
+        except ValueError as exc:
+            raise UsageError(f'--windows: comma-separated integers expected, got '
+                             f'{args.windows!r}') from exc
     try:
         clf, n = train_from_bags([Path(b) for b in args.bags], out, window_sizes=windows)
     except (BagError, ValueError) as exc:
         raise UsageError(str(exc)) from exc
+    ws = getattr(clf, 'window_sizes', None)
     print(f'{out}: {n} pulses, classes {clf.class_names_}, '
-          + (f'BOSS ensemble over windows {list(windows)}' if windows else 'one BOSS model'))
+          + (f'BOSS ensemble over windows {list(ws)}' if ws else 'one BOSS model'))
     return EXIT_OK
 
 
@@ -227,9 +230,9 @@ def build_parser() -> argparse.ArgumentParser:
                        'by their GroundTruth, and write a model file (no pickle).')
     p.add_argument('bags', nargs='+', metavar='BAG')
     p.add_argument('-o', '--output', required=True, metavar='MODEL')
-    p.add_argument('--windows', default='24,32,48', metavar='W,W,...',
-                   help='window lengths of the BOSS ensemble [spectrum bins] (default: '
-                   '%(default)s, as the shipped models); "" fits one BOSS model (window 32)')
+    p.add_argument('--windows', default=None, metavar='W,W,...',
+                   help='window lengths of the BOSS ensemble [spectrum bins] (default: the '
+                   "shipped models', 24,32,48); \"\" fits one BOSS model (window 32)")
     p.set_defaults(func=_cmd_train)
 
     from dmdsm_bringup.recordplay import add_play_parser, add_record_parser, add_recover_parser
