@@ -117,32 +117,38 @@ def sfa_coefficients(
 
 #: integers up to this are exact in float32
 class _TrainTerms:
-    """The training histograms t (n_train, V) as R = [t*t ; -2 t]^T (2V, n_train), CSR: the
-    BOSS distance is then one sparse-sparse product.  A training series holds a few percent of
-    the vocabulary, so R keeps only those non-zeros (2.4 MB for a shipped member)."""
+    """The training histograms t (n_train, V) as R = [t*t - 2t ; -2 t]^T (2V, n_train), CSR:
+    the BOSS distance is then one sparse-sparse product.  A training series holds a few
+    percent of the vocabulary, so R keeps only those non-zeros (~2 MB for a shipped member)."""
 
     def __init__(self, train: np.ndarray) -> None:
         t = sparse.csr_matrix(np.asarray(train, dtype=np.float64))
-        self.r = sparse.vstack([t.multiply(t).T, -2.0 * t.T], format='csr')
+        once = t.multiply(t) - 2.0 * t  # a query word counted once; 0 where t = 2
+        once.eliminate_zeros()
+        self.r = sparse.vstack([once.T, -2.0 * t.T], format='csr')
 
 
 def boss_distance(query: np.ndarray | sparse.spmatrix, train: np.ndarray,
                   terms: _TrainTerms | None = None) -> np.ndarray:
     """BOSS distance matrix (n_query, n_train): sum over words with query count > 0 of (q-t)^2.
 
-    ``sum_w q_w^2 + sum_{w: q_w > 0} (t_w^2 - 2 q_w t_w)`` = ``|q|^2 + [mask(q) | q] @ R``
-    (:class:`_TrainTerms`), both sides sparse (a pulse uses a few hundred of thousands of
-    words), so the cost is the number of (query word, training series holding it) pairs.
-    Histograms are word counts: every product and partial sum is an integer far below 2^53,
-    exact in float64 in any summation order, so the result is exact. ``terms``:
-    ``_TrainTerms(train)``, made once per model.
+    ``sum_w q_w^2 + sum_{w: q_w > 0} (t_w^2 - 2 q_w t_w)``, and with m = mask(q) (1 where
+    q_w > 0) ``t_w^2 - 2 q_w t_w = (t_w^2 - 2 t_w) - 2 (q_w - 1) t_w``: the distance is
+    ``|q|^2 + [m | q - m] @ R`` (:class:`_TrainTerms`), all sparse (a pulse uses a few hundred
+    of thousands of words, ~96 % of them once, so q - m is nearly empty): the cost is the
+    number of (query word, training series holding it) pairs.  Histograms are word counts:
+    every product and partial sum is an integer far below 2^53, exact in float64 in any
+    summation order, so the result is exact. ``terms``: ``_TrainTerms(train)``, made once
+    per model.
     """
     q = sparse.csr_matrix(query, dtype=np.float64, copy=True)  # never touch the caller's
     q.eliminate_zeros()
     terms = _TrainTerms(train) if terms is None else terms
     mask = sparse.csr_matrix((np.ones_like(q.data), q.indices, q.indptr), shape=q.shape)
+    extra = sparse.csr_matrix((q.data - 1.0, q.indices.copy(), q.indptr.copy()), shape=q.shape)
+    extra.eliminate_zeros()  # compacts its own index arrays (not mask's)
     qq = np.asarray(q.multiply(q).sum(axis=1)).ravel()
-    s = (sparse.hstack([mask, q], format='csr') @ terms.r).toarray()
+    s = (sparse.hstack([mask, extra], format='csr') @ terms.r).toarray()
     return np.maximum(qq[:, None] + s, 0.0)
 
 
