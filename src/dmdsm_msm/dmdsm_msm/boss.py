@@ -115,7 +115,6 @@ def sfa_coefficients(
     return x @ _dft_basis(x.shape[-1], int(n_coefs), bool(drop_sum))
 
 
-#: integers up to this are exact in float32
 class _TrainTerms:
     """The training histograms t (n_train, V) as R = [t*t - 2t ; -2 t]^T (2V, n_train), CSR:
     the BOSS distance is then one sparse-sparse product.  A training series holds a few

@@ -295,9 +295,12 @@ def _ensemble(path: Any, hdr: dict[str, Any], raw: dict[str, np.ndarray],
     return ens
 
 
-def _csr_hist(fail: Any, raw: dict[str, np.ndarray], n_tr: int, V: int, where: str,
-              path: Any) -> np.ndarray:
+def _csr_hist(path: Any, where: str, raw: dict[str, np.ndarray], n_tr: int, V: int
+              ) -> np.ndarray:
     """The dense (n_tr, V) training histograms of a v3 member's CSR arrays, checked."""
+    def fail(msg: str) -> ModelFormatError:
+        return _fail(path, where + msg)
+
     data, ind, ptr = (raw[k] for k in _HIST_CSR)
     _check_array(path, 'train_hist_data', data, 'f', (None,), where=where)
     _check_array(path, 'train_hist_indices', ind, 'i', (data.size,), where=where)
@@ -315,7 +318,8 @@ def _csr_hist(fail: Any, raw: dict[str, np.ndarray], n_tr: int, V: int, where: s
 def _member(path: Any, hdr: dict[str, Any], raw: dict[str, np.ndarray], version: int,
             cls_arr: np.ndarray, where: str) -> BOSSClassifier:
     """One BOSSClassifier from its header fields (params, n_segments, temperature,
-    n_features_in) and arrays (v1 / v2 names); ``where`` prefixes every error."""
+    n_features_in) and arrays (v1 / v2 names; a v3 member's ``train_hist`` as the CSR arrays
+    ``_HIST_CSR``); ``where`` prefixes every error."""
     def fail(msg: str) -> ModelFormatError:
         return _fail(path, where + msg)
 
@@ -375,7 +379,7 @@ def _member(path: Any, hdr: dict[str, Any], raw: dict[str, np.ndarray], version:
     else:
         _check_array(path, 'train_y', raw['train_y'], 'i', (None,), where=where)
         n_tr = raw['train_y'].shape[0]
-        hist = _csr_hist(fail, raw, n_tr, V, where, path)
+        hist = _csr_hist(path, where, raw, n_tr, V)
     _check_array(path, 'train_y', raw['train_y'], 'i', (n_tr,), where=where)
     voc = raw['vocabulary']
     if V and (np.any(np.diff(voc) <= 0) or voc[0] < 0 or voc[-1] >= n_seg * nb ** ws * max(nl, 1)):
