@@ -78,6 +78,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import numpy as np  # noqa: E402
+import yaml  # noqa: E402
 from bench_util import (  # noqa: E402
     CACHE,
     arg_parser,
@@ -514,6 +515,9 @@ def main() -> int:
                     help='keep the recorded bags (out/bench/live/rec_<rate>)')
     ap.add_argument('--composed', action='store_true',
                     help='tof, fusion and msm in one process (dmdsm run --composed)')
+    ap.add_argument('--param', action='append', default=[], metavar='NODE.NAME=VALUE',
+                    help='a parameter override for every run (repeatable), e.g. '
+                         'msm_node.classify_batch=128; the value is read as YAML')
     args = ap.parse_args()
     duration = args.duration or (10.0 if args.quick else 60.0)
     rates = [float(r) for r in args.rates.split(',') if r.strip()]
@@ -526,6 +530,12 @@ def main() -> int:
         base['driver_node'] = {'publish_period_s': args.publish_period}
     if args.contour_off:
         base['fusion_node'] = {'contour_rate': 0.0}
+    for item in args.param:
+        node, _, rest = item.partition('.')
+        name, eq, value = rest.partition('=')
+        if not (node and name and eq):
+            ap.error(f'--param {item!r}: expected NODE.NAME=VALUE')
+        base.setdefault(node, {})[name] = yaml.safe_load(value)
 
     def with_params(**extra: dict[str, Any]) -> dict[str, dict[str, Any]]:
         return {n: {**base.get(n, {}), **extra.get(n, {})} for n in {*base, *extra}}

@@ -84,6 +84,8 @@ from dmdsm_msm.stage import (
     model_for_classes,
 )
 
+CLASSIFY_BATCH_MAX = 256  # RawScans a classify call takes at most, when more are queued
+
 NODE_TABLE = {
     **TABLE,
     'qos': ParamSpec('reliable', 'QoS of the per-pulse input topics', choices=QOS_CHOICES,
@@ -97,14 +99,15 @@ NODE_TABLE = {
     'cpu_priority': cpu_priority('normal'),
     'intake_priority': intake_priority('realtime'),
     'classify_wait': ParamSpec(0.05, 'longest wait [s] after a RawScan for more to classify in '
-                               'the same BOSS call (up to 64); 0 classifies what is queued',
-                               0.0, 1.0),
+                               'the same BOSS call (up to classify_batch); 0 classifies what '
+                               'is queued', 0.0, 1.0),
+    'classify_batch': ParamSpec(64, 'RawScans a BOSS call waits for (at most classify_wait); '
+                                'larger calls cost less per pulse, the map waits longer',
+                                1, CLASSIFY_BATCH_MAX),
     'queue_limit': QUEUE_LIMIT,
     'join_limit': ParamSpec(100_000, 'unmatched pulses kept per input while waiting for the '
                             'other input', 10, 10_000_000, read_only=True),
 }
-CLASSIFY_BATCH = 64       # RawScans a classify call waits for (at most classify_wait)
-CLASSIFY_BATCH_MAX = 256  # and takes at most, when more are queued
 FUSED_FIELDS = ('x', 'y', 'z', 'cov_xx', 'modality', 'seq', 'scan_id')
 
 
@@ -304,9 +307,10 @@ class MSMNode(Node):
 
     # -- work ----------------------------------------------------------------------------
     def _classify_loop(self) -> None:
-        # A BOSS call has a fixed cost: 0.48 ms per pulse in calls of 8, 0.27 in calls of 64
-        # (water bottle model). The map is rebuilt at map_rate, so waiting classify_wait for
-        # a fuller batch delays nothing a user sees, and the raw -> fused path is elsewhere.
+        # A BOSS call has a fixed cost: per pulse it falls with the call's size (ensemble,
+        # water bottle model: 0.56 / 0.39 / 0.30 ms in calls of 16 / 64 / 128). The map is
+        # rebuilt at map_rate, so waiting classify_wait for a fuller batch delays little a
+        # user sees, and the raw -> fused path is elsewhere.
         while not self._stop.is_set():
             self._join_fused()
             try:
@@ -317,7 +321,7 @@ class MSMNode(Node):
             while len(batch) < CLASSIFY_BATCH_MAX:
                 wait = deadline - time.monotonic()
                 try:
-                    if len(batch) < CLASSIFY_BATCH and wait > 0:
+                    if len(batch) < self.values['classify_batch'] and wait > 0:
                         batch.append(self._queue.get(timeout=wait))
                     else:
                         batch.append(self._queue.get_nowait())

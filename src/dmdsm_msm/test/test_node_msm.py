@@ -389,6 +389,7 @@ def test_map_built_in_an_idle_child_that_is_replaced_when_killed(
 # -- parameters -----------------------------------------------------------------------------
 @pytest.mark.parametrize('name, value', [('map_rate', 0.0), ('map_rate', 1000.0),
                                          ('lnf.n', 0), ('mbs.k_c', -1), ('svm.C', 'big'),
+                                         ('classify_batch', 0), ('classify_batch', 257),
                                          ('model', 'other'), ('expected_classes', 'a,b')])
 def test_bad_parameter_rejected_node_keeps_running(graph: MSMGraph, name: str,
                                                    value: Any) -> None:
