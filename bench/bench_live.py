@@ -269,6 +269,7 @@ def run_rate(rate: float, duration: float, scene_path: Path, reset_every: int | 
     from sensor_msgs.msg import PointCloud2
     from std_srvs.srv import Trigger
 
+    from dmdsm_common.memory import freeze_startup_objects
     from dmdsm_common.node import PolledIntake
     from dmdsm_common.qos import reliable_keep_all
     from dmdsm_common.testing import Graph, executable
@@ -302,6 +303,9 @@ def run_rate(rate: float, duration: float, scene_path: Path, reset_every: int | 
         intake.subscribe(PointCloud2, FUSED, probe, reliable_keep_all(), raw=True,
                          with_info=True)
         g.node.create_subscription(DiagnosticArray, '/diagnostics', diag, 100)
+        # the collector's full passes over this process's start-up objects would stall the
+        # probe's thread (GIL) and count as latency: frozen, as the nodes freeze theirs
+        freeze_startup_objects()
         resets = [g.node.create_client(Trigger, s) for s in ('/dmdsm/fusion/reset',
                                                               '/dmdsm/msm/reset')]
         driver_priority = params.get('driver_node', {}).get(

@@ -17,6 +17,7 @@ times include the bench's scheduling as well as the graph's.
 from __future__ import annotations
 
 import argparse
+import array
 import signal
 import struct
 import sys
@@ -40,6 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     from rclpy.signals import SignalHandlerOptions
     from sensor_msgs.msg import PointCloud2
 
+    from dmdsm_common.memory import freeze_startup_objects
     from dmdsm_common.node import PolledIntake
     from dmdsm_common.qos import reliable_keep_all
     from dmdsm_common.threads import set_process_priority
@@ -47,12 +49,14 @@ def main(argv: list[str] | None = None) -> int:
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
-    rows: list[tuple[int, int, int]] = []
+    # flat int64 arrays, not a list of tuples: 60 000 tuples made the collector's full passes
+    # here take ~150 ms, a pause this process then measured as latency
+    rows = array.array('q')
 
     def take(data: bytes, info: dict) -> None:
         t = time.time_ns()
         sec, nsec = struct.unpack_from('<iI', data, 4)  # header.stamp after the CDR head
-        rows.append((t, int(info.get('source_timestamp') or 0), sec * 1_000_000_000 + nsec))
+        rows.extend((t, int(info.get('source_timestamp') or 0), sec * 1_000_000_000 + nsec))
 
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     try:
@@ -66,13 +70,14 @@ def main(argv: list[str] | None = None) -> int:
                 priority = 'normal'
         intake = PolledIntake(node, 0.001)
         intake.subscribe(PointCloud2, FUSED, take, reliable_keep_all(), raw=True, with_info=True)
+        freeze_startup_objects()  # as the nodes do (dmdsm_common.node.process_housekeeping)
         print(f'latency_probe: ready at {priority} priority', flush=True)
         stop.wait()
         intake.close()
         node.destroy_node()
     finally:
         rclpy.try_shutdown()
-    out = np.array(rows, np.int64).reshape(-1, 3)
+    out = np.frombuffer(rows, np.int64).reshape(-1, 3)
     tmp = a.out.with_suffix('.tmp.npy')
     np.save(tmp, out)
     tmp.replace(a.out)

@@ -12,7 +12,9 @@ arena (``madvise(MADV_DONTNEED)`` on the free chunks), so RSS follows what is in
 Elsewhere than glibc (musl, macOS) the call does not exist: :func:`release_free_memory`
 returns False and nothing else changes.
 
-Two more pieces, applied to every dmdsm node process by ``dmdsm_common.node.run_nodes``:
+Three more pieces, applied to every dmdsm node process by ``dmdsm_common.node.run_nodes``
+and the recorder's and the player's own mains (the last two by
+``dmdsm_common.node.process_housekeeping``):
 
 * :func:`use_dynamic_dds_history`: Fast DDS endpoints with DYNAMIC history memory
   (``config/fastdds_profiles.xml``). rmw_fastrtps's default keeps every payload buffer a
@@ -24,6 +26,13 @@ Two more pieces, applied to every dmdsm node process by ``dmdsm_common.node.run_
   during a long backlog the memory is in use, and once it is freed RSS no longer grows
   (20-minute soak, docs/performance.md, "Tenth session"). A trim costs ~2 ms on a 100 MB heap
   with nothing to return (~13 ms returning 50 MB).
+* :func:`freeze_startup_objects` once the nodes are built: what start-up allocated
+  (modules, rclpy, the model: 30 000-55 000 objects the cyclic collector tracks) goes to
+  the collector's permanent generation, so its full passes no longer walk it. A full pass
+  holds the GIL, i.e. stops every thread of the process, the per-pulse ones included:
+  12 / 24 / 32 / 48 ms for driver / tof / fusion / msm_node's start-up objects on this
+  machine, ~0 ms frozen; during a 30 s run at 1000 pulses/s tof_node made one (66 ms),
+  msm_node one (143 ms) (docs/performance.md, "Twelfth session").
 """
 
 from __future__ import annotations
@@ -31,12 +40,13 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import functools
+import gc
 import os
 from collections.abc import Callable
 from pathlib import Path
 
-__all__ = ['BacklogTrim', 'DDS_PROFILES', 'TRIM_PERIOD_S', 'release_free_memory',
-           'use_dynamic_dds_history']
+__all__ = ['BacklogTrim', 'DDS_PROFILES', 'TRIM_PERIOD_S', 'freeze_startup_objects',
+           'release_free_memory', 'use_dynamic_dds_history']
 
 #: dmdsm's Fast DDS endpoint profiles (DYNAMIC history memory), beside this package
 DDS_PROFILES = Path(__file__).resolve().parent.parent / 'config' / 'fastdds_profiles.xml'
@@ -60,6 +70,17 @@ def release_free_memory() -> bool:
     whether any memory was released (False also where the C library lacks the call)."""
     fn = _malloc_trim()
     return bool(fn(0)) if fn is not None else False
+
+
+def freeze_startup_objects() -> int:
+    """Collect once, then move every object the cyclic collector tracks to its permanent
+    generation (``gc.freeze``): later passes walk only what was allocated since. Call once,
+    when start-up is over. Objects frozen here are never freed by the collector even if they
+    later become cyclic garbage, so only long-lived start-up state belongs here. Returns the
+    number of frozen objects."""
+    gc.collect()
+    gc.freeze()
+    return gc.get_freeze_count()
 
 
 class BacklogTrim:

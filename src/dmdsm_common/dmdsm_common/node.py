@@ -63,6 +63,21 @@ def attach_periodic_trim(node: Any, period: float | None = None,
     return node.create_timer(TRIM_PERIOD_S if period is None else period, tick)
 
 
+def process_housekeeping(node: Any) -> Any:
+    """What every dmdsm node process does once its nodes are built: the periodic heap trim
+    on ``node`` (:func:`attach_periodic_trim`) and its start-up objects frozen out of the
+    cyclic collector's passes (:func:`dmdsm_common.memory.freeze_startup_objects`; their
+    number is the ``gc_frozen_objects`` gauge of the node's diagnostics when it has them).
+    Returns the trim timer."""
+    from dmdsm_common.memory import freeze_startup_objects
+
+    timer = attach_periodic_trim(node)
+    frozen = freeze_startup_objects()
+    if getattr(node, 'diag', None) is not None:
+        node.diag.set('gc_frozen_objects', frozen)
+    return timer
+
+
 def run_node(factory: Callable[[], Any], name: str, args: list[str] | None = None,
              threads: int = 1) -> int:
     """Create the node with ``factory`` and spin it until shutdown; returns the exit code."""
@@ -77,8 +92,8 @@ def run_nodes(factories: Sequence[Callable[[], Any]], name: str,
     Each node reads its parameters from the context's arguments as it would alone
     (``--params-file`` sections per node name). Exit codes as for :func:`run_node`; a bad
     parameter of any node refuses the whole process (the nodes created so far are destroyed).
-    The process gets dmdsm's DDS endpoint profiles and a periodic heap trim
-    (:mod:`dmdsm_common.memory`).
+    The process gets dmdsm's DDS endpoint profiles, a periodic heap trim and its start-up
+    objects frozen out of the cyclic collector's passes (:mod:`dmdsm_common.memory`).
     """
     import rclpy
     from rclpy.exceptions import ParameterException
@@ -105,7 +120,7 @@ def run_nodes(factories: Sequence[Callable[[], Any]], name: str,
                 for node in reversed(nodes):
                     node.destroy_node()
                 return 2
-            attach_periodic_trim(nodes[0])
+            process_housekeeping(nodes[0])
             executor = (MultiThreadedExecutor(num_threads=threads) if threads > 1
                         else SingleThreadedExecutor())
             for node in nodes:

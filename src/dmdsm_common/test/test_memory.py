@@ -160,3 +160,57 @@ def test_periodic_trim_runs_on_the_executor_and_counts_what_released() -> None:
     assert min(b - a for a, b in zip(calls, calls[1:])) > 0.02  # paced by the timer
     # the first five trims: 3 released memory (the counter may have seen a sixth, False)
     assert node.diag.get('memory_trims') == 3
+
+
+_FREEZE_PROBE = textwrap.dedent('''
+    import gc
+    import rclpy
+    from rclpy.node import Node
+    from dmdsm_common.node import run_node
+
+    class Probe(Node):
+        def __init__(self):
+            super().__init__('gc_freeze_probe')
+            print('BUILT', gc.get_freeze_count(), flush=True)
+            self.create_timer(0.2, self.report)
+
+        def report(self):
+            print('SPINNING', gc.get_freeze_count(), len(gc.get_objects()), flush=True)
+            rclpy.shutdown()
+
+    raise SystemExit(run_node(Probe, 'gc_freeze_probe'))
+''')
+
+
+def test_a_node_process_freezes_its_start_up_objects_once_built() -> None:
+    """run_node freezes what start-up allocated after the node is built and before it
+    spins: nothing is frozen while the node is constructed, tens of thousands of objects
+    are once it spins, and the collector then tracks only a small remainder."""
+    run = subprocess.run([sys.executable, '-c', _FREEZE_PROBE], check=False,
+                         capture_output=True, text=True, timeout=60)
+    assert run.returncode == 0, run.stderr
+    lines = {ln.split()[0]: [int(v) for v in ln.split()[1:]] for ln in run.stdout.splitlines()
+             if ln.startswith(('BUILT', 'SPINNING'))}
+    assert lines['BUILT'] == [0]
+    frozen, tracked = lines['SPINNING']
+    assert frozen > 10_000  # rclpy, numpy and the dmdsm modules' objects
+    assert tracked < frozen / 10
+
+
+def test_freeze_startup_objects_collects_first_and_reports_the_count() -> None:
+    """Garbage that exists at the call is collected, not frozen; the return value is the
+    frozen count (in a child interpreter: freezing this one would change other tests)."""
+    code = textwrap.dedent('''
+        import gc, weakref
+        from dmdsm_common.memory import freeze_startup_objects
+        class Cyc: pass
+        a = Cyc(); a.self = a
+        ref = weakref.ref(a)
+        del a
+        n = freeze_startup_objects()
+        print(n == gc.get_freeze_count() > 0, ref() is None)
+    ''')
+    run = subprocess.run([sys.executable, '-c', code], check=False, capture_output=True,
+                         text=True, timeout=60)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.split() == ['True', 'True']

@@ -54,7 +54,7 @@ from rosbags.interfaces import (
 
 from dmdsm_common.diagnostics import ERROR, OK, Diagnostics
 from dmdsm_common.memory import BacklogTrim, use_dynamic_dds_history
-from dmdsm_common.node import PolledIntake, attach_periodic_trim
+from dmdsm_common.node import PolledIntake, process_housekeeping
 from dmdsm_common.params import (
     ParamSpec,
     apply_cpu_priority,
@@ -332,7 +332,7 @@ def run(overrides: dict[str, Any] | None = None, args: list[str] | None = None) 
             except (RecorderError, BagError, ValueError) as exc:
                 _LOG.error(str(exc))
                 return 2
-            attach_periodic_trim(node)
+            process_housekeeping(node)
             try:
                 rclpy.spin(node)
             except (KeyboardInterrupt, ExternalShutdownException):
