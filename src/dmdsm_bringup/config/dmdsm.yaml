@@ -170,9 +170,9 @@ msm_node:
     # CPU scheduling of this node's intake thread alone (it only moves messages from DDS into the node's own queue): 'realtime' (Linux SCHED_RR priority 10) keeps this reader taking and acknowledging every message while its workers fall behind, so that the backlog waits in this node's queue and the RELIABLE writers of the per-pulse path are not held back (their history fills when a reader stops acknowledging); needs root or an rtprio limit, else a warning and normal priority; 'normal': as the rest of the process (normal | realtime) (read-only)
     intake_priority: realtime
     # longest wait [s] after a RawScan for more to classify in the same BOSS call (up to classify_batch); 0 classifies what is queued [0.0, 1.0]
-    classify_wait: 0.05
+    classify_wait: 0.15
     # RawScans a BOSS call waits for (at most classify_wait); larger calls cost less per pulse, the map waits longer [1, 256]
-    classify_batch: 64
+    classify_batch: 128
     # most messages waiting for the worker; beyond it a message is rejected and counted, never silently dropped [1, 100000000] (read-only)
     queue_limit: 1000000
     # unmatched pulses kept per input while waiting for the other input [10, 10000000] (read-only)

@@ -98,10 +98,10 @@ NODE_TABLE = {
     'intake_period': intake_period(0.02),
     'cpu_priority': cpu_priority('normal'),
     'intake_priority': intake_priority('realtime'),
-    'classify_wait': ParamSpec(0.05, 'longest wait [s] after a RawScan for more to classify in '
+    'classify_wait': ParamSpec(0.15, 'longest wait [s] after a RawScan for more to classify in '
                                'the same BOSS call (up to classify_batch); 0 classifies what '
                                'is queued', 0.0, 1.0),
-    'classify_batch': ParamSpec(64, 'RawScans a BOSS call waits for (at most classify_wait); '
+    'classify_batch': ParamSpec(128, 'RawScans a BOSS call waits for (at most classify_wait); '
                                 'larger calls cost less per pulse, the map waits longer',
                                 1, CLASSIFY_BATCH_MAX),
     'queue_limit': QUEUE_LIMIT,
