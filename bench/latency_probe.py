@@ -49,8 +49,8 @@ def main(argv: list[str] | None = None) -> int:
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
-    # flat int64 arrays, not a list of tuples: 60 000 tuples made the collector's full passes
-    # here take ~150 ms, a pause this process then measured as latency
+    # a flat int64 array, not a list of tuples: with 30 000 tuples a full pass of the
+    # collector here took ~150 ms, a pause this process then measured as latency
     rows = array.array('q')
 
     def take(data: bytes, info: dict) -> None:
