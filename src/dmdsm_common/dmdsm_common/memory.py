@@ -27,11 +27,11 @@ and the recorder's and the player's own mains (the last two by
   (20-minute soak, docs/performance.md, "Tenth session"). A trim costs ~2 ms on a 100 MB heap
   with nothing to return (~13 ms returning 50 MB).
 * :func:`freeze_startup_objects` once the nodes are built: what start-up allocated
-  (modules, rclpy, the model: 30 000-55 000 objects the cyclic collector tracks) goes to
+  (modules, rclpy, the model: 40 000-105 000 objects the cyclic collector tracks) goes to
   the collector's permanent generation, so its full passes no longer walk it. A full pass
   holds the GIL, i.e. stops every thread of the process, the per-pulse ones included:
-  12 / 24 / 32 / 48 ms for driver / tof / fusion / msm_node's start-up objects on this
-  machine, ~0 ms frozen; during a 30 s run at 1000 pulses/s tof_node made one (66 ms),
+  12 / 24 / 32 / 48 ms over what importing driver / tof / fusion / msm_node's modules leaves
+  on this machine, ~0 ms frozen; during a 30 s run at 1000 pulses/s tof_node made one (66 ms),
   msm_node one (143 ms) (docs/performance.md, "Twelfth session").
 """
 
