@@ -264,7 +264,6 @@ def run_rate(rate: float, duration: float, scene_path: Path, reset_every: int | 
     ``keep_bag``: leave the recorded bag in ``work`` (``rec_<rate><tag>``) for a look at
     single pulses; otherwise it is removed. ``composed``: tof, fusion and msm in one process
     (``dmdsm run --composed``'s ``stages``; CPU reported as ``stages``)."""
-    import yaml
     from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import PointCloud2
     from std_srvs.srv import Trigger
