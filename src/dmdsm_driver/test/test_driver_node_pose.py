@@ -273,9 +273,12 @@ def test_pose_topic_interpolated_at_trigger_and_gap_dropped(tmp_path):
         assert len(raw) == n_out
     assert len(truth) == n_pulses
     assert n_dropped >= 30 and kinds.count('held') >= 10  # the gap was inside the stream
-    # most pulses were interpolated (about 220 of 300 on a quiet machine; a loaded machine
-    # delays the test's own 10 ms pose publisher, turning some into 'held': 171 seen in CI)
-    assert kinds.count('interpolated') >= 100
+    # many pulses were interpolated (about 220 of 300 on a quiet machine). The kinds follow
+    # from the poses this test sent, not from the driver: a loaded machine delays the test's
+    # own 10 ms pose publisher, and every delay > pose_tolerance_s turns pulses into 'held' or
+    # 'dropped' (171 interpolated seen in one CI run, 76 in a rehearsal on a slow stretch).
+    # Every published pulse is still checked against the hand computation below.
+    assert kinds.count('interpolated') >= 50
     assert [m.seq for m in got] == [s for s, e in expected.items() if e[1] != 'dropped']
     assert vals.get('pending') == '0'
     for m in got:
