@@ -322,9 +322,9 @@ def run(bag_path: Path, params_file: str | None = None,
     params = node_params(params_file)
     tof = ToFStage(estimator_config(params['tof_node']))
     model = ContourModel(contour_config(params['fusion_node']))
-    # The bag is read chunk by chunk while the stages run; BOSS classifies each chunk's scan
-    # pulses on a second thread while this one reads and runs the next chunk's ToF and then
-    # the contour (numpy releases the GIL in the FFTs and products; a series' probabilities
+    # The bag is read chunk by chunk while the stages run; BOSS classifies the chunks' scan
+    # pulses on BOSS_THREADS more threads while this one reads and runs the next chunk's ToF
+    # and then the contour (numpy releases the GIL in the FFTs and products; a series' probabilities
     # do not depend on what it is batched with), the contour's chunks on two more threads
     # (identical rows: each chunk is independent).
     with bagmod.BagReader(bag_path) as reader, \
