@@ -7,17 +7,54 @@
   worker threads stop, a recorder closes its bag). rclpy's own handler shuts the context
   down and then chains to the previously installed handler, which for SIGTERM would be the
   default (terminate, exit 143) — so a handler raising KeyboardInterrupt is installed first.
+* A process that hangs can say where: SIGUSR1 writes every thread's Python stack to stderr
+  (the node's log), and a shutdown still running after ``SHUTDOWN_WATCHDOG_S`` writes them
+  by itself (:func:`arm_shutdown_watchdog`).
 """
 
 from __future__ import annotations
 
 import contextlib
+import faulthandler
 import math
 import signal
 import sys
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
+
+#: seconds a shutdown may take before every thread's stack is written to stderr
+SHUTDOWN_WATCHDOG_S = 10.0
+
+
+def arm_shutdown_watchdog(seconds: float | None = None) -> None:
+    """From now on, every ``seconds`` (default ``SHUTDOWN_WATCHDOG_S``) write every thread's
+    Python stack to stderr (the node's log) until the process exits.
+
+    Armed when a node process starts shutting down (its spin returned), so a shutdown that
+    hangs says where: in a node's ``destroy_node``, the rclpy context's shutdown, or the
+    interpreter's exit (joining threads, destructors). The dump comes from faulthandler's own
+    C thread, so it is written even while the main thread is blocked in C code. A caller that
+    goes on in-process after a node's run returns calls :func:`disarm_shutdown_watchdog`.
+    """
+    faulthandler.dump_traceback_later(SHUTDOWN_WATCHDOG_S if seconds is None else seconds,
+                                      repeat=True, file=sys.stderr)
+
+
+def disarm_shutdown_watchdog() -> None:
+    """Cancel :func:`arm_shutdown_watchdog` (nothing happens if it was not armed)."""
+    faulthandler.cancel_dump_traceback_later()
+
+
+def enable_stack_dumps() -> bool:
+    """SIGUSR1 writes every thread's Python stack to stderr (``kill -USR1 <pid>`` on a node
+    that seems stuck). Only from the main thread; returns whether it was installed."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return False
+    faulthandler.register(signal.SIGUSR1, file=sys.stderr, all_threads=True)
+    return True
 
 
 def _interrupt(signum: int, frame: Any) -> None:
@@ -65,12 +102,13 @@ def attach_periodic_trim(node: Any, period: float | None = None,
 
 def process_housekeeping(node: Any) -> Any:
     """What every dmdsm node process does once its nodes are built: the periodic heap trim
-    on ``node`` (:func:`attach_periodic_trim`) and its start-up objects frozen out of the
+    on ``node`` (:func:`attach_periodic_trim`), its start-up objects frozen out of the
     cyclic collector's passes (:func:`dmdsm_common.memory.freeze_startup_objects`; their
-    number is the ``gc_frozen_objects`` gauge of the node's diagnostics when it has them).
-    Returns the trim timer."""
+    number is the ``gc_frozen_objects`` gauge of the node's diagnostics when it has them)
+    and stack dumps on SIGUSR1 (:func:`enable_stack_dumps`). Returns the trim timer."""
     from dmdsm_common.memory import freeze_startup_objects
 
+    enable_stack_dumps()
     timer = attach_periodic_trim(node)
     frozen = freeze_startup_objects()
     if getattr(node, 'diag', None) is not None:
@@ -93,7 +131,8 @@ def run_nodes(factories: Sequence[Callable[[], Any]], name: str,
     (``--params-file`` sections per node name). Exit codes as for :func:`run_node`; a bad
     parameter of any node refuses the whole process (the nodes created so far are destroyed).
     The process gets dmdsm's DDS endpoint profiles, a periodic heap trim and its start-up
-    objects frozen out of the cyclic collector's passes (:mod:`dmdsm_common.memory`).
+    objects frozen out of the cyclic collector's passes (:mod:`dmdsm_common.memory`); a
+    shutdown that hangs writes every thread's stack to the log (:func:`arm_shutdown_watchdog`).
     """
     import rclpy
     from rclpy.exceptions import ParameterException
@@ -128,6 +167,7 @@ def run_nodes(factories: Sequence[Callable[[], Any]], name: str,
             try:
                 executor.spin()
             finally:
+                arm_shutdown_watchdog()
                 for node in reversed(nodes):
                     node.destroy_node()
     except _rclpy.RCLError as exc:

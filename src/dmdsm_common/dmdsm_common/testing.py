@@ -101,6 +101,21 @@ class NodeProcess:
             raise ProcessDied(f'{self.name} (pid {self.pid}) exited with code {rc}:\n'
                               f'{self.output()}')
 
+    def wait_exit(self, timeout: float) -> int:
+        """Wait for the process to end; its exit code. If it is still running after
+        ``timeout`` s it is asked for its threads' stacks (SIGUSR1, which dmdsm's node
+        processes answer on stderr), stopped, and an AssertionError carries its log."""
+        try:
+            return self.popen.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            pass
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(self.pid, signal.SIGUSR1)
+        time.sleep(1.0)
+        self.stop(timeout=2.0)
+        raise AssertionError(f'{self.name} (pid {self.pid}) still running after {timeout} s; '
+                             f'its log, with the stacks it dumped:\n{self.output(16000)}')
+
     def stop(self, timeout: float = 5.0) -> int | None:
         """SIGINT, then SIGTERM, then SIGKILL, each after ``timeout``; returns the exit code.
 
@@ -469,7 +484,7 @@ def assert_sigterm_exits_0(proc: NodeProcess, timeout: float = 30.0) -> None:
     destroy_node ran), not 143."""
     proc.check_alive()
     proc.popen.send_signal(signal.SIGTERM)
-    assert proc.popen.wait(timeout=timeout) == 0, proc.output()
+    assert proc.wait_exit(timeout) == 0, proc.output()
 
 
 def _yaml_value(value: Any) -> str:

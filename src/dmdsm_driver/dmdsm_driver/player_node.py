@@ -47,7 +47,7 @@ from rosbags.interfaces import Qos, QosDurability, QosHistory, QosReliability
 
 from dmdsm_common.diagnostics import ERROR, OK, Diagnostics
 from dmdsm_common.memory import use_dynamic_dds_history
-from dmdsm_common.node import process_housekeeping, publish_retrying
+from dmdsm_common.node import arm_shutdown_watchdog, process_housekeeping, publish_retrying
 from dmdsm_common.params import declare
 from dmdsm_driver.bag import BagError, BagReader, typestore
 from dmdsm_driver.recorder_node import message_class
@@ -337,6 +337,7 @@ def run(overrides: dict[str, Any] | None = None, args: list[str] | None = None) 
             except (KeyboardInterrupt, ExternalShutdownException):
                 pass
             finally:
+                arm_shutdown_watchdog()
                 node.stop()
                 executor.remove_node(node)
                 node.destroy_node()

@@ -54,7 +54,7 @@ from rosbags.interfaces import (
 
 from dmdsm_common.diagnostics import ERROR, OK, Diagnostics
 from dmdsm_common.memory import BacklogTrim, use_dynamic_dds_history
-from dmdsm_common.node import PolledIntake, process_housekeeping
+from dmdsm_common.node import PolledIntake, arm_shutdown_watchdog, process_housekeeping
 from dmdsm_common.params import (
     ParamSpec,
     apply_cpu_priority,
@@ -339,6 +339,7 @@ def run(overrides: dict[str, Any] | None = None, args: list[str] | None = None) 
                 pass
             finally:
                 _ignore_signals()
+                arm_shutdown_watchdog()
                 node.destroy_node()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -58,6 +58,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from dmdsm_common.node import enable_stack_dumps
 from dmdsm_common.threads import CPU_PRIORITIES, set_process_priority
 
 from .protocol import (
@@ -614,6 +615,7 @@ def build_arg_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Console entry point (``virtual_device = dmdsm_driver.virtual_device:main``)."""
     args = build_arg_parser().parse_args(argv)
+    enable_stack_dumps()
     try:
         set_process_priority(args.cpu_priority)
     except OSError as exc:

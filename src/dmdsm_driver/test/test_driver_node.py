@@ -54,14 +54,6 @@ def start_device(g: Graph, tmp: Path, link: Path, *args: str) -> NodeProcess:
                          '--truth-out', str(tmp / 'truth.jsonl'), *args])
 
 
-def wait_exit(proc: NodeProcess, timeout: float) -> int:
-    """Wait for a process to end by itself; its exit code."""
-    try:
-        return proc.popen.wait(timeout)
-    except Exception as exc:  # noqa: BLE001 - re-raised with the process output
-        raise AssertionError(f'{proc.name} still running after {timeout} s:\n'
-                             f'{proc.output()}') from exc
-
 
 def read_run(tmp: Path) -> tuple[dict, list[dict]]:
     """The device's JSON report and its truth lines."""
@@ -150,7 +142,7 @@ def test_1000_pulses_at_200hz_equal_the_simulator(tmp_path, period):
         # computed while the device streams
         batch = Simulator(load_scene(scene_path(SCENE)), SEED).run()
         got = g.wait_for_count(raw, n_pulses, timeout=30, processes=[driver])
-        assert wait_exit(dev, 10) == 0
+        assert dev.wait_exit(10) == 0
         vals = wait_diag(g, diag, {'serial.frames': n_pulses, 'published': n_pulses,
                                    'serial.gaps': 0, 'serial.lost': 0, 'serial.crc_errors': 0,
                                    'serial.garbage_bytes': 0, 'serial.reconnects': 0},
@@ -200,7 +192,7 @@ def test_injected_faults_equal_the_diagnostics_counters(tmp_path):
         driver, raw, diag, link = setup_graph(g, tmp_path)
         dev = start_device(g, tmp_path, link, '--count', str(n_frames), '--rate', '300',
                            '--faults', FAULTS)
-        assert wait_exit(dev, 25) == 0
+        assert dev.wait_exit(25) == 0
         rep, truth = read_run(tmp_path)
         exp, inj = rep['expected'], rep['injected']
         want = {'serial.' + k: v for k, v in exp.items()}
@@ -227,7 +219,7 @@ def test_port_closed_and_reopened_driver_reconnects(tmp_path):
         driver, raw, diag, link = setup_graph(g, tmp_path)
         dev = start_device(g, tmp_path, link, '--count', str(n_frames), '--rate', '300',
                            '--faults', 'reopen:at=100:ms=150,reopen:at=200:ms=500')
-        assert wait_exit(dev, 25) == 0
+        assert dev.wait_exit(25) == 0
         got = g.wait_for_count(raw, n_frames, timeout=10, processes=[driver])
         vals = wait_diag(g, diag, {'serial.frames': n_frames, 'serial.reconnects': 2,
                                    'serial.gaps': 0, 'serial.truncated': 0,

@@ -52,14 +52,6 @@ def start_device(g: Graph, tmp: Path, link: Path, *args: str) -> NodeProcess:
                          *args])
 
 
-def wait_exit(proc: NodeProcess, timeout: float) -> int:
-    """Wait for a process to end by itself; its exit code."""
-    try:
-        return proc.popen.wait(timeout)
-    except Exception as exc:  # noqa: BLE001 - re-raised with the process output
-        raise AssertionError(f'{proc.name} still running after {timeout} s:\n'
-                             f'{proc.output()}') from exc
-
 
 def read_truth(tmp: Path) -> list[dict]:
     """The device's truth lines (seq, stamp_ns, ...)."""
@@ -250,7 +242,7 @@ def test_pose_topic_interpolated_at_trigger_and_gap_dropped(tmp_path):
             g.wait_until(lambda: int((driver_values(diag) or {}).get('poses', 0)) > 0, 10,
                          'poses received by the driver', processes=[driver])
             dev = start_device(g, tmp_path, link, '--count', str(n_pulses), '--rate', '100')
-            assert wait_exit(dev, 30) == 0
+            assert dev.wait_exit(30) == 0
             truth = read_truth(tmp_path)
             # the last pulses wait for the next pose: keep the stream going until they are out
             g.wait_until(lambda: int((driver_values(diag) or {}).get('published', 0))
@@ -326,7 +318,7 @@ def test_run_time_parameters_checked_and_applied(tmp_path):
         g.wait_until(lambda: (driver_values(diag) or {}).get('poses') == '1', 10,
                      'pose a received', processes=[driver])
         dev = start_device(g, tmp_path, link, '--count', str(n_pulses), '--rate', '100')
-        assert wait_exit(dev, 30) == 0
+        assert dev.wait_exit(30) == 0
         wait_diag(g, diag, {'serial.frames': n_pulses, 'pending': n_pulses}, [driver])
         assert len(raw) == 0  # every pulse waits for a pose after its trigger
         poses.publish_one(1)
@@ -372,7 +364,7 @@ def test_bad_start_parameters_are_refused_with_a_clear_message(tmp_path):
                                   '-p', f'{name}:={value}'], f'driver_{i}')
                  for i, (name, value) in enumerate(BAD_START)]
         for (name, _), proc in zip(BAD_START, procs):
-            rc = wait_exit(proc, 180)  # bounds a hang; 8 starts at once on 2 loaded cores
+            rc = proc.wait_exit(180)  # bounds a hang; 8 starts at once on 2 loaded cores
             out = proc.output(20000)
             assert rc == 2, f'{name}: {out}'
             assert 'Traceback' not in out, out

@@ -65,7 +65,7 @@ def test_timing_at_rate_1(tmp_path):
         # the player ends by itself; the last messages may still be on their way when it does
         # (a watched process that exits, even with 0, ends a wait: seen in CI rehearsals), so
         # its exit is checked here and the wait for the messages watches no process
-        assert player.popen.wait(timeout=40) == 0, player.output()
+        assert player.wait_exit(40) == 0, player.output()
         assert 'playback finished: 50 messages' in player.output()
         g.wait_until(lambda: len(got) >= n, 20, f'{n} messages', processes=[])
     assert [m.data for _, m in got] == [f'm{i}' for i in range(n)]
@@ -82,7 +82,7 @@ def test_rate_and_loop(tmp_path):
         player = start_player(g, bag, rate=rate, loop=True)
         g.wait_until(lambda: len(got) >= 3 * n, 40, 'three passes', processes=[player])
         os.killpg(player.pid, signal.SIGINT)
-        assert player.popen.wait(timeout=20) == 0, player.output()
+        assert player.wait_exit(20) == 0, player.output()
     data = [m.data for _, m in got[:3 * n]]
     assert data == [f'm{i % n}' for i in range(3 * n)]
     span = got[3 * n - 1][0] - got[0][0]      # 59 gaps, the loop gaps included
@@ -152,7 +152,7 @@ def test_record_play_record_same_messages(tmp_path):
         rec = g.start('dmdsm_driver', 'recorder_node',
                       params={'output': str(out), 'topics': topics})
         player = start_player(g, src, rate=0.0, wait_topics=topics)
-        assert player.popen.wait(timeout=40) == 0, player.output()
+        assert player.wait_exit(40) == 0, player.output()
 
         def all_recorded() -> bool:
             for msg in reversed(diag.snapshot()):
@@ -164,7 +164,7 @@ def test_record_play_record_same_messages(tmp_path):
 
         g.wait_until(all_recorded, 30, 'everything recorded', processes=[rec])
         os.killpg(rec.pid, signal.SIGINT)
-        assert rec.popen.wait(timeout=20) == 0, rec.output()
+        assert rec.wait_exit(20) == 0, rec.output()
     first, second = decoded(src, topics), decoded(out, topics)
     for t in topics:
         assert len(second[t]) == counts[t]

@@ -63,7 +63,7 @@ def test_player_node_bad_bags_exit_2(tmp_path):
                                params={'bag': str(bag)}, ros_args=extra)
                  for name, (bag, extra, _) in cases.items()}
         for name, proc in procs.items():
-            code = proc.popen.wait(timeout=60)
+            code = proc.wait_exit(60)
             out = proc.output()
             assert code == (1 if name == 'nobody' else 2), f'{name}: exit {code}\n{out}'
             assert cases[name][2] in out, f'{name}: {out}'

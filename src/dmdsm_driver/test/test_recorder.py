@@ -123,7 +123,7 @@ def recorded(tmp_path_factory):
         wait_recorded(g, diag, 'sigkill', '/dmdsm/raw', KILL_AT, recs['sigkill'])
         written = last_recorded(diag, 'sigkill', '/dmdsm/raw')
         os.killpg(recs['sigkill'].pid, signal.SIGKILL)
-        recs['sigkill'].popen.wait(timeout=10)
+        recs['sigkill'].wait_exit(10)
         streamer.join(timeout=60)
         assert not streamer.is_alive()
         for name in ('sigint', 'sigterm'):
@@ -131,7 +131,7 @@ def recorded(tmp_path_factory):
             wait_recorded(g, diag, name, '/dmdsm/msm/classes', 1, recs[name])
             os.killpg(recs[name].pid, NAMES[name])
         for name in ('sigint', 'sigterm'):
-            logs[name] = (recs[name].popen.wait(timeout=20), recs[name].output())
+            logs[name] = (recs[name].wait_exit(20), recs[name].output())
     return sent, outs, logs, written
 
 

@@ -218,5 +218,5 @@ def test_refused_nodes_end_cleanly_on_sigterm(graph: ModelsGraph) -> None:
         proc.check_alive()
         proc.popen.send_signal(signal.SIGTERM)
     for proc in graph.procs:
-        assert proc.popen.wait(timeout=TIMEOUT) == 0, proc.output()
+        assert proc.wait_exit(TIMEOUT) == 0, proc.output()
 
