@@ -27,18 +27,25 @@ from typing import Any
 SHUTDOWN_WATCHDOG_S = 10.0
 
 
-def arm_shutdown_watchdog(seconds: float | None = None) -> None:
-    """From now on, every ``seconds`` (default ``SHUTDOWN_WATCHDOG_S``) write every thread's
-    Python stack to stderr (the node's log) until the process exits.
+def arm_shutdown_watchdog(seconds: float | None = None, *, exit: bool = False) -> None:
+    """Watch a process that is shutting down; ``seconds`` defaults to ``SHUTDOWN_WATCHDOG_S``.
 
-    Armed when a node process starts shutting down (its spin returned), so a shutdown that
-    hangs says where: in a node's ``destroy_node``, the rclpy context's shutdown, or the
-    interpreter's exit (joining threads, destructors). The dump comes from faulthandler's own
-    C thread, so it is written even while the main thread is blocked in C code. A caller that
-    goes on in-process after a node's run returns calls :func:`disarm_shutdown_watchdog`.
+    ``exit=False`` (armed when the spin returns): every ``seconds`` write every thread's
+    Python stack to stderr (the node's log) for as long as the shutdown takes, so a hang
+    says where; a long but legitimate one (a recorder writing its backlog) goes on.
+    ``exit=True`` (armed once the nodes are destroyed: what they had is written and closed):
+    if the process has still not ended ``seconds`` later (the rclpy context's shutdown, DDS
+    teardown, the interpreter's exit), write the stacks once and end it with exit code 1.
+    A deadlock inside Fast DDS (eProsima/Fast-DDS#6502, seen here at start-up) then ends
+    the process instead of keeping it, and whoever waits for it, forever.
+
+    The dump and the exit come from faulthandler's own C thread, so they work while the
+    main thread is blocked in C code holding the GIL. Re-arming replaces the previous
+    watch; a caller that goes on in-process after a node's run returns calls
+    :func:`disarm_shutdown_watchdog`.
     """
     faulthandler.dump_traceback_later(SHUTDOWN_WATCHDOG_S if seconds is None else seconds,
-                                      repeat=True, file=sys.stderr)
+                                      repeat=not exit, file=sys.stderr, exit=exit)
 
 
 def disarm_shutdown_watchdog() -> None:
@@ -104,11 +111,10 @@ def process_housekeeping(node: Any) -> Any:
     """What every dmdsm node process does once its nodes are built: the periodic heap trim
     on ``node`` (:func:`attach_periodic_trim`), its start-up objects frozen out of the
     cyclic collector's passes (:func:`dmdsm_common.memory.freeze_startup_objects`; their
-    number is the ``gc_frozen_objects`` gauge of the node's diagnostics when it has them)
-    and stack dumps on SIGUSR1 (:func:`enable_stack_dumps`). Returns the trim timer."""
+    number is the ``gc_frozen_objects`` gauge of the node's diagnostics when it has them).
+    Returns the trim timer."""
     from dmdsm_common.memory import freeze_startup_objects
 
-    enable_stack_dumps()
     timer = attach_periodic_trim(node)
     frozen = freeze_startup_objects()
     if getattr(node, 'diag', None) is not None:
@@ -131,8 +137,9 @@ def run_nodes(factories: Sequence[Callable[[], Any]], name: str,
     (``--params-file`` sections per node name). Exit codes as for :func:`run_node`; a bad
     parameter of any node refuses the whole process (the nodes created so far are destroyed).
     The process gets dmdsm's DDS endpoint profiles, a periodic heap trim and its start-up
-    objects frozen out of the cyclic collector's passes (:mod:`dmdsm_common.memory`); a
-    shutdown that hangs writes every thread's stack to the log (:func:`arm_shutdown_watchdog`).
+    objects frozen out of the cyclic collector's passes (:mod:`dmdsm_common.memory`), stack
+    dumps on SIGUSR1 (:func:`enable_stack_dumps`), and a shutdown that hangs writes every
+    thread's stack to the log (:func:`arm_shutdown_watchdog`).
     """
     import rclpy
     from rclpy.exceptions import ParameterException
@@ -145,6 +152,7 @@ def run_nodes(factories: Sequence[Callable[[], Any]], name: str,
 
     from dmdsm_common.memory import use_dynamic_dds_history
 
+    enable_stack_dumps()  # from the start: a hang creating the DDS participant shows too
     signal.signal(signal.SIGTERM, _interrupt)
     use_dynamic_dds_history()
     try:
@@ -170,6 +178,7 @@ def run_nodes(factories: Sequence[Callable[[], Any]], name: str,
                 arm_shutdown_watchdog()
                 for node in reversed(nodes):
                     node.destroy_node()
+                arm_shutdown_watchdog(exit=True)
     except _rclpy.RCLError as exc:
         print(f'[{name}] refusing to start: {exc}', file=sys.stderr, flush=True)
         return 2

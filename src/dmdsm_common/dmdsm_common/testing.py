@@ -48,6 +48,10 @@ def loopback_env(domain_id: int | None = None) -> dict[str, str]:
     return env
 
 
+#: domain ids above pick_domain_id's range, for processes that must discover no one
+ISOLATED_DOMAINS = range(201, 233)
+
+
 def pick_domain_id() -> int:
     """A domain id for this test session: $ROS_DOMAIN_ID if set, else one derived from the pid
     (1..200), so that concurrent test sessions on one machine do not see each other."""
@@ -109,12 +113,14 @@ class NodeProcess:
             return self.popen.wait(timeout=timeout)
         except subprocess.TimeoutExpired:
             pass
+        threads = thread_states(self.pid)
         with contextlib.suppress(ProcessLookupError):
             os.kill(self.pid, signal.SIGUSR1)
         time.sleep(1.0)
         self.stop(timeout=2.0)
         raise AssertionError(f'{self.name} (pid {self.pid}) still running after {timeout} s; '
-                             f'its log, with the stacks it dumped:\n{self.output(16000)}')
+                             f'its threads (name state wchan): {threads}; its log, with the '
+                             f'stacks it dumped:\n{self.output(16000)}')
 
     def stop(self, timeout: float = 5.0) -> int | None:
         """SIGINT, then SIGTERM, then SIGKILL, each after ``timeout``; returns the exit code.
@@ -134,6 +140,21 @@ class NodeProcess:
             except subprocess.TimeoutExpired:
                 continue
         return self.popen.poll()
+
+
+def thread_states(pid: int) -> list[tuple[str, str, str]]:
+    """(name, state, kernel wait channel) of each thread of a process, from /proc: where a
+    process that does not answer sits (e.g. ``futex_wait_queue`` in a lock)."""
+    out = []
+    for task in sorted(Path(f'/proc/{pid}/task').glob('*')):
+        try:
+            stat = (task / 'stat').read_text()
+            wchan = (task / 'wchan').read_text().strip() or '-'
+        except OSError:
+            continue
+        name = stat[stat.index('(') + 1:stat.rindex(')')]
+        out.append((name, stat[stat.rindex(')') + 2], wchan))
+    return out
 
 
 @dataclass
@@ -257,13 +278,17 @@ class Graph:
             argv += ['--ros-args', *extra]
         return self.start_command(argv, name or exe)
 
-    def start_command(self, argv: Sequence[str], name: str) -> NodeProcess:
-        """Start any command as a separate process with the loopback ROS environment."""
+    def start_command(self, argv: Sequence[str], name: str,
+                      domain_id: int | None = None) -> NodeProcess:
+        """Start any command as a separate process with the loopback ROS environment, in the
+        graph's domain unless ``domain_id`` names another (a process that must see no one)."""
         log_path = self.log_dir / f'{name}-{len(self.processes)}.log'
         log = open(log_path, 'wb')  # noqa: SIM115 - handed to the child, closed below
         try:
             popen = subprocess.Popen(list(argv), stdout=log, stderr=subprocess.STDOUT,
-                                     stdin=subprocess.DEVNULL, env=loopback_env(self.domain_id),
+                                     stdin=subprocess.DEVNULL,
+                                     env=loopback_env(self.domain_id if domain_id is None
+                                                      else domain_id),
                                      start_new_session=True)
         finally:
             log.close()

@@ -100,22 +100,23 @@ def test_a_shutdown_that_outlasts_the_watchdog_dumps_where_it_hangs(tmp_path) ->
     os.killpg(proc.pid, signal.SIGTERM)
     assert proc.wait(timeout=30) == 0
     text = log.read_text()
-    assert 'slow_teardown' in text and 'Timeout' in text, text
+    assert 'slow_teardown' in text and text.count('Timeout') >= 2, text  # repeated
     assert text.index('slow_teardown') < text.index('RETURNED')
 
 
-def test_the_watchdog_stays_armed_until_exit_unless_disarmed(tmp_path) -> None:
-    """After run_node returns the watchdog keeps watching the rest of the process's exit; a
-    caller that goes on in-process and disarms it gets no dump."""
+def test_a_process_still_running_after_its_nodes_are_destroyed_is_ended(tmp_path) -> None:
+    """Once the nodes are destroyed the watchdog ends a process that has not exited within
+    its time (stacks, exit code 1), e.g. one blocked in DDS teardown; a caller that goes on
+    in-process and disarms it is left alone."""
     for disarm in (False, True):
-        proc, log = _start(tmp_path, watchdog_s=0.5, teardown_s=0.0, after_s=1.5,
+        proc, log = _start(tmp_path, watchdog_s=0.5, teardown_s=0.0, after_s=3.0,
                            disarm=disarm)
         _wait_for(log, 'SPINNING', proc)
         os.killpg(proc.pid, signal.SIGTERM)
-        assert proc.wait(timeout=30) == 0
+        code = proc.wait(timeout=30)
         text = log.read_text()
         after = text[text.index('RETURNED'):]
         if disarm:
-            assert 'Timeout' not in text and 'after_run_node' not in text, text
+            assert code == 0 and 'Timeout' not in text, text
         else:
-            assert 'Timeout' in after and 'after_run_node' in after, text
+            assert code == 1 and 'Timeout' in after and 'after_run_node' in after, text

@@ -47,7 +47,12 @@ from rosbags.interfaces import Qos, QosDurability, QosHistory, QosReliability
 
 from dmdsm_common.diagnostics import ERROR, OK, Diagnostics
 from dmdsm_common.memory import use_dynamic_dds_history
-from dmdsm_common.node import arm_shutdown_watchdog, process_housekeeping, publish_retrying
+from dmdsm_common.node import (
+    arm_shutdown_watchdog,
+    enable_stack_dumps,
+    process_housekeeping,
+    publish_retrying,
+)
 from dmdsm_common.params import declare
 from dmdsm_driver.bag import BagError, BagReader, typestore
 from dmdsm_driver.recorder_node import message_class
@@ -312,6 +317,7 @@ def run(overrides: dict[str, Any] | None = None, args: list[str] | None = None) 
         overrides: parameter values (e.g. ``{'bag': 'x', 'rate': 2.0}``).
         args: command-line arguments for rclpy (``--ros-args ...``).
     """
+    enable_stack_dumps()
     params = [Parameter(k, value=v) for k, v in (overrides or {}).items()]
     code = EXIT_OK
     try:
@@ -341,6 +347,7 @@ def run(overrides: dict[str, Any] | None = None, args: list[str] | None = None) 
                 node.stop()
                 executor.remove_node(node)
                 node.destroy_node()
+                arm_shutdown_watchdog(exit=True)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     return code

@@ -355,13 +355,20 @@ BAD_START = [
 
 def test_bad_start_parameters_are_refused_with_a_clear_message(tmp_path):
     """A bad read-only start-up parameter: the node refuses to start, exit code 2, one error
-    line naming the parameter, no traceback (all cases started at once, to save time)."""
-    from dmdsm_common.testing import executable
+    line naming the parameter, no traceback (all cases started at once, to save time).
+
+    Each in a domain of its own: eight participants appearing and vanishing together once
+    deadlocked one of them still creating its endpoints inside Fast DDS 3.2 (gdb: the reception
+    thread removing a vanished peer's writer waits in ResourceEvent::unregister_timer for the
+    event thread, which waits for the PDP mutex; eProsima/Fast-DDS#6502). Discovery is not
+    what this test is about."""
+    from dmdsm_common.testing import ISOLATED_DOMAINS, executable
 
     exe = str(executable('dmdsm_driver', 'driver_node'))
     with Graph() as g:
         procs = [g.start_command([exe, '--ros-args', '-p', f'port:={tmp_path / "none"}',
-                                  '-p', f'{name}:={value}'], f'driver_{i}')
+                                  '-p', f'{name}:={value}'], f'driver_{i}',
+                                 domain_id=ISOLATED_DOMAINS[i])
                  for i, (name, value) in enumerate(BAD_START)]
         for (name, _), proc in zip(BAD_START, procs):
             rc = proc.wait_exit(180)  # bounds a hang; 8 starts at once on 2 loaded cores
