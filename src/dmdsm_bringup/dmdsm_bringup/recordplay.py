@@ -32,6 +32,8 @@ def cmd_record(args: argparse.Namespace) -> int:
     overrides: dict[str, Any] = {'output': str(args.output),
                                  'flush_period_s': float(args.flush_period),
                                  'compress': bool(args.compress),
+                                 'max_file_size_mb': float(args.max_file_size),
+                                 'max_file_duration_s': float(args.max_file_duration),
                                  'all': bool(args.all)}
     if args.topics:
         overrides['topics'] = list(args.topics)
@@ -112,6 +114,13 @@ def add_record_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument('--compress', action='store_true',
                    help='zstd-compress the chunks (off by default, as in rosbag2: RawScans '
                         'compress by ~8 %% and it costs CPU a live graph needs)')
+    p.add_argument('--max-file-size', type=float, default=1024.0, metavar='MIB',
+                   help='start a new .mcap file of the bag once the current one holds MIB '
+                        'MiB (default 1024; 0: never). Keeps the recorder\'s memory flat '
+                        'in long recordings')
+    p.add_argument('--max-file-duration', type=float, default=0.0, metavar='S',
+                   help='start a new .mcap file once the current one spans S seconds '
+                        '(default 0: never)')
     p.set_defaults(func=cmd_record)
     return p
 

@@ -1,7 +1,8 @@
 """The one rosbag2 / MCAP module of dmdsm (rosbags), used by `simulate`, the recorder, the
 player and `process`.
 
-Bags are rosbag2 directories (``metadata.yaml`` + one ``.mcap`` file), version 9, MCAP storage
+Bags are rosbag2 directories (``metadata.yaml`` + one ``.mcap`` file, or ``<bag>.mcap``,
+``<bag>_1.mcap``, ... once a writer splits them by size or duration), version 9, MCAP storage
 with zstd-compressed chunks (``BagWriter(compress=False)``: uncompressed, what recorder_node writes
 by default), each topic with its offered QoS profiles recorded. Messages are
 written and read as serialized CDR bytes, so that a recorder can store what a raw subscription
@@ -57,6 +58,7 @@ from rosbags.interfaces import (
 )
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 from rosbags.rosbag2.metadata import dump_qos_v9
+from rosbags.rosbag2.storage_mcap import McapWriter
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from ruamel.yaml import YAML
 
@@ -159,7 +161,10 @@ class BagWriter:
     """
 
     def __init__(self, path: Path | str, *, compress: bool = True,
-                 flush_period_s: float = 0.5) -> None:
+                 flush_period_s: float = 0.5, max_file_bytes: int = 0,
+                 max_file_duration_s: float = 0.0) -> None:
+        if max_file_bytes < 0 or max_file_duration_s < 0:
+            raise ValueError('max_file_bytes and max_file_duration_s must be >= 0 (0: no split)')
         self.path = Path(path)
         if self.path.exists():
             raise BagError(f'output bag {self.path} exists; remove it or choose another path')
@@ -177,6 +182,10 @@ class BagWriter:
         self._pending_since: float | None = None
         self._metadata_at = 0.0  # monotonic time of the last provisional metadata.yaml
         self.counts: dict[str, int] = {}
+        self._max_file_bytes = int(max_file_bytes)
+        self._max_file_duration_ns = int(max_file_duration_s * 1e9)
+        self._files: list[_FileMeta] = [_FileMeta(self._writer.storage.path.name)]
+        self._qos_text: dict[int, str] = {}  # connection id -> its QoS as the channel stores it
         self._closed = False
 
     def add_topic(self, topic: str, msgtype: str, offered_qos: Sequence[Qos] | None = None,
@@ -193,6 +202,7 @@ class BagWriter:
             conn = self._writer.add_connection(topic, msgtype, typestore=typestore(),
                                                offered_qos_profiles=qos_list)
         self._connections[topic] = conn
+        self._qos_text[conn.id] = _qos_text(qos_list)
         self.counts[topic] = 0
         self._write_provisional_metadata()
 
@@ -206,8 +216,12 @@ class BagWriter:
         conn = self._connections.get(topic)
         if conn is None:
             raise BagError(f'topic {topic!r} was not added to the bag')
-        self._writer.write(conn, int(t_ns), data)
+        t_ns = int(t_ns)
+        if self._split_due(t_ns):
+            self.split()
+        self._writer.write(conn, t_ns, data)
         self.counts[topic] += 1
+        self._files[-1].note(t_ns)
         now = time.monotonic()
         if self._pending_since is None:
             self._pending_since = now
@@ -230,18 +244,60 @@ class BagWriter:
                 self._write_provisional_metadata()
         self._pending_since = None
 
-    def _write_provisional_metadata(self) -> None:
-        """metadata.yaml of what was written so far, marked provisional (see module doc)."""
+    @property
+    def files(self) -> list[str]:
+        """The bag's .mcap file names so far, in order (more than one once split)."""
+        return [f.name for f in self._files]
+
+    def _split_due(self, t_ns: int) -> bool:
+        """Whether the next message opens a new file: the current one holds messages and
+        its chunks on disk reached ``max_file_bytes`` (so a file ends up to one chunk, <= 1 MiB
+        or one flush period of data, above it) or it spans ``max_file_duration_s`` of log
+        time with this message."""
+        current = self._files[-1]
+        if not current.count:
+            return False
+        if self._max_file_bytes and self._writer.storage.bio.tell() >= self._max_file_bytes:
+            return True
+        return bool(self._max_file_duration_ns
+                    and t_ns - current.start_ns >= self._max_file_duration_ns)
+
+    def split(self) -> None:
+        """Close the current .mcap file (summary and footer: readable alone) and go on in a
+        new one, ``<bag>_<n>.mcap``, with the same schemas and channels (the ids the
+        connections have). The writer's chunk index is per file, so what it holds in memory
+        stays bounded however long the recording (rosbag2's ``--max-bag-size``)."""
         w = self._writer
-        if self._closed or w.storage is None:
+        old = w.storage
+        if self._closed or old is None:
             return
+        old.close(9, self._metadata_text(provisional=False))
+        name = f'{self.path.name}_{len(self._files)}.mcap'
+        new = _McapFile(self.path / name, old.compression, old.compressor)
+        added: set[str] = set()
+        for conn in w.connections:
+            if conn.msgtype not in added:
+                new.add_msgtype(conn)
+                added.add(conn.msgtype)
+            new.add_connection(conn, self._qos_text[conn.id])
+        w.storage = new
+        self._files.append(_FileMeta(name))
+        self._pending_since = None
+        self._write_provisional_metadata()
+
+    def _metadata_text(self, provisional: bool) -> str:
+        w = self._writer
         topics = [_TopicMeta(c.topic, c.msgtype, c.ext.serialization_format,
                              list(c.ext.offered_qos_profiles), c.digest, w.counts[c.id])
                   for c in w.connections]
-        start = w.min_timestamp if sum(w.counts.values()) else 0
-        text = _metadata_text([w.storage.path.name], topics, start,
-                              max(0, w.max_timestamp - start), {PROVISIONAL_KEY: 'true'})
-        _atomic_write(self.path / 'metadata.yaml', text)
+        return _metadata_text(self._files, topics,
+                              {PROVISIONAL_KEY: 'true'} if provisional else None)
+
+    def _write_provisional_metadata(self) -> None:
+        """metadata.yaml of what was written so far, marked provisional (see module doc)."""
+        if self._closed or self._writer.storage is None:
+            return
+        _atomic_write(self.path / 'metadata.yaml', self._metadata_text(provisional=True))
         self._metadata_at = time.monotonic()
 
     def close(self) -> None:
@@ -249,6 +305,8 @@ class BagWriter:
         if not self._closed:
             self._closed = True
             self._writer.close()
+            if len(self._files) > 1:  # rosbags' own metadata.yaml names only the last file
+                _atomic_write(self.path / 'metadata.yaml', self._metadata_text(False))
 
     def __enter__(self) -> BagWriter:
         return self
@@ -259,6 +317,49 @@ class BagWriter:
 
 # -- metadata.yaml ----------------------------------------------------------------------------
 PROVISIONAL_KEY = 'dmdsm.provisional'
+
+
+@dataclass
+class _FileMeta:
+    """One .mcap file of a bag: its name, log-time span [ns] and message count."""
+
+    name: str
+    start_ns: int = 0
+    end_ns: int = 0
+    count: int = 0
+
+    def note(self, t_ns: int) -> None:
+        if not self.count:
+            self.start_ns = self.end_ns = t_ns
+        else:
+            self.start_ns, self.end_ns = min(self.start_ns, t_ns), max(self.end_ns, t_ns)
+        self.count += 1
+
+
+class _McapFile(McapWriter):
+    """rosbags' MCAP storage writer on a file name of our choosing (rosbags names the one
+    file of a bag after its directory; split files need others)."""
+
+    def __init__(self, file: Path, compression: str, compressor: Callable[[bytes], bytes]
+                 ) -> None:
+        class _Target:  # McapWriter opens `path / f'{path.name}.mcap'`
+            name = file.stem
+
+            def __truediv__(self, _name: str) -> Path:
+                return file
+
+        super().__init__(_Target(), CompressionMode.NONE)  # type: ignore[arg-type]
+        self.compression, self.compressor = compression, compressor
+
+
+def _qos_text(profiles: Sequence[Qos]) -> str:
+    """Offered QoS profiles as rosbags' Writer stores them in an MCAP channel (version 9)."""
+    dumped = dump_qos_v9(list(profiles))
+    if isinstance(dumped, str):
+        return dumped
+    out = StringIO()
+    _yaml().dump(dumped, out)
+    return out.getvalue().strip()
 
 
 @dataclass
@@ -277,14 +378,18 @@ def _yaml() -> YAML:
     return yaml
 
 
-def _metadata_dict(files: Sequence[str], topics: Sequence[_TopicMeta], start_ns: int,
-                   duration_ns: int, custom: dict[str, str] | None = None) -> dict[str, Any]:
-    """``rosbag2_bagfile_information`` (version 9) as rosbags' Writer.close writes it."""
+def _metadata_dict(files: Sequence[_FileMeta], topics: Sequence[_TopicMeta],
+                   custom: dict[str, str] | None = None) -> dict[str, Any]:
+    """``rosbag2_bagfile_information`` (version 9) as rosbags' Writer.close writes it, one
+    ``files`` entry per .mcap file."""
     count = sum(t.count for t in topics)
+    used = [f for f in files if f.count]
+    start_ns = min((f.start_ns for f in used), default=0)
+    duration_ns = max((f.end_ns for f in used), default=0) - start_ns
     return {
         'version': 9,
         'storage_identifier': 'mcap',
-        'relative_file_paths': list(files),
+        'relative_file_paths': [f.name for f in files],
         'duration': {'nanoseconds': int(duration_ns)},
         'starting_time': {'nanoseconds_since_epoch': int(start_ns)},
         'message_count': count,
@@ -297,19 +402,19 @@ def _metadata_dict(files: Sequence[str], topics: Sequence[_TopicMeta], start_ns:
             for t in topics],
         'compression_format': '',
         'compression_mode': '',
-        'files': [{'path': name, 'starting_time': {'nanoseconds_since_epoch': int(start_ns)},
-                   'duration': {'nanoseconds': int(duration_ns)}, 'message_count': count}
-                  for name in files],
+        'files': [{'path': f.name, 'starting_time': {'nanoseconds_since_epoch': f.start_ns},
+                   'duration': {'nanoseconds': f.end_ns - f.start_ns},
+                   'message_count': f.count}
+                  for f in files],
         'custom_data': custom or None,
         'ros_distro': 'rosbags',
     }
 
 
-def _metadata_text(files: Sequence[str], topics: Sequence[_TopicMeta], start_ns: int,
-                   duration_ns: int, custom: dict[str, str] | None = None) -> str:
+def _metadata_text(files: Sequence[_FileMeta], topics: Sequence[_TopicMeta],
+                   custom: dict[str, str] | None = None) -> str:
     out = StringIO()
-    _yaml().dump({'rosbag2_bagfile_information':
-                  _metadata_dict(files, topics, start_ns, duration_ns, custom)}, out)
+    _yaml().dump({'rosbag2_bagfile_information': _metadata_dict(files, topics, custom)}, out)
     return out.getvalue()
 
 
@@ -366,7 +471,7 @@ def bag_problems(path: Path | str) -> list[str]:
     if not path.is_dir():
         raise BagError(f'{path} is a file; a rosbag2 bag is a directory '
                        '(metadata.yaml + .mcap)')
-    mcaps = sorted(path.glob('*.mcap'))
+    mcaps = _mcap_files(path)
     if not mcaps:
         raise BagError(f'{path} holds no .mcap file: not a rosbag2 MCAP bag')
     problems = []
@@ -685,9 +790,8 @@ def recover(path: Path | str, log: Callable[[str], None] | None = None) -> Recov
              for t in old_meta.get('topics_with_message_count', []) or []
              if isinstance(t, dict) and 'topic_metadata' in t}
     topics: dict[str, _TopicMeta] = {}
-    t_min, t_max, files = 2**63 - 1, 0, []
-    for mcap in sorted(path.glob('*.mcap')):
-        files.append(mcap.name)
+    files: list[_FileMeta] = []
+    for mcap in _mcap_files(path):
         size = mcap.stat().st_size
         if size == 0:
             raise BagError(f'{mcap} is empty: the writer was killed before anything was '
@@ -713,9 +817,8 @@ def recover(path: Path | str, log: Callable[[str], None] | None = None) -> Recov
                 f.truncate(cut)
                 f.seek(cut)
                 f.write(indexes)
-                t0 = scan.t_min if scan.counts else 0
-                meta_text = _metadata_text([mcap.name], _scan_topics(scan, known), t0,
-                                           max(0, scan.t_max - t0))
+                meta_text = _metadata_text([_scan_file(mcap.name, scan)],
+                                           _scan_topics(scan, known))
                 inner = _pstr('serialized_metadata') + _pstr(meta_text)
                 meta_body = _pstr('rosbag2') + struct.pack('<I', len(inner)) + inner
                 meta_start = f.tell()
@@ -727,16 +830,13 @@ def recover(path: Path | str, log: Callable[[str], None] | None = None) -> Recov
                 f.flush()
                 os.fsync(f.fileno())
                 report.repaired_files.append(mcap.name)
+        files.append(_scan_file(mcap.name, scan))
         for meta in _scan_topics(scan, known):
             prev = topics.get(meta.topic)
             if prev is not None:
                 meta.count += prev.count
             topics[meta.topic] = meta
-        if scan.counts:
-            t_min, t_max = min(t_min, scan.t_min), max(t_max, scan.t_max)
-    start = t_min if t_max else 0
-    _atomic_write(path / 'metadata.yaml',
-                  _metadata_text(files, list(topics.values()), start, max(0, t_max - start)))
+    _atomic_write(path / 'metadata.yaml', _metadata_text(files, list(topics.values())))
     report.metadata_written = True
     report.counts = {t.topic: t.count for t in topics.values()}
     if log is not None:
@@ -745,6 +845,21 @@ def recover(path: Path | str, log: Callable[[str], None] | None = None) -> Recov
 
 
 recover_bag = recover  # alias for scopes where `recover` is a flag
+
+
+def _mcap_files(path: Path) -> list[Path]:
+    """A bag directory's .mcap files in the order they were written: ``<bag>.mcap`` (or
+    rosbag2's ``<bag>_0.mcap``) before ``<bag>_1.mcap``, ``_2`` ... ``_10`` (numerically)."""
+    def key(p: Path) -> tuple[int, str]:
+        stem, _, n = p.stem.rpartition('_')
+        return (int(n), stem) if stem and n.isdigit() else (-1, p.stem)
+
+    return sorted(path.glob('*.mcap'), key=key)
+
+
+def _scan_file(name: str, scan: _Scan) -> _FileMeta:
+    count = sum(scan.counts.values())
+    return _FileMeta(name, scan.t_min if count else 0, scan.t_max if count else 0, count)
 
 
 def _scan_topics(scan: _Scan, known: dict[str, str]) -> list[_TopicMeta]:

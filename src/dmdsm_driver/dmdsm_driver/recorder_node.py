@@ -23,6 +23,9 @@
   RELIABLE histories and holding the per-pulse path back.
   A timer flushes every ``flush_period_s``, so after a SIGKILL the bag loses at most about a
   second and :func:`dmdsm_driver.bag.recover` (``dmdsm recover BAG``) makes it readable.
+* Long recordings are split into several .mcap files (``max_file_size_mb``, default 1 GiB;
+  ``max_file_duration_s``), as rosbag2's ``--max-bag-size`` does: the writer's in-memory
+  chunk index is per file, so the recorder's memory stays flat; readers see one bag.
 * SIGINT / SIGTERM: rclpy's signal handlers stop the spin, and ``finally`` drains the queue
   and closes the bag (summary + metadata.yaml). Exit code 0; 2 for bad parameters or an
   output that exists.
@@ -54,7 +57,12 @@ from rosbags.interfaces import (
 
 from dmdsm_common.diagnostics import ERROR, OK, Diagnostics
 from dmdsm_common.memory import BacklogTrim, use_dynamic_dds_history
-from dmdsm_common.node import PolledIntake, arm_shutdown_watchdog, process_housekeeping
+from dmdsm_common.node import (
+    PolledIntake,
+    arm_shutdown_watchdog,
+    enable_stack_dumps,
+    process_housekeeping,
+)
 from dmdsm_common.params import (
     ParamSpec,
     apply_cpu_priority,
@@ -159,6 +167,15 @@ TABLE = {
                      '/parameter_events) instead of the list', read_only=True),
     'flush_period_s': ParamSpec(0.5, 'period of writing the pending chunk to disk [s]: what a '
                                 'SIGKILL can lose at most', 0.05, 10.0, read_only=True),
+    # rosbag2's --max-bag-size / --max-bag-duration: a new .mcap file once the current one
+    # reaches either; the writer's chunk index (~210 B per chunk of <= 1 MiB) then stays
+    # bounded however long the recording (docs/performance.md, the soak's memory line)
+    'max_file_size_mb': ParamSpec(1024.0, 'start a new .mcap file of the bag once the '
+                                  'current one holds this many MiB (0: never by size)',
+                                  0.0, 1.0e6, read_only=True),
+    'max_file_duration_s': ParamSpec(0.0, 'start a new .mcap file of the bag once the current '
+                                     'one spans this many seconds of log time (0: never by '
+                                     'duration)', 0.0, 1.0e7, read_only=True),
     'discovery_period_s': ParamSpec(0.5, 'period of polling the graph for new publishers [s]',
                                     0.05, 10.0, read_only=True),
     # off by default, as in rosbag2: RawScans are float32 noise (zstd level 1: ratio 1.08)
@@ -191,7 +208,9 @@ class RecorderNode(Node):
         if not self.topics and not self.record_all:
             self.topics = list(DEFAULT_TOPICS)
         self._bag = BagWriter(self.output, flush_period_s=flush_period_s,
-                              compress=values['compress'])
+                              compress=values['compress'],
+                              max_file_bytes=int(values['max_file_size_mb'] * 2**20),
+                              max_file_duration_s=values['max_file_duration_s'])
         self._closed = False
         self.diag = Diagnostics(self)
         self.diag.set('cpu_priority', priority)
@@ -322,6 +341,7 @@ def run(overrides: dict[str, Any] | None = None, args: list[str] | None = None) 
         overrides: parameter values (e.g. ``{'output': 'bag', 'topics': [...]}``).
         args: command-line arguments for rclpy (``--ros-args ...``).
     """
+    enable_stack_dumps()
     params = [Parameter(k, value=v) for k, v in (overrides or {}).items()]
     code = 0
     try:
@@ -340,7 +360,8 @@ def run(overrides: dict[str, Any] | None = None, args: list[str] | None = None) 
             finally:
                 _ignore_signals()
                 arm_shutdown_watchdog()
-                node.destroy_node()
+                node.destroy_node()  # the bag is closed
+                arm_shutdown_watchdog(exit=True)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     return code

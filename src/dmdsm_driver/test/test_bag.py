@@ -25,8 +25,11 @@ def _string(text: str) -> bytes:
     return bagmod.serialize(bagmod.typestore().types[STRING](data=text), STRING)
 
 
-def _write_bag(path: Path, n: int = 200, close: bool = True) -> BagWriter:
-    w = BagWriter(path)
+def _write_bag(path: Path, n: int = 200, close: bool = True, flush_every: int = 0,
+               **kwargs: float) -> BagWriter:
+    """A bag of three topics; ``flush_every``: close a chunk every that many rounds (the
+    chunks a recorder's periodic flush makes), ``kwargs`` for BagWriter."""
+    w = BagWriter(path, **kwargs)
     w.add_topic('/a', STRING)
     w.add_topic('/latched', STRING, [bagmod.LATCHED])
     w.add_topic('/be', STRING, [bagmod.qos(reliable=False, keep_all=False, depth=5)])
@@ -36,18 +39,23 @@ def _write_bag(path: Path, n: int = 200, close: bool = True) -> BagWriter:
             w.write('/latched', 1_000_000 * i + 6, _string(f'l{i}'))
         if i % 2 == 0:
             w.write('/be', 1_000_000 * i + 7, _string(f'b{i}'))
+        if flush_every and i % flush_every == flush_every - 1:
+            w.flush(metadata=None)
     if close:
         w.close()
     return w
 
 
 def _mcap_messages(path: Path) -> list[tuple[str, int, str]]:
-    """(topic, log time, data) of every message through the mcap library."""
-    mcap = next(path.glob('*.mcap'))
-    with mcap.open('rb') as f:
-        reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        return [(ch.topic, msg.log_time, dec.data)
-                for _, ch, msg, dec in reader.iter_decoded_messages(log_time_order=True)]
+    """(topic, log time, data) of every message through the mcap library, file by file in
+    metadata.yaml's order (the library reads one file)."""
+    out = []
+    for name in bagmod._read_metadata(path)['relative_file_paths']:
+        with (path / name).open('rb') as f:
+            reader = make_reader(f, decoder_factories=[DecoderFactory()])
+            out += [(ch.topic, msg.log_time, dec.data)
+                    for _, ch, msg, dec in reader.iter_decoded_messages(log_time_order=True)]
+    return out
 
 
 def _rosbags_messages(path: Path) -> list[tuple[str, int, str]]:
@@ -182,6 +190,93 @@ def test_killed_writer_is_recovered(tmp_path):
     assert _mcap_messages(path) == _expected(300)
     # recovering again changes nothing
     assert not bagmod.recover(path).changed
+
+
+def _file_entries(path: Path) -> list[tuple[str, int, int, int]]:
+    """(name, start, duration, count) of each ``files`` entry of metadata.yaml."""
+    return [(f['path'], f['starting_time']['nanoseconds_since_epoch'],
+             f['duration']['nanoseconds'], f['message_count'])
+            for f in bagmod._read_metadata(path)['files']]
+
+
+def _per_file(expected: list[tuple[str, int, str]], path: Path) -> list[tuple[int, int, int]]:
+    """(start, duration, count) per .mcap file as the mcap library reads each file alone."""
+    out = []
+    for name, *_ in _file_entries(path):
+        with (path / name).open('rb') as f:
+            stats = make_reader(f).get_summary().statistics
+        out.append((stats.message_start_time, stats.message_end_time - stats.message_start_time,
+                    stats.message_count))
+    assert sum(n for *_, n in out) == len(expected)
+    return out
+
+
+def test_split_by_size_gives_one_bag_of_complete_files(tmp_path):
+    """max_file_bytes: a new file once the current one's chunks on disk reach it; each file
+    is complete alone (summary, footer) with every channel; readers see one bag in order;
+    metadata.yaml lists the files with their own spans and counts."""
+    path = tmp_path / 'bag'
+    w = _write_bag(path, n=2000, flush_every=20, compress=False, max_file_bytes=60_000)
+    files = [path / name for name in w.files]
+    assert len(files) >= 4 and sorted(files) == sorted(path.glob('*.mcap'))
+    assert [f.name for f in files[:3]] == ['bag.mcap', 'bag_1.mcap', 'bag_2.mcap']
+    assert all(f.stat().st_size >= 60_000 for f in files[:-1])
+    assert all(bagmod.mcap_complete(f) for f in files)
+    assert bagmod.bag_problems(path) == []
+    meta = bagmod._read_metadata(path)
+    assert meta['relative_file_paths'] == w.files and meta['message_count'] == 2000 + 40 + 1000
+    assert [e[1:] for e in _file_entries(path)] == _per_file(_expected(2000), path)
+    assert _rosbags_messages(path) == _expected(2000)
+    assert _mcap_messages(path) == _expected(2000)
+    with BagReader(path) as b:
+        assert b.topics['/a'].count == 2000 and b.topics['/latched'].count == 40
+        assert b.topics['/latched'].offered_qos[0].durability == QosDurability.TRANSIENT_LOCAL
+    for f in files:  # every file has every channel with its QoS, so it can be read alone
+        with f.open('rb') as fh:
+            channels = make_reader(fh).get_summary().channels.values()
+        assert sorted(c.topic for c in channels) == ['/a', '/be', '/latched']
+        assert all(b'offered_qos_profiles' not in c.metadata or c.metadata['offered_qos_profiles']
+                   for c in channels)
+
+
+def test_split_by_duration(tmp_path):
+    """max_file_duration_s: each file spans less than the duration (log time)."""
+    path = tmp_path / 'bag'
+    _write_bag(path, n=1000, max_file_duration_s=0.25)  # log times 1 ms apart: ~1 s
+    entries = _file_entries(path)
+    assert len(entries) == 4
+    assert all(duration < 250_000_000 for _, _, duration, _ in entries)
+    assert _rosbags_messages(path) == _expected(1000)
+
+
+def test_split_limits_are_checked(tmp_path):
+    with pytest.raises(ValueError, match='>= 0'):
+        BagWriter(tmp_path / 'a', max_file_bytes=-1)
+    with pytest.raises(ValueError, match='>= 0'):
+        BagWriter(tmp_path / 'b', max_file_duration_s=-0.5)
+
+
+def test_killed_split_writer_is_recovered_across_its_files(tmp_path):
+    """Killed after more than ten files: the closed ones stay as they are, the last is repaired,
+    metadata.yaml is rebuilt over all of them (in numeric order: _10 after _9)."""
+    path = tmp_path / 'bag'
+    w = _write_bag(path, n=3000, close=False, flush_every=20, compress=False,
+                    max_file_bytes=30_000)
+    w.flush()
+    names = w.files
+    assert len(names) >= 11                      # '_10' sorts before '_2' as text
+    meta = bagmod._read_metadata(path)           # provisional, listing every file so far
+    assert meta['relative_file_paths'] == names and meta['custom_data']
+    w._writer.storage.bio.close()                # the process dies: no summary, no footer
+    problems = bagmod.bag_problems(path)
+    assert problems and all(names[-1] in p or 'provisional' in p for p in problems)
+    before = {n: (path / n).read_bytes() for n in names[:-1]}
+    report = bagmod.recover(path)
+    assert report.repaired_files == [names[-1]]
+    assert {n: (path / n).read_bytes() for n in names[:-1]} == before
+    assert bagmod._read_metadata(path)['relative_file_paths'] == names
+    assert _rosbags_messages(path) == _expected(3000)
+    assert _mcap_messages(path) == _expected(3000)
 
 
 def test_truncated_mcap(tmp_path):

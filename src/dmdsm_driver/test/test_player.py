@@ -135,7 +135,8 @@ def test_record_play_record_same_messages(tmp_path):
     rng = np.random.default_rng(3)
     src = tmp_path / 'src'
     t0 = 1_700_000_000_000_000_000
-    with BagWriter(src) as w:
+    # the source bag is split into several files (a long recording's): played as one
+    with BagWriter(src, max_file_bytes=400_000) as w:
         w.add_topic('/dmdsm/raw', 'dmdsm_msgs/msg/RawScan')
         w.add_topic('/dmdsm/sim/truth', 'dmdsm_msgs/msg/GroundTruth')
         w.add_topic('/dmdsm/msm/classes', 'dmdsm_msgs/msg/ClassSet', [bagmod.LATCHED])
@@ -144,6 +145,9 @@ def test_record_play_record_same_messages(tmp_path):
             w.write('/dmdsm/raw', t0 + i * 5_000_000, serialize_message(_raw(i, rng)))
             w.write('/dmdsm/sim/truth', t0 + i * 5_000_000 + 1,
                     serialize_message(_truth(i, rng)))
+            if i % 10 == 9:
+                w.flush(metadata=None)  # chunks of 10 pulses, as the recorder's timer makes
+    assert len(w.files) >= 3
     topics = ['/dmdsm/raw', '/dmdsm/sim/truth', '/dmdsm/msm/classes']
     counts = {'/dmdsm/raw': 100, '/dmdsm/sim/truth': 100, '/dmdsm/msm/classes': 1}
     out = tmp_path / 'again'

@@ -83,6 +83,7 @@ def assert_raw_equal(a, b) -> None:
 # and must land mid-stream even on a loaded machine (300 pulses once saw all 300 recorded)
 RATE_HZ, N, KILL_AT = 100.0, 600, 150
 NAMES = {'sigint': signal.SIGINT, 'sigterm': signal.SIGTERM, 'sigkill': signal.SIGKILL}
+SPLIT, SPLIT_MB = ('sigterm', 'sigkill'), 1.0  # these two split their bags into several files
 
 
 @pytest.fixture(scope='module')
@@ -100,7 +101,10 @@ def recorded(tmp_path_factory):
                               params={'output': str(out), 'flush_period_s': 0.5,
                                       'topics': ['/dmdsm/raw', '/dmdsm/msm/classes'],
                                       # the default (uncompressed) and zstd both recorded
-                                      **({'compress': True} if name == 'sigterm' else {})},
+                                      **({'compress': True} if name == 'sigterm' else {}),
+                                      # ~9.8 MB of RawScans: split into 1 MiB files
+                                      **({'max_file_size_mb': SPLIT_MB}
+                                         if name in SPLIT else {})},
                               ros_args=['-r', f'__node:={name}'])
                 for name, out in outs.items()}
         diag = g.collect('/diagnostics', DiagnosticArray)
@@ -145,14 +149,23 @@ def read_rosbags(out: Path, topic: str) -> list:
 def read_mcap(out: Path, topic: str, decode: int = 20) -> list:
     """Messages through the mcap library: the first ``decode`` decoded by mcap_ros2 (its pure
     Python decoder takes ~25 ms per RawScan), the rest by rosbags from mcap's raw bytes."""
-    with next(out.glob('*.mcap')).open('rb') as f:
+    files = mcap_files(out)
+    with files[0].open('rb') as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        out_msgs = [dec for _, _, _, dec in itertools.islice(
+        first = [dec for _, _, _, dec in itertools.islice(
             reader.iter_decoded_messages(topics=[topic], log_time_order=True), decode)]
-        f.seek(0)
-        reader = make_reader(f)
-        rest = list(reader.iter_messages(topics=[topic], log_time_order=True))[decode:]
-        return out_msgs + [bagmod.deserialize(msg.data, schema.name) for schema, _, msg in rest]
+    rest = []
+    for mcap in files:  # the mcap library reads one file at a time
+        with mcap.open('rb') as f:
+            rest += [bagmod.deserialize(msg.data, schema.name) for schema, _, msg
+                     in make_reader(f).iter_messages(topics=[topic], log_time_order=True)]
+    return first + rest[len(first):]
+
+
+def mcap_files(out: Path) -> list[Path]:
+    """The bag's .mcap files in metadata.yaml's order."""
+    meta = bagmod._read_metadata(out)
+    return [out / name for name in meta['relative_file_paths']]
 
 
 @pytest.mark.parametrize('name', ['sigint', 'sigterm'])
@@ -163,10 +176,19 @@ def test_signal_gives_complete_bag(recorded, name):
     assert 'bag closed' in output
     out = outs[name]
     assert bagmod.bag_problems(out) == []          # footer + final metadata.yaml
-    mcap = next(out.glob('*.mcap'))
-    with mcap.open('rb') as f:
-        chunks = bagmod._scan_mcap(f, mcap.stat().st_size).chunks
+    files = mcap_files(out)
+    assert sorted(files) == sorted(out.glob('*.mcap'))
+    chunks = []
+    for mcap in files:
+        with mcap.open('rb') as f:
+            chunks += bagmod._scan_mcap(f, mcap.stat().st_size).chunks
     assert chunks and {c.compression for c in chunks} == {'zstd' if name == 'sigterm' else ''}
+    if name in SPLIT:  # each file but the last reached SPLIT_MB, none passed it by a chunk
+        assert len(files) >= 4  # 9.8 MB in files of at most 2.1 MiB
+        assert all(f.stat().st_size >= SPLIT_MB * 2**20 for f in files[:-1])
+        assert all(f.stat().st_size < (SPLIT_MB + 1.1) * 2**20 for f in files)
+    else:
+        assert len(files) == 1
     for got in (read_rosbags(out, '/dmdsm/raw'), read_mcap(out, '/dmdsm/raw')):
         assert len(got) == N
         for a, b in zip(sent, got):
@@ -201,10 +223,12 @@ def test_sigkill_then_recover_loses_at_most_a_second(recorded):
     assert len(got) < N                            # it really was killed mid-stream
     for a, b in zip(sent, got):
         assert_raw_equal(a, b)
-    with next(out.glob('*.mcap')).open('rb') as f:      # the mcap reader agrees
-        reader = make_reader(f)
-        seqs = [bagmod.deserialize(msg.data, 'dmdsm_msgs/msg/RawScan').seq
-                for _, _, msg in reader.iter_messages(topics=['/dmdsm/raw'])]
+    assert len(mcap_files(out)) >= 2               # it was killed in its second file or later
+    seqs = []
+    for mcap in mcap_files(out):                   # the mcap reader agrees, file by file
+        with mcap.open('rb') as f:
+            seqs += [bagmod.deserialize(msg.data, 'dmdsm_msgs/msg/RawScan').seq
+                     for _, _, msg in make_reader(f).iter_messages(topics=['/dmdsm/raw'])]
     assert seqs == [m.seq for m in got]
 
 
