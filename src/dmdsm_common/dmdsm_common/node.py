@@ -20,7 +20,7 @@ import math
 import signal
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
 #: seconds a shutdown may take before every thread's stack is written to stderr
@@ -62,6 +62,26 @@ def enable_stack_dumps() -> bool:
         return False
     faulthandler.register(signal.SIGUSR1, file=sys.stderr, all_threads=True)
     return True
+
+
+@contextlib.contextmanager
+def until_shutdown(context: Any = None) -> Iterator[None]:
+    """Around a spin: the end a SIGINT / SIGTERM gives it is a clean end, whichever way it
+    surfaces: KeyboardInterrupt, ExternalShutdownException, or an RCLError the executor
+    raises because rclpy's signal handler shut the context down under it (seen: SIGTERM
+    while it was building its next wait set, "the given context is not valid"). An RCLError
+    while ``context`` (default: rclpy's) is still up is a real error and propagates."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+    try:
+        yield
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except _rclpy.RCLError:
+        if rclpy.ok(context=context):
+            raise
 
 
 def _interrupt(signum: int, frame: Any) -> None:
@@ -173,7 +193,8 @@ def run_nodes(factories: Sequence[Callable[[], Any]], name: str,
             for node in nodes:
                 executor.add_node(node)
             try:
-                executor.spin()
+                with until_shutdown():
+                    executor.spin()
             finally:
                 arm_shutdown_watchdog()
                 for node in reversed(nodes):

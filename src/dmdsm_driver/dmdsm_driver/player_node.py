@@ -52,6 +52,7 @@ from dmdsm_common.node import (
     enable_stack_dumps,
     process_housekeeping,
     publish_retrying,
+    until_shutdown,
 )
 from dmdsm_common.params import declare
 from dmdsm_driver.bag import BagError, BagReader, typestore
@@ -333,15 +334,14 @@ def run(overrides: dict[str, Any] | None = None, args: list[str] | None = None) 
             executor = SingleThreadedExecutor()
             executor.add_node(node)
             try:
-                node.start()
-                executor.spin_until_future_complete(node.done)
-                code = node.exit_code if node.exit_code is not None else EXIT_OK
-                if code == EXIT_OK and not node.exit_when_done:
-                    node.get_logger().info('playback done; still running (exit_when_done '
-                                           'is false)')
-                    executor.spin()
-            except (KeyboardInterrupt, ExternalShutdownException):
-                pass
+                with until_shutdown():
+                    node.start()
+                    executor.spin_until_future_complete(node.done)
+                    code = node.exit_code if node.exit_code is not None else EXIT_OK
+                    if code == EXIT_OK and not node.exit_when_done:
+                        node.get_logger().info('playback done; still running '
+                                               '(exit_when_done is false)')
+                        executor.spin()
             finally:
                 arm_shutdown_watchdog()
                 node.stop()

@@ -62,6 +62,7 @@ from dmdsm_common.node import (
     arm_shutdown_watchdog,
     enable_stack_dumps,
     process_housekeeping,
+    until_shutdown,
 )
 from dmdsm_common.params import (
     ParamSpec,
@@ -354,9 +355,8 @@ def run(overrides: dict[str, Any] | None = None, args: list[str] | None = None) 
                 return 2
             process_housekeeping(node)
             try:
-                rclpy.spin(node)
-            except (KeyboardInterrupt, ExternalShutdownException):
-                pass
+                with until_shutdown():
+                    rclpy.spin(node)
             finally:
                 _ignore_signals()
                 arm_shutdown_watchdog()
