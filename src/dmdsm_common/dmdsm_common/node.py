@@ -8,8 +8,9 @@
   down and then chains to the previously installed handler, which for SIGTERM would be the
   default (terminate, exit 143) — so a handler raising KeyboardInterrupt is installed first.
 * A process that hangs can say where: SIGUSR1 writes every thread's Python stack to stderr
-  (the node's log), and a shutdown still running after ``SHUTDOWN_WATCHDOG_S`` writes them
-  by itself (:func:`arm_shutdown_watchdog`).
+  (the node's log), a shutdown still running after ``SHUTDOWN_WATCHDOG_S`` writes them by
+  itself, and a process still alive that long after its nodes were destroyed writes them and
+  exits with code 1 (:func:`shutting_down`, :func:`arm_shutdown_watchdog`).
 """
 
 from __future__ import annotations
@@ -46,6 +47,16 @@ def arm_shutdown_watchdog(seconds: float | None = None, *, exit: bool = False) -
     """
     faulthandler.dump_traceback_later(SHUTDOWN_WATCHDOG_S if seconds is None else seconds,
                                       repeat=not exit, file=sys.stderr, exit=exit)
+
+
+@contextlib.contextmanager
+def shutting_down() -> Iterator[None]:
+    """Around a process's node teardown (once its spin returned): the stacks every
+    ``SHUTDOWN_WATCHDOG_S`` while it runs, and the exit watch once it is done
+    (:func:`arm_shutdown_watchdog`)."""
+    arm_shutdown_watchdog()
+    yield
+    arm_shutdown_watchdog(exit=True)
 
 
 def disarm_shutdown_watchdog() -> None:
@@ -196,10 +207,9 @@ def run_nodes(factories: Sequence[Callable[[], Any]], name: str,
                 with until_shutdown():
                     executor.spin()
             finally:
-                arm_shutdown_watchdog()
-                for node in reversed(nodes):
-                    node.destroy_node()
-                arm_shutdown_watchdog(exit=True)
+                with shutting_down():
+                    for node in reversed(nodes):
+                        node.destroy_node()
     except _rclpy.RCLError as exc:
         print(f'[{name}] refusing to start: {exc}', file=sys.stderr, flush=True)
         return 2

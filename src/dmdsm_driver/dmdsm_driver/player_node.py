@@ -48,10 +48,10 @@ from rosbags.interfaces import Qos, QosDurability, QosHistory, QosReliability
 from dmdsm_common.diagnostics import ERROR, OK, Diagnostics
 from dmdsm_common.memory import use_dynamic_dds_history
 from dmdsm_common.node import (
-    arm_shutdown_watchdog,
     enable_stack_dumps,
     process_housekeeping,
     publish_retrying,
+    shutting_down,
     until_shutdown,
 )
 from dmdsm_common.params import declare
@@ -343,11 +343,10 @@ def run(overrides: dict[str, Any] | None = None, args: list[str] | None = None) 
                                                '(exit_when_done is false)')
                         executor.spin()
             finally:
-                arm_shutdown_watchdog()
-                node.stop()
-                executor.remove_node(node)
-                node.destroy_node()
-                arm_shutdown_watchdog(exit=True)
+                with shutting_down():
+                    node.stop()
+                    executor.remove_node(node)
+                    node.destroy_node()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     return code

@@ -59,9 +59,9 @@ from dmdsm_common.diagnostics import ERROR, OK, Diagnostics
 from dmdsm_common.memory import BacklogTrim, use_dynamic_dds_history
 from dmdsm_common.node import (
     PolledIntake,
-    arm_shutdown_watchdog,
     enable_stack_dumps,
     process_housekeeping,
+    shutting_down,
     until_shutdown,
 )
 from dmdsm_common.params import (
@@ -359,9 +359,8 @@ def run(overrides: dict[str, Any] | None = None, args: list[str] | None = None) 
                     rclpy.spin(node)
             finally:
                 _ignore_signals()
-                arm_shutdown_watchdog()
-                node.destroy_node()  # the bag is closed
-                arm_shutdown_watchdog(exit=True)
+                with shutting_down():
+                    node.destroy_node()  # closes the bag
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     return code
