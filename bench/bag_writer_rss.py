@@ -18,11 +18,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_util import CACHE, arg_parser  # noqa: E402
-
-
-def rss_mb() -> float:
-    return int(Path('/proc/self/statm').read_text().split()[1]) * 4096 / 2**20
+from bench_util import CACHE, arg_parser, rss_mb  # noqa: E402
 
 
 def run(gb: float, split_bytes: int, chunk: int) -> list[tuple[float, float, int]]:
@@ -42,7 +38,7 @@ def run(gb: float, split_bytes: int, chunk: int) -> list[tuple[float, float, int
                 w.flush(metadata=None)
             if i % 20_000 == 0 or i == n - 1:
                 release_free_memory()
-                rows.append((i * len(data) / 2**30, rss_mb(), len(w.files)))
+                rows.append((i * len(data) / 2**30, rss_mb(os.getpid()), len(w.files)))
     shutil.rmtree(out, ignore_errors=True)
     return rows
 

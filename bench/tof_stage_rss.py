@@ -11,19 +11,17 @@ every 10 s. A diagnostic, not a benchmark: nothing is written to results.json.
 
 from __future__ import annotations
 
+import os
 import random
 import sys
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_util import arg_parser, simulated_batch, single_core  # noqa: E402
+from bench_util import arg_parser, rss_mb, simulated_batch, single_core  # noqa: E402
 
 single_core()
 
-
-def rss_mb() -> float:
-    return int(Path('/proc/self/statm').read_text().split()[1]) * 4096 / 2**20
 
 
 def main() -> int:
@@ -58,7 +56,7 @@ def main() -> int:
             release_free_memory()
             last_trim = now
         if now - last_print >= 10:
-            print(f'{elapsed:6.0f} s  rss {rss_mb():7.1f} MB', flush=True)
+            print(f'{elapsed:6.0f} s  rss {rss_mb(os.getpid()):7.1f} MB', flush=True)
             last_print = now
     return 0
 
