@@ -22,7 +22,8 @@ setup: $(VENV)/.installed install/.built
 
 $(VENV)/.installed: requirements.txt scripts/check_prereqs.sh
 	@scripts/check_prereqs.sh
-	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	@test -x $(VENV)/bin/pip || { rm -rf $(VENV) && $(PYTHON) -m venv $(VENV); } \
+	  || { rm -rf $(VENV); echo "could not create $(VENV) with $(PYTHON)" >&2; exit 1; }
 	$(PY) -m pip install --disable-pip-version-check -q -r requirements.txt
 	@touch $@
 

@@ -10,7 +10,9 @@ py=$(command -v python3.11 || command -v python3)
 if [ -n "$py" ]; then
   "$py" -c 'import sysconfig, os, sys; sys.exit(not os.path.exists(os.path.join(sysconfig.get_paths()["include"], "Python.h")))' 2>/dev/null \
     || missing+=(python3.11-dev)
-  "$py" -m venv --help >/dev/null 2>&1 || missing+=(python3.11-venv)
+  # `venv --help` works without Debian's python3.11-venv; what that package adds is ensurepip,
+  # without which `python -m venv` leaves an environment that has no pip
+  "$py" -c 'import ensurepip, venv' >/dev/null 2>&1 || missing+=(python3.11-venv)
 fi
 if [ ${#missing[@]} -gt 0 ]; then
   echo "dmdsm needs these system packages: ${missing[*]}" >&2
