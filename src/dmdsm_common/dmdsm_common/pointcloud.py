@@ -76,11 +76,11 @@ def _dtype_of(attrs: tuple[tuple[str, int, int, int], ...], point_step: int,
             raise PointCloudError(f'field {name!r}: unknown PointField datatype {datatype}')
         count = max(count, 1)  # count 0 is used by some publishers to mean 1
         base = _TYPE_TO_NUMPY[datatype].newbyteorder(order)
+        if offset < 0 or offset + count * base.itemsize > point_step:  # before numpy sees it
+            raise PointCloudError(f'field {name!r} ({count} x {base.itemsize} bytes at offset '
+                                  f'{offset}) reaches beyond point_step {point_step}')
         fmt = base if count == 1 else np.dtype((base, (count,)))
         end = offset + fmt.itemsize
-        if offset < 0 or end > point_step:
-            raise PointCloudError(
-                f'field {name!r} spans bytes {offset}..{end} beyond point_step {point_step}')
         if name in names:
             raise PointCloudError(f'duplicate field name {name!r}')
         spans.append((offset, end, name))
@@ -139,7 +139,19 @@ def to_array(msg: Any, keep_organized: bool = False) -> np.ndarray:
     Returns:
         Structured array with one field per PointField, in the message's byte order.
         Padding bytes between rows (``row_step > point_step * width``) are skipped.
+
+    Raises:
+        PointCloudError: any layout the data cannot be read with (never a bare numpy error).
     """
+    try:
+        return _to_array(msg, keep_organized)
+    except PointCloudError:
+        raise
+    except (ValueError, TypeError, OverflowError, MemoryError) as exc:
+        raise PointCloudError(f'unreadable PointCloud2 layout: {exc}') from exc
+
+
+def _to_array(msg: Any, keep_organized: bool) -> np.ndarray:
     height, width = int(msg.height), int(msg.width)
     point_step, row_step = int(msg.point_step), int(msg.row_step)
     dtype = fields_to_dtype(msg.fields, point_step, bool(msg.is_bigendian))
@@ -148,6 +160,8 @@ def to_array(msg: Any, keep_organized: bool = False) -> np.ndarray:
     if height * width == 0:
         out = np.zeros(0, dtype=dtype)
         return out.reshape(height, width) if keep_organized else out
+    if point_step <= 0:
+        raise PointCloudError(f'point_step {point_step} with {height * width} points')
     if row_step < point_step * width:
         raise PointCloudError(f'row_step {row_step} < point_step {point_step} * width {width}')
     if raw.size < row_step * (height - 1) + point_step * width:

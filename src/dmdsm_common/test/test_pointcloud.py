@@ -1,5 +1,7 @@
 """PointCloud2 <-> numpy: layouts, byte order, sub-arrays, and decoding by rosbags."""
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 from sensor_msgs.msg import PointCloud2, PointField
@@ -103,6 +105,27 @@ def test_bad_layouts_are_rejected():
     msg = pc.from_array(np.zeros(10, pc.make_dtype([('x', np.float32)])))
     msg.data = msg.data[:-1]
     with pytest.raises(pc.PointCloudError, match='data holds'):
+        pc.to_array(msg)
+
+
+@pytest.mark.parametrize('case', ['huge_count', 'zero_point_step', 'negative_offset',
+                                  'negative_row_step'])
+def test_layouts_numpy_cannot_read_raise_point_cloud_error(case):
+    """A node catches PointCloudError on every cloud it decodes: a layout numpy itself
+    refuses (a count beyond a C int, an itemsize of 0, ...) must not escape as another type."""
+    good = pc.from_array(np.zeros(4, pc.make_dtype([('x', np.float32)])))
+    msg = SimpleNamespace(height=good.height, width=good.width, point_step=good.point_step,
+                          row_step=good.row_step, is_bigendian=False, data=bytes(good.data),
+                          fields=[SimpleNamespace(name='x', offset=0, datatype=7, count=1)])
+    if case == 'huge_count':
+        msg.fields[0].count = 2**31 - 1
+    elif case == 'zero_point_step':
+        msg.fields, msg.point_step, msg.row_step = [], 0, 0
+    elif case == 'negative_offset':
+        msg.fields[0].offset = -4
+    else:
+        msg.row_step, msg.height = -16, 2
+    with pytest.raises(pc.PointCloudError):
         pc.to_array(msg)
 
 
