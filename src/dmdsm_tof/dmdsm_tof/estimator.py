@@ -43,6 +43,7 @@ import numpy as np
 
 __all__ = [
     'BandEnvelope',
+    'COV_ENTRY_MAX',
     'EnvelopePeak',
     'EstimatorConfig',
     'ModalityResult',
@@ -331,6 +332,30 @@ class ToFResult:
 # --------------------------------------------------------------------------------------------
 
 
+#: largest |entry| of a covariance :func:`validate_raw_batch` accepts: the symmetrised matrix
+#: (entries up to this) and its eigenvalues (up to 3x this) stay finite in float64
+COV_ENTRY_MAX = float(np.finfo(np.float64).max) / 8
+
+
+def _not_psd(sym: np.ndarray, tol: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(not PSD, eigenvalues not computable) per matrix of the finite symmetric (K, 3, 3)
+    stack ``sym``: smallest eigenvalue below ``-tol`` (K,). One batched ``eigvalsh``; only if
+    it fails (LAPACK did not converge on some matrix) each matrix again alone, and those that
+    fail alone are marked ``not computable`` instead of failing the batch."""
+    try:
+        return np.linalg.eigvalsh(sym)[:, 0] < -tol, np.zeros(sym.shape[0], dtype=bool)
+    except np.linalg.LinAlgError:
+        pass
+    not_psd = np.zeros(sym.shape[0], dtype=bool)
+    failed = np.zeros(sym.shape[0], dtype=bool)
+    for k in range(sym.shape[0]):
+        try:
+            not_psd[k] = np.linalg.eigvalsh(sym[k])[0] < -tol[k]
+        except np.linalg.LinAlgError:
+            failed[k] = True
+    return not_psd, failed
+
+
 def validate_raw_batch(voltage: np.ndarray, sample_rate: np.ndarray | float,
                        direction: np.ndarray, position_cov: np.ndarray,
                        direction_cov: np.ndarray, expected_length: int | None = None,
@@ -344,8 +369,9 @@ def validate_raw_batch(voltage: np.ndarray, sample_rate: np.ndarray | float,
     row-major or (N, 3, 3). Checks, first failing reported: empty voltage, wrong length,
     NaN/Inf voltage, non-positive/non-finite sample rate, NaN/Inf ``position`` (N, 3) if
     given, zero or non-unit direction
-    (``| |v| - 1 | > unit_tol``), non-finite / non-symmetric / non-PSD covariance (tolerances
-    relative to the largest absolute entry).
+    (``| |v| - 1 | > unit_tol``), non-finite / overflowing (an entry beyond
+    :data:`COV_ENTRY_MAX`) / non-symmetric / non-PSD covariance (tolerances relative to the
+    largest absolute entry). A bad row never affects the result of another row.
     """
     if isinstance(voltage, np.ndarray) and voltage.ndim == 2:
         lengths = np.full(voltage.shape[0], voltage.shape[1])
@@ -380,13 +406,22 @@ def validate_raw_batch(voltage: np.ndarray, sample_rate: np.ndarray | float,
     finite = np.all(np.isfinite(c), axis=(1, 2))
     c = np.where(finite[:, None, None], c, 0.0)
     scale = np.max(np.abs(c), axis=(1, 2))
+    # a finite matrix with entries beyond COV_ENTRY_MAX would overflow c + c^T (and the
+    # eigen solver: inf in, LinAlgError for the whole stack): rejected on its own, and left
+    # out of the checks below like a non-finite one
+    huge = scale > COV_ENTRY_MAX
+    if np.any(huge):
+        c = np.where(huge[:, None, None], 0.0, c)
     ct = np.swapaxes(c, 1, 2)
     asym = np.max(np.abs(c - ct), axis=(1, 2)) > sym_tol * scale
-    not_psd = np.linalg.eigvalsh(0.5 * (c + ct))[:, 0] < -psd_tol * scale
+    not_psd, failed = _not_psd(0.5 * (c + ct), psd_tol * scale)
     for j, name in enumerate(('position_covariance', 'direction_covariance')):
         part = slice(j * n, (j + 1) * n)
         checks += [(~finite[part], f'{name} contains NaN/Inf'),
+                   (huge[part], lambda i, s=scale[part], name=name:
+                    f'{name} overflows (max |entry| {s[i]:.3g} > {COV_ENTRY_MAX:.3g})'),
                    (asym[part], f'{name} not symmetric'),
+                   (failed[part], f'{name} eigenvalues not computable'),
                    (not_psd[part], f'{name} not positive semi-definite')]
     reasons: list[str | None] = [None] * n
     if not np.any(np.logical_or.reduce([bad for bad, _ in checks])):

@@ -14,9 +14,12 @@ heap's free pages to the OS once (``dmdsm_common.memory.BacklogTrim``; ``memory_
 counter), so RSS follows what is in use instead of the backlog's high-water mark.
 
 Parameters that are not read-only may be changed at run time (``set_parameters``): a new
-value is checked against its range / choices and, with the other values, must give a valid
-estimator configuration (e.g. ``d_min < d_max``), else it is refused and nothing changes; an
-accepted change applies from the next batch on.
+value is checked against its range / choices and, with the other values, must give a working
+estimator (e.g. ``d_min < d_max``, OA and US windows that do not overlap and end inside the
+record: the whole stage is built from the would-be values before the change is accepted),
+else it is refused with the reason and nothing changes (a refusal past rclpy's own range /
+type / read-only checks is also logged, counted as ``parameters_refused`` and shown as
+``last_parameter_refusal`` on /diagnostics); an accepted change applies from the next batch.
 
 Counter keys of rejections are the leading words of the reason, lower case, joined by ``_``
 (``'non-unit direction (|v| = 2)'`` -> ``rejected.non_unit_direction``).
@@ -117,34 +120,62 @@ class ToFNode(Node):
         self._stop = threading.Event()
         self._worker = threading.Thread(target=self._work, name='tof_worker', daemon=True)
         self._worker.start()
+        # (params, values, stage or None) checked by _check_params, for _apply_params
+        self._pending: tuple[list[Any], dict[str, Any], ToFStage | None] | None = None
         self.add_on_set_parameters_callback(self._check_params)
         self.add_post_set_parameters_callback(self._apply_params)
         self.get_logger().info(f"ready: method={self.values['method']} "
                                f"range={self.values['d_min']}..{self.values['d_max']} m")
 
-    def _check_params(self, params: list[Any]) -> SetParametersResult:
-        """Refuse a change that does not give a valid configuration (ranges, choices and
-        read-only flags are enforced by rclpy and :func:`declare_table` already)."""
+    def _prepare(self, params: list[Any]) -> tuple[dict[str, Any], ToFStage | None]:
+        """The values after ``params`` and the stage they need (None: the estimator values
+        are unchanged, the current stage stays).
+
+        Raises:
+            Exception: a value, or the combination, gives no working configuration (ranges,
+            choices and read-only flags are enforced by rclpy and :func:`declare_table`
+            already; this builds the whole :class:`ToFStage`, whose estimator checks e.g.
+            that the OA and US windows do not overlap and fit in the record).
+        """
         new = dict(self.values)
         for p in params:
-            if p.name not in NODE_TABLE:
-                continue
-            try:
+            if p.name in NODE_TABLE:
                 new[p.name] = NODE_TABLE[p.name].check(p.name, p.value)
-            except ValueError as exc:
-                return SetParametersResult(successful=False, reason=str(exc))
+        if all(new[k] == self.values[k] for k in TABLE):
+            return new, None
+        return new, ToFStage(estimator_config(new))
+
+    def _check_params(self, params: list[Any]) -> SetParametersResult:
+        """Refuse a change that does not give a working stage: nothing changes, the reason
+        is returned, logged and counted (``parameters_refused``, ``last_parameter_refusal``
+        on /diagnostics). An accepted change's stage is built here, so that
+        :meth:`_apply_params` only installs it and cannot fail."""
         try:
-            estimator_config(new)  # EstimatorConfig validates the combination
-        except ValueError as exc:
-            return SetParametersResult(successful=False, reason=str(exc))
+            new, stage = self._prepare(params)
+        except Exception as exc:  # noqa: BLE001 - whatever the stage raises refuses the change
+            reason = str(exc) or repr(exc)
+            change = ', '.join(f'{p.name}={p.value!r}' for p in params)
+            self.diag.count('parameters_refused')
+            self.diag.set('last_parameter_refusal', f'{change}: {reason}')
+            self.get_logger().warning(f'parameter change refused ({change}): {reason}')
+            return SetParametersResult(successful=False, reason=reason)
+        self._pending = (params, new, stage)
         return SetParametersResult(successful=True)
 
     def _apply_params(self, params: list[Any]) -> None:
-        """Apply accepted values: the worker uses the new stage from its next batch."""
-        for p in params:
-            if p.name in NODE_TABLE:
-                self.values[p.name] = NODE_TABLE[p.name].check(p.name, p.value)
-        self.stage = ToFStage(estimator_config(self.values))
+        """Install the values and stage :meth:`_check_params` built for ``params`` (rclpy
+        passes the same list to both); the worker uses the new stage from its next batch."""
+        pending, self._pending = self._pending, None
+        if pending is None or pending[0] is not params:  # not checked by us: never expected
+            try:
+                pending = (params, *self._prepare(params))
+            except Exception as exc:  # noqa: BLE001 - a post-set callback must not raise
+                self.get_logger().error(f'parameter change not applied: {exc}')
+                return
+        _, new, stage = pending
+        if stage is not None:
+            self.stage = stage
+        self.values = new
         self.get_logger().info('parameters changed: ' + ', '.join(
             f'{p.name}={p.value!r}' for p in params))
 

@@ -280,6 +280,54 @@ def test_validate_raw_batch_reasons_per_row_and_first_failing():
     assert r[4] == 'voltage contains NaN/Inf'
 
 
+def test_validate_raw_batch_huge_finite_covariance_rejects_only_its_row():
+    """A finite covariance too large to check (it overflowed the stacked eigenvalue check,
+    which then raised for every row) is rejected alone as overflowing; the other rows get
+    the reasons they get without it, and a large one that does not overflow still passes."""
+    v, fs, d, pc, dc = _good()
+    n = 6
+    volt, dirs = np.tile(v, (n, 1)), np.tile(d, (n, 1))
+    pcs, dcs = np.tile(pc, (n, 1)), np.tile(dc, (n, 1))
+    pcs[1] = 1.7e308                                    # all nine entries
+    dcs[2] = np.diag([-9e307, 1.0, 1.0]).ravel()
+    dcs[3] = np.diag([1e-6, -1e-6, 1e-6]).ravel()       # not PSD, as before
+    pcs[4] = np.diag([1e300, 1e300, 1e300]).ravel()     # huge but checkable: valid
+    with np.errstate(all='raise'):  # no overflow anywhere in the check
+        r = validate_raw_batch(volt, fs, dirs, pcs, dcs, M)
+    assert r[1] == 'position_covariance overflows (max |entry| 1.7e+308 > 2.25e+307)'
+    assert r[2].startswith('direction_covariance overflows (max |entry| 9e+307')
+    assert r[3] == 'direction_covariance not positive semi-definite'
+    assert r[0] is None and r[4] is None and r[5] is None
+    keep = [0, 3, 4, 5]
+    assert [r[i] for i in keep] == validate_raw_batch(volt[keep], fs, dirs[keep], pcs[keep],
+                                                      dcs[keep], M)
+
+
+def test_validate_raw_batch_eigen_failure_rejects_only_its_row(monkeypatch):
+    """Should LAPACK not converge on one matrix of the stack, that row alone is rejected
+    (the others are checked one by one) instead of the batch raising LinAlgError."""
+    v, fs, d, pc, dc = _good()
+    n = 4
+    volt, dirs = np.tile(v, (n, 1)), np.tile(d, (n, 1))
+    pcs, dcs = np.tile(pc, (n, 1)), np.tile(dc, (n, 1))
+    pcs[1, 0] = 0.125       # the matrix the patched solver "fails" on
+    dcs[3] = np.diag([1e-6, -1e-6, 1e-6]).ravel()
+    eigvalsh = np.linalg.eigvalsh
+    calls = []
+
+    def failing(a):
+        calls.append(np.shape(a))
+        if np.any(np.asarray(a)[..., 0, 0] == 0.125):
+            raise np.linalg.LinAlgError('Eigenvalues did not converge')
+        return eigvalsh(a)
+
+    monkeypatch.setattr(np.linalg, 'eigvalsh', failing)
+    r = validate_raw_batch(volt, fs, dirs, pcs, dcs, M)
+    assert r == [None, 'position_covariance eigenvalues not computable', None,
+                 'direction_covariance not positive semi-definite']
+    assert calls[0] == (2 * n, 3, 3) and len(calls) == 1 + 2 * n  # the stack, then each
+
+
 def test_template_extraction_recovers_waveform():
     rng = np.random.default_rng(13)
     d = rng.uniform(0.008, 0.012, 200)

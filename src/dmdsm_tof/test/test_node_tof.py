@@ -19,7 +19,8 @@ from typing import Any
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
-from rcl_interfaces.srv import SetParameters
+from rcl_interfaces.srv import GetParameters, SetParameters, SetParametersAtomically
+from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import PointCloud2
 
@@ -214,6 +215,9 @@ def bad_pulses(good: RawScan, seq0: int) -> list[tuple[RawScan | bytes, str]]:
         np.diag([scale, scale, -scale]).reshape(9)
     make('direction_covariance_not_positive_semi_definite').direction_covariance = \
         np.diag([-dscale, dscale, dscale]).reshape(9)
+    # huge but finite: overflowed the batch's eigenvalue check (its whole batch was lost)
+    make('position_covariance_overflows').position_covariance = [1.7e308] * 9
+    make('direction_covariance_overflows').direction_covariance = [-1.7e308] * 9
     make('wrong_voltage_length').voltage = array.array('f', [0.0] * 12)
     make('wrong_voltage_length').voltage = good.voltage[:-1]
     make('wrong_voltage_length').voltage = good.voltage + array.array('f', [0.0])
@@ -329,6 +333,119 @@ def test_valid_parameter_change_takes_effect(tof: ToFGraph, raws: list[RawScan])
     tof.send(msgs)
     (cloud,) = tof.outputs_for(msgs, start)
     assert to_array(cloud).tobytes() == offline_rows(msgs)[0].astype(TOF_DTYPE).tobytes()
+
+
+# in range, but no working estimator (the windows overlap / leave the record; the template is
+# longer than a window; the background window leaves the record): (changes, words of the
+# reason the refusal must give)
+INCONSISTENT = [
+    ({'d_max': 0.05}, 'OA and US arrival windows overlap'),
+    ({'n_samples': 1000}, 'US window ends at sample 3101 > record length 1000'),
+    ({'sound_speed': 200.0}, 'US window ends at sample'),
+    ({'sample_rate': 1e5}, 'longer than window'),
+    ({'sample_rate': 1e9}, 'background window'),
+    ({'d_min': 0.001}, 'OA and US arrival windows overlap'),
+    ({'d_min': 0.001, 'd_max': 0.002}, 'OA and US arrival windows overlap'),
+]
+
+
+def set_atomically(tof: ToFGraph, changes: dict[str, Any]) -> Any:
+    """SetParametersAtomically of ``changes`` on the node; its SetParametersResult."""
+    client = tof.g.node.create_client(SetParametersAtomically,
+                                      f'{NODE}/set_parameters_atomically')
+    try:
+        req = SetParametersAtomically.Request(parameters=[
+            Parameter(k, value=v).to_parameter_msg() for k, v in changes.items()])
+        return tof.g.call(client, req, TIMEOUT).result
+    finally:
+        tof.g.node.destroy_client(client)
+
+
+def get_values(tof: ToFGraph, names: list[str]) -> dict[str, Any]:
+    """The node's current values of ``names`` (GetParameters)."""
+    client = tof.g.node.create_client(GetParameters, f'{NODE}/get_parameters')
+    try:
+        res = tof.g.call(client, GetParameters.Request(names=names), TIMEOUT)
+    finally:
+        tof.g.node.destroy_client(client)
+    return {n: parameter_value_to_python(v) for n, v in zip(names, res.values)}
+
+
+def status_after(tof: ToFGraph, t_ns: int) -> dict[str, str]:
+    """Values of the first status of the node on /diagnostics stamped after ``t_ns``
+    (wall clock): it holds every count made before ``t_ns``."""
+    found: dict[str, dict[str, str]] = {}
+
+    def ok() -> bool:
+        for msg in tof.diag.snapshot():
+            values = status_values(msg, NODE)
+            if values is not None and stamp_to_ns(msg.header.stamp) > t_ns:
+                found['values'] = values
+                return True
+        return False
+
+    tof.g.wait_until(ok, TIMEOUT, f'a status of {NODE} after the changes', [tof.proc])
+    return found['values']
+
+
+def test_in_range_but_inconsistent_parameters_refused_node_keeps_running(
+        tof: ToFGraph, raws: list[RawScan]) -> None:
+    """Values inside their ranges that give no working estimator (which an EstimatorConfig
+    alone does not see): each change refused with the estimator's reason, counted on
+    /diagnostics, no value changed, and the node alive and giving the same rows."""
+    names = sorted({k for changes, _ in INCONSISTENT for k in changes})
+    before = get_values(tof, names)
+    assert before == {k: TABLE[k].default for k in names}
+    refused0 = int(status_after(tof, time.time_ns()).get('parameters_refused', 0))
+    for changes, words in INCONSISTENT:
+        result = set_atomically(tof, changes)
+        assert not result.successful, f'{changes} was accepted'
+        assert words in result.reason, (changes, result.reason)
+        tof.proc.check_alive()
+        assert get_values(tof, names) == before, changes
+    result = tof.g.set_parameter(tof.params, 'd_max', 0.05)  # the same through SetParameters
+    assert not result.successful
+    assert 'OA and US arrival windows overlap' in result.reason
+    values = status_after(tof, time.time_ns())
+    assert int(values['parameters_refused']) == refused0 + len(INCONSISTENT) + 1
+    assert 'OA and US arrival windows overlap' in values['last_parameter_refusal']
+    assert 'd_max=0.05' in values['last_parameter_refusal']
+    assert get_values(tof, names) == before
+    start = len(tof.clouds())
+    msgs = [copy_raw(m, 5_000 + i) for i, m in enumerate(raws[:4])]
+    tof.send(msgs)
+    clouds = tof.outputs_for(msgs, start)
+    for cloud, msg, rows in zip(clouds, msgs, offline_rows(msgs)):
+        assert key_of(cloud) == key_of(msg)
+        assert to_array(cloud).tobytes() == rows.astype(TOF_DTYPE).tobytes()
+    tof.proc.check_alive()
+
+
+def test_consistent_estimator_change_accepted_and_applied(tof: ToFGraph,
+                                                          raws: list[RawScan]) -> None:
+    """A change of the windows that gives a working estimator (d_max 13 -> 12 mm, which moves
+    the rows by a little) is accepted, reported by get_parameters and used for the next
+    pulses; restoring it restores the default rows."""
+    msgs = [copy_raw(raws[7], 6_000)]
+    changed = ToFStage(estimator_config(resolve_table(TABLE, {'d_max': 0.012})))
+    want = changed.process_messages(msgs)[0][0]
+    assert want is not None and want.tobytes() != offline_rows(msgs)[0].tobytes()
+    try:
+        assert set_atomically(tof, {'d_max': 0.012}).successful
+        assert get_values(tof, ['d_max']) == {'d_max': 0.012}
+        start = len(tof.clouds())
+        tof.send(msgs)
+        (cloud,) = tof.outputs_for(msgs, start)
+        assert to_array(cloud).tobytes() == want.astype(TOF_DTYPE).tobytes()
+    finally:
+        assert set_atomically(tof, {'d_max': TABLE['d_max'].default}).successful
+    assert get_values(tof, ['d_max']) == {'d_max': TABLE['d_max'].default}
+    msgs = [copy_raw(raws[7], 6_001)]
+    start = len(tof.clouds())
+    tof.send(msgs)
+    (cloud,) = tof.outputs_for(msgs, start)
+    assert to_array(cloud).tobytes() == offline_rows(msgs)[0].astype(TOF_DTYPE).tobytes()
+    tof.proc.check_alive()
 
 
 # -- CPU priority ---------------------------------------------------------------------------

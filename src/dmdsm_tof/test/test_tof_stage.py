@@ -62,3 +62,30 @@ def test_mixed_lengths_are_processed_in_runs_in_order():
     results = ToFStage().process_messages([msgs[0], short, msgs[1], msgs[2]])
     assert [r[0] is None for r in results] == [False, True, False, False]
     assert 'wrong voltage length' in results[1][1]
+
+
+def test_huge_finite_covariance_rejects_that_pulse_alone():
+    """One pulse whose covariance is finite but too large to check (all nine entries
+    1.7e308; it made the batch's eigenvalue check raise, and every pulse of the batch was
+    rejected as unreadable): that pulse alone is rejected, with its reason, and every other
+    pulse gives exactly the rows it gives without it."""
+    msgs = _raws('aluminum_slot')
+    stage = ToFStage()
+    want = stage.process_messages(msgs)
+    assert all(rows is not None for rows, _ in want)
+    for k, field in [(0, 'position_covariance'), (17, 'position_covariance'),
+                     (36, 'direction_covariance')]:
+        bad = _raws('aluminum_slot')[k]
+        setattr(bad, field, [1.7e308] * 9)
+        batch = msgs[:k] + [bad] + msgs[k + 1:]
+        got = stage.process_messages(batch)
+        assert got[k][0] is None
+        assert got[k][1] == f'{field} overflows (max |entry| 1.7e+308 > 2.25e+307)'
+        for i, ((rows, reason), (ref, _)) in enumerate(zip(got, want)):
+            if i != k:
+                assert reason is None, (k, i, reason)
+                assert rows.tobytes() == ref.tobytes(), (k, i)
+        out = stage.process(raw_to_arrays(batch))  # the arrays path (dmdsm process)
+        assert list(np.flatnonzero(~out.accepted)) == [k]
+        without = stage.process(raw_to_arrays(msgs[:k] + msgs[k + 1:]))
+        assert out.points.tobytes() == without.points.tobytes()
