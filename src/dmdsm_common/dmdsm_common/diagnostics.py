@@ -3,7 +3,9 @@
 A node owns one :class:`Diagnostics`; worker threads call :meth:`count` / :meth:`reject`, and
 a 1 Hz timer publishes a ``DiagnosticArray`` with one status per node holding every counter,
 the rates over the last period and the last rejection reason. A rejected input is logged
-(throttled) with its reason and counted under ``rejected.<reason key>``.
+with its reason and counted under ``rejected.<reason key>``; the log is throttled per reason
+key (at most one line a second for each, saying how many were not logged since), so a burst
+of one kind of bad input does not hide another kind.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
+LOG_PERIOD_S = 1.0  # shortest interval between two log lines of one rejection key
 
 
 class Diagnostics:
@@ -33,6 +36,7 @@ class Diagnostics:
         self._level = OK
         self._message = 'ok'
         self._last_reject = ''
+        self._logged: dict[str, tuple[float, int]] = {}  # key: (last log time, unlogged since)
         self.hardware_id = hardware_id
         self._pub = node.create_publisher(DiagnosticArray, topic,
                                           QoSProfile(depth=10,
@@ -60,13 +64,19 @@ class Diagnostics:
             return dict(self._counters)
 
     def reject(self, key: str, reason: str) -> None:
-        """Count a rejected input under ``rejected.<key>`` and log why (throttled)."""
+        """Count a rejected input under ``rejected.<key>`` and log why (at most one line a
+        second per ``key``)."""
+        now = time.monotonic()
         with self._lock:
             self._counters['rejected.' + key] = self._counters.get('rejected.' + key, 0) + 1
             self._counters['rejected'] = self._counters.get('rejected', 0) + 1
             self._last_reject = f'{key}: {reason}'
-        self._node.get_logger().warning(f'rejected input ({key}): {reason}',
-                                        throttle_duration_sec=1.0)
+            last, unlogged = self._logged.get(key, (-LOG_PERIOD_S, 0))
+            log = now - last >= LOG_PERIOD_S
+            self._logged[key] = (now, 0) if log else (last, unlogged + 1)
+        if log:
+            more = f' ({unlogged} more of these since the last line)' if unlogged else ''
+            self._node.get_logger().warning(f'rejected input ({key}): {reason}{more}')
 
     def status(self, level: int, message: str) -> None:
         """Set the overall level (OK/WARN/ERROR) and message of the node's status."""
