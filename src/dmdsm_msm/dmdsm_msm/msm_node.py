@@ -75,6 +75,8 @@ from dmdsm_msgs.msg import ClassSet, RawScan
 from dmdsm_msm.markers import boundary_cdr
 from dmdsm_msm.params import TABLE
 from dmdsm_msm.stage import (
+    CONTOUR_FIELDS,
+    FUSED_FIELDS,
     MapResult,
     MSMStage,
     build_map,
@@ -82,6 +84,7 @@ from dmdsm_msm.stage import (
     map_dtype,
     mbs_config,
     model_for_classes,
+    validate_cloud_rows,
 )
 
 CLASSIFY_BATCH_MAX = 256  # RawScans a classify call takes at most, when more are queued
@@ -108,7 +111,6 @@ NODE_TABLE = {
     'join_limit': ParamSpec(100_000, 'unmatched pulses kept per input while waiting for the '
                             'other input', 10, 10_000_000, read_only=True),
 }
-FUSED_FIELDS = ('x', 'y', 'z', 'cov_xx', 'modality', 'seq', 'scan_id')
 
 
 class MSMNode(Node):
@@ -140,6 +142,7 @@ class MSMNode(Node):
         self._pending_fused: collections.OrderedDict = collections.OrderedDict()
         self._contour: np.ndarray | None = None
         self._frame_id, self._stamp = '', None
+        self._map_frame: str | None = None  # the frame of every cloud in the map
         self._dirty = False
         self._generation = 0  # bumped by a reset: a map built before it is not published
         self._queue: queue.Queue = queue.Queue()
@@ -244,7 +247,10 @@ class MSMNode(Node):
             except queue.Empty:
                 return
             if generation == self._generation:
-                self._add_fused(data)
+                try:
+                    self._add_fused(data)
+                except Exception as exc:  # noqa: BLE001 - never end the classify thread
+                    self.diag.reject('bad_cloud', f'fused cloud: {exc!r}')
 
     def _add_fused(self, data: bytes) -> None:
         try:
@@ -253,21 +259,31 @@ class MSMNode(Node):
         except PointCloudError as exc:
             self.diag.reject('bad_cloud', str(exc))
             return
-        if any(f not in (rows.dtype.names or ()) for f in FUSED_FIELDS):
-            self.diag.reject('missing_fields', 'fused cloud lacks x/y/z/cov/modality/seq')
+        problem = validate_cloud_rows(rows, FUSED_FIELDS, FUSED_FIELDS[:-3])
+        if problem is not None:
+            self.diag.reject('bad_fused_cloud', f'fused cloud: {problem}')
             return
-        if self._fused_dtype is None:
-            self._fused_dtype = rows.dtype
-        elif rows.dtype != self._fused_dtype:
-            try:
-                rows = _in_layout(rows, self._fused_dtype)
-            except ValueError as exc:
-                self.diag.reject('layout_changed', str(exc))
-                return
-        with self._lock:
+        if not self._same_frame(msg.header.frame_id, 'fused cloud'):
+            return
+        with self._lock:  # a reset clears the layout and the frame with the map
+            if self._fused_dtype is None:
+                self._fused_dtype = rows.dtype
+            elif rows.dtype != self._fused_dtype:
+                try:
+                    rows = _in_layout(rows, self._fused_dtype)
+                except ValueError as exc:
+                    self.diag.reject('layout_changed', str(exc))
+                    return
             self._frame_id, self._stamp = msg.header.frame_id, msg.header.stamp
             for row in rows:
                 seq = int(row['seq'])
+                if seq in self._fused:
+                    # the newest measurement of a seq wins; a sensor restarted without a
+                    # reset re-uses seqs, which would mix two scans in one map
+                    self.diag.count('seq_reused')
+                    self.get_logger().warning(
+                        f'seq {seq} is already in the map: replaced (a new object or a '
+                        f'restarted sensor needs /dmdsm/msm/reset)', throttle_duration_sec=5.0)
                 if seq in self._probs:
                     self._fused[seq] = row
                     self._dirty = True
@@ -280,15 +296,42 @@ class MSMNode(Node):
         except PointCloudError as exc:
             self.diag.reject('bad_cloud', str(exc))
             return
+        problem = validate_cloud_rows(rows, CONTOUR_FIELDS)
+        if problem is not None:
+            self.diag.reject('bad_contour', f'contour: {problem}')
+            return
+        if not self._same_frame(msg.header.frame_id, 'contour'):
+            return
         with self._lock:
             self._contour = rows
             self._dirty = True
 
+    def _same_frame(self, frame_id: str, what: str) -> bool:
+        """Whether a cloud in ``frame_id`` may join the map: the map is in one frame, the
+        first cloud's after start-up or a reset; another frame is rejected."""
+        with self._lock:
+            frame = self._map_frame
+            if frame is None:
+                self._map_frame = frame_id
+                return True
+        if frame_id == frame:
+            return True
+        self.diag.reject('frame_changed', f'{what} in frame {frame_id!r}, the map is in '
+                         f'{frame!r} (call /dmdsm/msm/reset to start a map in another frame)')
+        return False
+
     def _remember(self, buf: collections.OrderedDict, seq: int, value: Any, what: str) -> None:
         buf[seq] = value
         if len(buf) > self.values['join_limit']:
-            buf.popitem(last=False)
-            self.diag.count(f'evicted.{what}')
+            old, _ = buf.popitem(last=False)
+            self._evicted(what, old)
+
+    def _evicted(self, what: str, seq: int) -> None:
+        other = 'RawScan' if what == 'fused' else 'fused point'
+        self.diag.count(f'evicted.{what}')
+        self.get_logger().warning(
+            f'{what} seq {seq} dropped: no {other} of that seq among the last '
+            f"{self.values['join_limit']} (join_limit)", throttle_duration_sec=5.0)
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response
                   ) -> Trigger.Response:
@@ -299,6 +342,8 @@ class MSMNode(Node):
             self._pending_raw.clear()
             self._pending_fused.clear()
             self._contour = None
+            self._map_frame = None
+            self._fused_dtype = None
             self._dirty = True
             self._generation += 1
         self.diag.count('resets')
@@ -363,7 +408,7 @@ class MSMNode(Node):
             while len(self._probs) > self.values['join_limit'] + len(self._fused):
                 oldest = next(s for s in self._probs if s not in self._fused)
                 del self._probs[oldest]
-                self.diag.count('evicted.raw')
+                self._evicted('raw', oldest)
         self.diag.count('classified', len(good))
 
     def _map_loop(self) -> None:
@@ -390,13 +435,14 @@ class MSMNode(Node):
                 args = (self.stage.config, self.stage.n_classes, fused, probs, contour)
                 result = (self._background.run(build_map, *args, stop=self._stop)
                           if self._background is not None else build_map(*args))
+                # serialised straight from numpy (the band's points: no Point objects)
+                markers = boundary_cdr(result, contour, frame_id, stamp,
+                                       self.stage.class_names)
             except InterruptedError:  # stopping
                 return
             except Exception as exc:  # noqa: BLE001 - incl. a child that died (replaced next)
                 self.diag.reject('map_failed', repr(exc))
                 continue
-            # serialised straight from numpy (the band's points: no Point objects)
-            markers = boundary_cdr(result, contour, frame_id, stamp, self.stage.class_names)
             with self._lock:
                 if generation != self._generation:  # reset while building: drop it
                     continue

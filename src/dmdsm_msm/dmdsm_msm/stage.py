@@ -28,6 +28,46 @@ from dmdsm_msm.mbs import Hyperplane, MBSConfig, MBSResult, msm_labels
 #: The three scan-point fields carried over from the fused rows into the map.
 _PASS = ('x', 'y', 'z', *COV_FIELDS)
 
+#: Fields the map needs from a /dmdsm/fusion/points cloud.
+FUSED_FIELDS = (*_PASS, 'modality', 'seq', 'scan_id')
+
+#: Fields the map needs from a /dmdsm/fusion/contour cloud.
+CONTOUR_FIELDS = (*_PASS, 'nx', 'ny', 'nz', 'band', 'modality', 'seq', 'scan_id')
+
+SEQ_LIMIT = 2 ** 32  # the clouds carry seq as UINT32
+
+
+def validate_cloud_rows(rows: np.ndarray, fields: tuple[str, ...],
+                        finite: tuple[str, ...] = ('x', 'y', 'z')) -> str | None:
+    """Why decoded cloud rows cannot enter the map, or None if they can.
+
+    Checked: every field of ``fields`` present and scalar (PointField count 1); the fields of
+    ``finite`` (and, for fused points, the covariance) finite; seq a whole number in
+    [0, 2**32); modality 0 (interpolated), 1 (OA), 2 (US) or 3 (fused).
+    """
+    names = rows.dtype.names or ()
+    missing = [f for f in fields if f not in names]
+    if missing:
+        return f"cloud lacks fields {', '.join(missing)}"
+    multi = [f for f in fields if rows.dtype[f].shape != ()]
+    if multi:
+        return f"fields {', '.join(multi)} have count > 1 (expected one value per point)"
+    if rows.size == 0:
+        return None
+    bad = [f for f in finite if not np.all(np.isfinite(rows[f]))]
+    if bad:
+        return f"non-finite values in {', '.join(bad)}"
+    seq = rows['seq']
+    whole = seq.dtype.kind != 'f' or bool(np.all(np.isfinite(seq)) and np.all(seq == np.round(seq)))
+    if not whole:
+        return 'seq must be a whole number'
+    if np.any(seq < 0) or np.any(seq >= SEQ_LIMIT):
+        return f'seq outside [0, 2**32): {seq.min()} .. {seq.max()}'
+    modality = rows['modality']
+    if not np.all(np.isin(modality, (0, 1, 2, 3))):
+        return f'modality must be 0..3, got {sorted(set(modality.tolist()))}'
+    return None
+
 
 def map_dtype(n_classes: int) -> np.dtype:
     """Fields of /dmdsm/msm/map for ``n_classes`` classes (SPEC §5 plus scan_id, bcc)."""

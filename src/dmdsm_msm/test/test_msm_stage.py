@@ -49,3 +49,31 @@ def test_map_does_not_depend_on_arrival_order():
     truth = (fused['z'] < 0.09).astype(int)
     assert np.mean(a.rows['label'] == truth) >= 0.95
     assert len(a.hyperplanes) == 1
+
+
+def test_validate_cloud_rows_names_each_problem() -> None:
+    """What msm_node checks before a fused cloud or contour enters the map."""
+    from dmdsm_msm.stage import FUSED_FIELDS, validate_cloud_rows
+
+    dt = np.dtype([(f, np.float32) for f in FUSED_FIELDS[:-3]]
+                  + [('modality', np.uint8), ('seq', np.uint32), ('scan_id', np.uint32)])
+    rows = np.zeros(3, dt)
+    rows['modality'], rows['seq'] = 3, [1, 2, 3]
+    assert validate_cloud_rows(rows, FUSED_FIELDS, FUSED_FIELDS[:-3]) is None
+    assert validate_cloud_rows(rows[:0], FUSED_FIELDS) is None
+    bad = rows.copy()
+    bad['cov_zz'][1] = np.inf
+    assert validate_cloud_rows(bad, FUSED_FIELDS, FUSED_FIELDS[:-3]) == \
+        'non-finite values in cov_zz'
+    bad = rows.copy()
+    bad['modality'][0] = 7
+    assert 'modality must be 0..3' in validate_cloud_rows(bad, FUSED_FIELDS)
+    fseq = np.zeros(3, [(n, np.float64 if n == 'seq' else dt[n]) for n in dt.names])
+    fseq['modality'] = 3
+    for value, says in ((2.5, 'whole number'), (np.nan, 'whole number'),
+                        (-1.0, 'outside [0, 2**32)'), (2.0 ** 32, 'outside [0, 2**32)')):
+        fseq['seq'][2] = value
+        assert says in validate_cloud_rows(fseq, FUSED_FIELDS), value
+    sub = np.zeros(2, [*[(n, dt[n]) for n in dt.names if n != 'x'], ('x', np.float32, (2,))])
+    assert 'x have count > 1' in validate_cloud_rows(sub, FUSED_FIELDS)
+    assert validate_cloud_rows(rows[['x', 'y']], FUSED_FIELDS).startswith('cloud lacks fields z')

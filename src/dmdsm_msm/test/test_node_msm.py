@@ -345,6 +345,90 @@ def test_reset_clears_map(graph: MSMGraph, offline: Offline, raws: list[RawScan]
     assert_same_map(live, offline.stage.build_map(fused, probs, None).rows)
 
 
+def _with_float_seq(rows: np.ndarray, seq: float) -> np.ndarray:
+    """``rows`` in a layout whose seq is FLOAT64, set to ``seq``."""
+    dt = np.dtype([(n, np.float64 if n == 'seq' else rows.dtype[n]) for n in rows.dtype.names])
+    out = np.zeros(rows.shape, dt)
+    for n in rows.dtype.names:
+        out[n] = rows[n]
+    out['seq'] = seq
+    return out
+
+
+def test_bad_clouds_rejected_alone_map_goes_on(graph: MSMGraph, offline: Offline,
+                                              raws: list[RawScan]) -> None:
+    """Fused clouds and contours that cannot enter the map (NaN position, a NaN float seq,
+    a missing covariance field, a PointField count numpy cannot build, another frame, a
+    contour without normals, a contour of point_step 0) are each rejected with its reason on
+    /diagnostics; the node and its classify thread go on: the map of the good pulses equals
+    the offline one. After a reset a map in another frame is accepted."""
+    assert graph.g.call(graph.reset, Trigger.Request()).success
+    idx = offline.scan[:10]
+    new = [copy_raw(raws[i], 50_000 + i) for i in idx]
+    fused = np.concatenate([offline.fused[i] for i in idx])
+    fused['seq'] = [m.seq for m in new]
+    stamp = new[0].header.stamp
+    nan_x = fused[:1].copy()
+    nan_x['x'] = math.nan
+    no_cov = fused[:1][[n for n in fused.dtype.names if n != 'cov_yy']]
+    huge = from_array(fused[:1], 'base', stamp)
+    huge.fields[0].count = 2**31 - 1
+    no_normals = offline.contour[[n for n in offline.contour.dtype.names if n != 'nx']]
+    step0 = from_array(offline.contour, 'base', stamp)
+    step0.fields, step0.point_step, step0.row_step = [], 0, 0
+    before = latest_status(graph.diag, '/msm_node')
+    counts0 = {k: int(v) for k, v in (before[2] if before else {}).items()
+               if k.startswith('rejected') and not k.endswith('.rate_hz')}
+    m0 = len(graph.map)
+    graph.send_raw(new)
+    bad = [from_array(nan_x, 'base', stamp),
+           from_array(_with_float_seq(fused[:1], math.nan), 'base', stamp),
+           from_array(no_cov, 'base', stamp), huge,
+           from_array(fused[1:2], 'elsewhere', stamp)]
+    for k, (rows, msg) in enumerate(zip(fused, new)):
+        graph.fused_pub.publish(from_array(rows[None], 'base', msg.header.stamp))
+        if k < len(bad):
+            graph.fused_pub.publish(bad[k])
+    graph.contour_pub.publish(from_array(no_normals, 'base', stamp))
+    graph.contour_pub.publish(step0)
+    probs = np.concatenate([offline.stage.classify(raw_to_arrays([raws[i]]).voltage)
+                            for i in idx])
+    live = graph.wait_map(m0, lambda r: r.size == len(idx), f'a map of the {len(idx)} good '
+                          'points')
+    assert_same_map(live, offline.stage.build_map(fused, probs, None).rows)
+
+    def grew(key: str) -> int:
+        return int(values.get(key, 0)) - counts0.get(key, 0)
+
+    want = {'rejected.bad_fused_cloud': 3, 'rejected.bad_cloud': 2,
+            'rejected.frame_changed': 1, 'rejected.bad_contour': 1}
+    values: dict[str, str] = {}
+
+    def all_counted(lvl: int, msg: str, v: dict) -> bool:
+        values.clear()
+        values.update(v)
+        return all(grew(k) >= n for k, n in want.items())
+
+    graph.wait_status('/msm_node', all_counted, 'the seven rejections of msm_node')
+    assert {k: grew(k) for k in want} == want
+    said = ('non-finite values in x', "in frame 'elsewhere', the map is in 'base'",
+            'lacks fields nx', 'point_step 0')  # the first line of each reason key
+    graph.g.wait_until(lambda: all(s in graph.msm.output() for s in said), TIMEOUT,
+                       'the reasons in the log', graph.procs)
+    graph.msm.check_alive()
+    # a reset forgets the frame: a map in another frame is then accepted
+    m1 = len(graph.map)
+    assert graph.g.call(graph.reset, Trigger.Request()).success
+    graph.wait_map(m1, lambda r: r.size == 0, 'the empty map after reset')
+    m2 = len(graph.map)
+    for rows, msg in zip(fused[:4], new[:4]):
+        graph.fused_pub.publish(from_array(rows[None], 'elsewhere', msg.header.stamp))
+    moved = [copy_raw(m, m.seq) for m in new[:4]]
+    graph.send_raw(moved)
+    live = graph.wait_map(m2, lambda r: r.size == 4, 'a map of 4 points in frame elsewhere')
+    assert graph.map.snapshot()[-1].header.frame_id == 'elsewhere'
+
+
 @pytest.mark.skipif(not hasattr(os, 'SCHED_IDLE'), reason='Linux scheduling only')
 def test_map_built_in_an_idle_child_that_is_replaced_when_killed(
         graph: MSMGraph, offline: Offline, raws: list[RawScan]) -> None:
