@@ -55,3 +55,38 @@ def test_run_composed_stages_in_one_process_same_results(tmp_path):
     assert counts['/dmdsm/fusion/points'] == n and counts['/dmdsm/msm/map'] >= 1
     metrics = json.loads(met.read_text())
     assert metrics['live_equals_offline'] is True, metrics['live_vs_offline']
+
+
+def test_ctrl_c_before_the_end_exits_130_with_the_bag_closed(tmp_path):
+    """SIGINT while a finite source runs: every process stopped, the bag closed and readable
+    (what was recorded so far), exit code 130 (interrupted), no figure or metrics claimed."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from dmdsm_common.testing import loopback_env, pick_domain_id
+
+    bag, met = tmp_path / 'bag', tmp_path / 'm.json'
+    proc = subprocess.Popen(
+        [sys.executable, '-m', 'dmdsm_bringup.cli', 'run', '--sim', 'water_bottle', '--rate',
+         '2', '--record', str(bag), '--metrics', str(met)],
+        env=loopback_env(pick_domain_id()), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+        text=True)
+    lines: list[str] = []
+    deadline = time.monotonic() + 120
+    assert proc.stdout is not None
+    for line in proc.stdout:  # the recorder is up once the graph says so
+        lines.append(line)
+        if 'pulses fused' in line or time.monotonic() > deadline:
+            break
+    time.sleep(3.0)  # ~6 of the 20 pulses at 2/s
+    proc.send_signal(signal.SIGINT)
+    out, _ = proc.communicate(timeout=120)
+    text = ''.join(lines) + out
+    assert proc.returncode == 130, text
+    assert 'interrupted' in text and not met.exists()
+    n = load_scene(scene_path('water_bottle')).n_points
+    with BagReader(bag) as r:
+        raw = r.topics['/dmdsm/raw'].count
+    assert 0 < raw < n, text

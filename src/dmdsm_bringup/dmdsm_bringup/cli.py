@@ -18,12 +18,47 @@ class UsageError(Exception):
     """Bad input from the user: printed without a traceback, exit code 2."""
 
 
+def _check_figure_path(arg: str | None) -> None:
+    """Refuse a --figure / -o PNG whose format matplotlib cannot write, before any work."""
+    if not arg:
+        return
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    kinds = FigureCanvasBase.get_supported_filetypes()
+    suffix = Path(arg).suffix.lower().lstrip('.')
+    if suffix not in kinds:
+        raise UsageError(f'figure {arg}: unknown image format {suffix!r}; use one of '
+                         f"{', '.join(sorted(kinds))} (e.g. {Path(arg).stem or 'figure'}.png)")
+
+
+def _check_new_file(arg: str | None, what: str) -> None:
+    """Refuse an output file path that is a directory, before any work (its parent
+    directories are created when it is written)."""
+    if arg and Path(arg).is_dir():
+        raise UsageError(f'{what} {arg} is a directory; give a file name')
+
+
+def _note_msm(result) -> None:
+    """Say on stderr when the MSM stage did not run (the output then has no /dmdsm/msm/*)."""
+    if result.msm is None and result.msm_note:
+        print(f'note: no material/structure map: {result.msm_note}', file=sys.stderr)
+
+
+def _unknown_scene(arg: str) -> str:
+    from dmdsm_driver.scene import SCENE_NAMES
+
+    return (f'no scene {arg}: give a scene YAML file or a shipped scene name '
+            f"({', '.join(SCENE_NAMES)})")
+
+
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from dmdsm_bringup.simulate import resolve_scene, simulate_to_bag
     from dmdsm_driver.scene import SceneError, load_scene
 
+    path = resolve_scene(args.scene)
+    if not path.is_file():
+        raise UsageError(_unknown_scene(args.scene))
     try:
-        path = resolve_scene(args.scene)
         scene = load_scene(path)
         text = path.read_text()
     except (SceneError, FileNotFoundError, OSError) as exc:
@@ -46,6 +81,8 @@ def _cmd_process(args: argparse.Namespace) -> int:
         raise UsageError(f'output {out} exists; remove it or pass another -o')
     if args.params and not Path(args.params).is_file():
         raise UsageError(f'no parameter file {args.params}')
+    _check_figure_path(args.figure)
+    _check_new_file(args.metrics, '--metrics')
     try:
         from dmdsm_driver.bag import BagReader
 
@@ -55,9 +92,10 @@ def _cmd_process(args: argparse.Namespace) -> int:
         with Progress(total, 'process') as prog:
             # the scores (contour errors, TPR ablation) only when --metrics asks for them
             result = pipeline.process(Path(args.bag), out, args.params, progress=prog.advance,
-                                      scores=bool(args.metrics))
+                                      scores=bool(args.metrics), model=args.model)
     except (BagError, pipeline.PipelineError) as exc:
         raise UsageError(str(exc)) from exc
+    _note_msm(result)
     print(f'{out}: {len(result.pulses)} pulses, {result.metrics["n_scan_points"]} scan points, '
           f'{result.metrics["n_contour_points"]} contour points')
     if args.metrics:
@@ -91,7 +129,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if args.sim is not None:
         opts.scene = resolve_scene(args.sim)
         if not opts.scene.is_file():
-            raise UsageError(f'no scene {args.sim} (a YAML file or a shipped scene name)')
+            raise UsageError(_unknown_scene(args.sim))
     elif args.play is not None:
         opts.bag = Path(args.play)
         if not opts.bag.is_dir():
@@ -100,6 +138,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         opts.port = args.port
     if (args.figure or args.metrics) and opts.record is None:
         raise UsageError('--figure and --metrics are computed from the recording: add --record')
+    _check_figure_path(args.figure)
+    _check_new_file(args.metrics, '--metrics')
     try:
         report = graph.run(opts)
     except HarnessError as exc:
@@ -107,6 +147,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
         return EXIT_FAILED
     print(f'live graph: {report.fused_messages} pulses in {report.seconds:.1f} s'
           + (f'; bag {report.record}' if report.record else ''))
+    if report.interrupted and report.pulses_expected is not None:
+        # a finite source stopped before its end: the recording is closed and readable,
+        # but it is not the scan the figure and metrics would claim to be
+        if args.figure or args.metrics:
+            print(f'dmdsm run: interrupted before the end of the source; no figure or '
+                  f'metrics (`dmdsm process {report.record} -o OUT --figure ... --metrics ...` '
+                  f'scores the partial recording)', file=sys.stderr)
+        return EXIT_INTERRUPTED
     if opts.record is not None and (args.figure or args.metrics):
         return _score_recording(opts.record, args)
     return graph.main_exit_code(report)
@@ -118,7 +166,8 @@ def _score_recording(bag: Path, args: argparse.Namespace) -> int:
     from dmdsm_bringup import pipeline
     from dmdsm_bringup.compare import compare_live_offline
 
-    result = pipeline.run(bag, args.params)
+    result = pipeline.run(bag, args.params, model=args.model)
+    _note_msm(result)
     same = compare_live_offline(bag, result)
     result.metrics['live_equals_offline'] = same.ok
     result.metrics['live_vs_offline'] = same.summary
@@ -139,10 +188,14 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     from dmdsm_bringup.plot import plot_result
     from dmdsm_driver.bag import BagError
 
+    if args.params and not Path(args.params).is_file():
+        raise UsageError(f'no parameter file {args.params}')
+    _check_figure_path(args.output)
     try:
-        result = pipeline.run(Path(args.bag), args.params)
+        result = pipeline.run(Path(args.bag), args.params, model=args.model)
     except (BagError, pipeline.PipelineError) as exc:
         raise UsageError(str(exc)) from exc
+    _note_msm(result)
     plot_result(result, Path(args.output))
     print(f'figure: {args.output}')
     return EXIT_OK
@@ -153,6 +206,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from dmdsm_driver.bag import BagError
 
     out = Path(args.output)
+    _check_new_file(args.output, 'model')
     windows = None  # None: the shipped models' ensemble windows
     if args.windows is not None:
         try:
@@ -179,7 +233,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser('simulate', help='write a bag of RawScan + GroundTruth for a scene',
                        description='Simulate every pulse of SCENE (a YAML file or the name of '
                        'a shipped scene such as water_bottle) into a rosbag2 MCAP bag: '
-                       '/dmdsm/raw, /dmdsm/sim/truth, /dmdsm/sim/classes. No DDS involved.')
+                       '/dmdsm/raw, /dmdsm/sim/truth, /dmdsm/sim/classes and /dmdsm/sim/scene '
+                       '(the scene YAML). No DDS involved.')
     p.add_argument('scene', metavar='SCENE')
     p.add_argument('-o', '--output', required=True, metavar='BAG', help='new bag directory')
     p.add_argument('--seed', type=int, default=None, help="noise seed (default: the scene's)")
@@ -192,6 +247,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('bag', metavar='BAG')
     p.add_argument('-o', '--output', required=True, metavar='OUT', help='new bag directory')
     p.add_argument('--params', metavar='FILE', help='ROS 2 parameter file (as for the nodes)')
+    p.add_argument('--model', help="classifier model file or shipped model name (default: "
+                   "msm_node's model parameter, else the shipped model of the bag's classes)")
     p.add_argument('--figure', metavar='PNG', help='also draw the MSM figure')
     p.add_argument('--metrics', metavar='JSON', help='write metrics (needs truth in the bag)')
     p.set_defaults(func=_cmd_process)
@@ -218,11 +275,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser('plot', help='the MSM figure of a bag',
-                       description='Points, contour with its 95 %% band, labels with class '
+                       description='Points, contour with its 95 % band, labels with class '
                        'names, detected and true boundaries; 3-D for multi-scan objects.')
     p.add_argument('bag', metavar='BAG')
     p.add_argument('-o', '--output', required=True, metavar='PNG')
     p.add_argument('--params', metavar='FILE', help='ROS 2 parameter file (as for the nodes)')
+    p.add_argument('--model', help='classifier model file or shipped model name (as for '
+                   'process)')
     p.set_defaults(func=_cmd_plot)
 
     p = sub.add_parser('train', help='fit the material/structure classifier from bags',

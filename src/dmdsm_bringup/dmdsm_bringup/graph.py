@@ -68,6 +68,7 @@ class RunReport:
     log_dir: Path
     seconds: float
     msm: bool
+    interrupted: bool = False  # stopped by SIGINT / SIGTERM (Ctrl-C), not by the source's end
 
 
 def _ros_args(opts: RunOptions) -> list[str]:
@@ -198,7 +199,7 @@ def run(opts: RunOptions, say=print) -> RunReport:
     for s, handler in old.items():
         signal.signal(s, handler)
     return RunReport(expected, len(fused), opts.record, log_dir or Path('.'),
-                     time.monotonic() - t0, msm_on)
+                     time.monotonic() - t0, msm_on, interrupted=stop['requested'])
 
 
 WARM_SEQ = 0xFFFFFFFF

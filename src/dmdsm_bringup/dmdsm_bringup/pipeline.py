@@ -214,7 +214,8 @@ def msm_stage(values: dict[str, Any], classes: list[str] | None) -> tuple[Any, s
             classes
         path = model_for_classes(wanted) if wanted else None
         if path is None:
-            return None, f'no shipped model for classes {wanted}; pass msm_node.model'
+            return None, (f'no shipped model for the classes {wanted}; give one with --model '
+                          f'(or msm_node.model in a --params file)')
         values['model'] = str(path)
     try:
         return load_stage(values), ''
@@ -313,13 +314,17 @@ class _InlinePool:
 def run(bag_path: Path, params_file: str | None = None,
         progress: Callable[[int], None] | None = None, chunk: int = 256,
         on_pulses: Callable[[list[PulseResult], BagInputs], None] | None = None,
-        threads: bool = True, scores: bool = True) -> PipelineResult:
+        threads: bool = True, scores: bool = True, model: str | None = None
+        ) -> PipelineResult:
     """Run every stage over the RawScans of ``bag_path`` (in bag order). ``on_pulses`` is
     called with the pulse results (ToF and fusion done) and the input records before the
     contour is computed. ``threads=False`` classifies and computes the contour in this
     thread (same results; for profiling); ``scores=False`` leaves the scores out of
-    ``metrics`` (see :func:`metrics`)."""
+    ``metrics`` (see :func:`metrics`); ``model`` replaces msm_node's ``model`` parameter
+    (a model file or a shipped model name)."""
     params = node_params(params_file)
+    if model:
+        params['msm_node']['model'] = model
     tof = ToFStage(estimator_config(params['tof_node']))
     model = ContourModel(contour_config(params['fusion_node']))
     # The bag is read chunk by chunk while the stages run; BOSS classifies the chunks' scan
@@ -502,8 +507,8 @@ def write_bag(result: PipelineResult, out_bag: Path) -> None:
 
 
 def process(bag_path: Path, out_bag: Path, params_file: str | None = None,
-            progress: Callable[[int], None] | None = None, scores: bool = True
-            ) -> PipelineResult:
+            progress: Callable[[int], None] | None = None, scores: bool = True,
+            model: str | None = None) -> PipelineResult:
     """``run`` + ``write_bag`` in one pass, the same bag: the input copy and the per-pulse
     clouds are written on a thread while this one computes the contour and the map (writing
     is compression and I/O; the contour is numpy). ``out_bag`` must not exist."""
@@ -515,7 +520,8 @@ def process(bag_path: Path, out_bag: Path, params_file: str | None = None,
         pending.append(pool.submit(_write_pulses, writer, inputs, pulses))
 
     try:
-        result = run(bag_path, params_file, progress, on_pulses=start, scores=scores)
+        result = run(bag_path, params_file, progress, on_pulses=start, scores=scores,
+                     model=model)
         for fut in pending:
             fut.result()  # the writer thread's exception, if any, is raised here
         _write_products(writer, result)
