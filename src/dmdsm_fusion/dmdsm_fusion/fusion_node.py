@@ -17,15 +17,23 @@ it against the offline contour). A child that dies during a contour is counted
 ``/dmdsm/fusion/reset`` (std_srvs/Trigger) clears the contour for a new object; the next
 contour published is empty, and no contour computed before the reset is published after it.
 
-An input cloud is rejected (no output, counted under ``rejected.<reason>`` on /diagnostics)
-when its layout is inconsistent (``bad_cloud``), it lacks a required field
-(``missing_fields``), a position, covariance, beam direction or sigma_range is not finite
-(``non_finite``), a covariance is not positive semi-definite or holds less than
-sigma_range^2 along the beam (``bad_covariance``), a modality is not 1 (OA) or 2 (US)
-(``bad_modality``) or a seq has two rows of one modality (``duplicate_rows``):
+An input cloud is rejected (no output, counted under ``rejected.<reason>`` on /diagnostics,
+logged throttled) when its layout is inconsistent (``bad_cloud``), it lacks a required field
+(``missing_fields``) or has one with PointField count > 1 (``bad_fields``), a position,
+covariance, beam direction or sigma_range is not finite (``non_finite``), a seq or scan_id is
+no uint32 integer (``bad_seq``, ``bad_scan_id``), a position lies beyond 10 km of the origin
+(``bad_position``), a beam direction is zero or not unit (``bad_direction``), sigma_range is
+not positive or a covariance is not positive semi-definite or holds less than sigma_range^2
+along the beam (``bad_covariance``), a modality is not 1 (OA) or 2 (US) (``bad_modality``) or
+a seq has two rows of one modality (``duplicate_rows``):
 :func:`dmdsm_fusion.stage.validate_tof_rows` (through ``validate_tof_batch``), the check
-``dmdsm process`` makes too. A pulse whose fusion fails numerically anyway is rejected alone
-(``fusion_failed``).
+``dmdsm process`` makes too. A pulse whose fusion fails numerically anyway (or gives a
+non-finite point) is rejected alone (``fusion_failed``). The contour is in one frame: the
+``header.frame_id`` of the first cloud that adds points after start-up or a reset; a cloud in
+another frame is rejected (``frame_changed``) until a reset (the empty frame_id is a frame
+name like any other). Each message is accounted for alone: whatever fails while one message
+is handled (``internal_error`` if unforeseen) rejects that message, not the others queued
+with it.
 
 Parameters that are not read-only may be changed at run time: ``contour_rate`` applies from
 the next period, the ``contour.*`` values from the next contour (recomputed at once).
@@ -55,7 +63,6 @@ from dmdsm_common.params import (
     intake_period,
 )
 from dmdsm_common.pointcloud import (
-    PointCloudError,
     concat_rows,
     dense_flags,
     from_cdr,
@@ -71,7 +78,9 @@ from dmdsm_fusion.stage import (
     FUSED_DTYPE,
     add_fused,
     contour_rows,
+    frame_problem,
     fuse_batch,
+    reason_key,
     validate_tof_batch,
 )
 
@@ -101,14 +110,8 @@ def _seqs(rows: np.ndarray) -> str:
     return ','.join(str(int(q)) for q in np.unique(rows['seq'])[:5])
 
 
-def reject_key(reason: str) -> str:
-    """Counter key of a :func:`validate_tof_rows` reason."""
-    for prefix, key in (('cloud lacks', 'missing_fields'), ('non-finite', 'non_finite'),
-                        ('modality', 'bad_modality'), ('more than one', 'duplicate_rows'),
-                        ('covariance not', 'bad_covariance'), ('sigma_range', 'bad_covariance')):
-        if reason.startswith(prefix):
-            return key
-    return 'invalid'
+#: Counter key of a :func:`validate_tof_rows` reason (``stage.reason_key``).
+reject_key = reason_key
 
 
 class FusionNode(Node):
@@ -127,8 +130,9 @@ class FusionNode(Node):
         self.model = ContourModel(contour_config(self.values))
         self._lock = threading.Lock()
         self._dirty = False
-        self._frame_id = ''
+        self._frame_id = ''  # header of the contour (of its last points)
         self._stamp = None
+        self._contour_frame: str | None = None  # frame of the contour's points; None: none yet
         self._generation = 0  # bumped by reset / contour parameter changes
         self._object = 0  # bumped by reset only: the object a queued message belongs to
         self._queue: queue.Queue = queue.Queue()
@@ -184,8 +188,11 @@ class FusionNode(Node):
         self.diag.count('received')
         try:
             msg = from_cdr(data)
-        except PointCloudError as exc:
+        except ValueError as exc:  # PointCloudError, or anything else malformed
             self.diag.reject('bad_cloud', str(exc))
+            return
+        except Exception as exc:  # noqa: BLE001 - a bad message must never kill the node
+            self.diag.reject('internal_error', f'decoding: {exc!r}')
             return
         if self._queue.qsize() >= self.values['queue_limit']:
             self.diag.reject('queue_full', f"worker queue holds {self.values['queue_limit']}")
@@ -197,6 +204,7 @@ class FusionNode(Node):
         with self._lock:
             n = len(self.model)
             self.model.reset()
+            self._contour_frame = None  # the next object's frame is learned anew
             self._generation += 1
             self._object += 1
             self._dirty = True
@@ -219,48 +227,86 @@ class FusionNode(Node):
             try:
                 self._process(msgs)
             except Exception as exc:  # noqa: BLE001 - a bad message must never kill the node
-                self.diag.reject('internal_error', repr(exc))
+                for _ in msgs:  # not reached unless the accounting itself failed
+                    self.diag.reject('internal_error', repr(exc))
 
-    def _process(self, queued: list[tuple[int, PointCloud2]]) -> None:
+    def _process(self, queued: list[tuple[int, Any]]) -> None:
         """Decode and check each (object, message), fuse the good ones together
         (``fuse_batch``: per message equal to fusing it alone), publish one cloud per message
         in arrival order; add to the contour only the points of the current object (a
         message taken before a reset still gets its fused point published, but it does not
-        enter the new object's contour)."""
-        decoded = []
-        for obj, msg in queued:
+        enter the new object's contour). Every message ends published or rejected on its
+        own: an unforeseen error rejects the messages not yet settled (``internal_error``,
+        one count each), never the others."""
+        settled = [False] * len(queued)
+        try:
+            self._process_batch(queued, settled)
+        except Exception as exc:  # noqa: BLE001 - a bad message must never kill the node
+            for i, done in enumerate(settled):
+                if not done:
+                    settled[i] = True
+                    self.diag.reject('internal_error', repr(exc))
+
+    def _reject(self, settled: list[bool], i: int, key: str, why: str) -> None:
+        settled[i] = True
+        self.diag.reject(key, why)
+
+    def _process_batch(self, queued: list[tuple[int, Any]], settled: list[bool]) -> None:
+        decoded = []  # (index into queued, object, message, rows)
+        for i, (obj, msg) in enumerate(queued):
             try:
-                decoded.append((obj, msg, to_array(msg)))
-            except PointCloudError as exc:
-                self.diag.reject('bad_cloud', str(exc))
-        good, sets = [], []
-        # the same check as dmdsm process
-        for (obj, msg, rows), why in zip(decoded,
-                                         validate_tof_batch([r for _, _, r in decoded])):
+                decoded.append((i, obj, msg, to_array(msg)))
+            except ValueError as exc:  # PointCloudError (to_array may raise plain ValueError)
+                self._reject(settled, i, 'bad_cloud', str(exc))
+            except Exception as exc:  # noqa: BLE001 - this message only
+                self._reject(settled, i, 'internal_error', f'decoding: {exc!r}')
+        good = []  # (index, object, message, rows)
+        # the same check as dmdsm process (never raises: a cloud it cannot check is a reason)
+        for item, why in zip(decoded, validate_tof_batch([d[3] for d in decoded])):
             if why is not None:
-                self.diag.reject(reject_key(why), why)
-                continue
-            good.append((obj, msg))
-            sets.append(rows)
+                self._reject(settled, item[0], reject_key(why), why)
+            else:
+                good.append(item)
         if not good:
             return
         stats: dict = {}
-        fused_sets = fuse_batch(sets, self.values['shared_pose'], self.values['gate_chi2'],
-                                stats)
+        fused_sets = fuse_batch([g[3] for g in good], self.values['shared_pose'],
+                                self.values['gate_chi2'], stats)
         if stats.get('gated'):
             self.diag.count('gated', stats['gated'])  # OA and US inconsistent: a mixture
-        for i, why in stats['errors'].items():
-            self.diag.reject('fusion_failed', f'seq {_seqs(sets[i])}: {why}')
-        done = [(o, m, f.astype(FUSED_DTYPE, copy=False))
-                for (o, m), f in zip(good, fused_sets) if f is not None]
-        dense = dense_flags([f for _, _, f in done], FUSED_DTYPE)  # is_dense of all at once
-        for (_, msg, fused), is_dense in zip(done, dense):
-            if publish_retrying(self._points_pub, to_cdr(fused, msg.header.frame_id,
-                                                         msg.header.stamp, is_dense=is_dense),
-                                self._stop, self.diag):
+        done = []  # (index, object, message, fused rows)
+        for j, ((i, obj, msg, rows), fused) in enumerate(zip(good, fused_sets)):
+            if fused is None:
+                why = stats['errors'].get(j, 'fusion failed')
+                self._reject(settled, i, 'fusion_failed', f'seq {_seqs(rows)}: {why}')
+            else:
+                done.append((i, obj, msg, fused.astype(FUSED_DTYPE, copy=False)))
+        with self._lock:  # one frame per contour: learned and compared under the reset's lock
+            accepted = []
+            for i, obj, msg, fused in done:
+                frame = msg.header.frame_id
+                if obj == self._object:  # messages of an earlier object never join it
+                    why = frame_problem(self._contour_frame, frame)
+                    if why is not None:
+                        self._reject(settled, i, 'frame_changed',
+                                     f'{why} (call /dmdsm/fusion/reset to start a contour in '
+                                     'another frame)')
+                        continue
+                    if fused.size and self._contour_frame is None:
+                        self._contour_frame = frame
+                accepted.append((i, obj, msg, fused))
+        dense = dense_flags([f for *_, f in accepted], FUSED_DTYPE)  # is_dense of all at once
+        for (i, _, msg, fused), is_dense in zip(accepted, dense):
+            try:
+                data = to_cdr(fused, msg.header.frame_id, msg.header.stamp, is_dense=is_dense)
+            except Exception as exc:  # noqa: BLE001 - this message only
+                self._reject(settled, i, 'internal_error', f'encoding: {exc!r}')
+                continue
+            settled[i] = True  # published (or given up while shutting down)
+            if publish_retrying(self._points_pub, data, self._stop, self.diag):
                 self.diag.count('published')
         with self._lock:  # the object is compared under the lock a reset takes
-            added = [(m, f) for o, m, f in done if f.size and o == self._object]
+            added = [(m, f) for _, o, m, f in accepted if f.size and o == self._object]
             if not added:
                 return
             add_fused(self.model, concat_rows([f for _, f in added], FUSED_DTYPE))

@@ -7,6 +7,7 @@ the offline path fuse identical inputs. No rclpy.
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import numpy as np
@@ -45,52 +46,126 @@ TOF_FIELDS = ('x', 'y', 'z', *COV_FIELDS, 'vx', 'vy', 'vz', 'sigma_range', 'moda
 
 _FLOATS = ('x', 'y', 'z', *COV_FIELDS, 'vx', 'vy', 'vz', 'sigma_range')
 
+#: Largest |x|, |y|, |z| [m] accepted. Beyond 10 km a FLOAT32 coordinate (SPEC §5) resolves
+#: about 1 mm, coarser than the sensor's errors, and the contour's GP loses its precision
+#: with the scale (one point at 1e30 m among good ones gives NaN contours until a reset).
+MAX_COORD = 1.0e4
+#: Largest | |v| - 1 | of a beam direction: the tof node's check of RawScan.direction
+#: (``validate_raw_batch``, unit_tol 1e-3) plus the float32 rounding of the ToF cloud.
+UNIT_TOL = 1.0e-3 + 1.0e-6
+_UINT32_MAX = 2 ** 32 - 1
+
+
+@functools.lru_cache(maxsize=64)
+def _layout_problem(dtype: np.dtype) -> str | None:
+    """Why clouds of ``dtype`` cannot be checked row by row, or None: a field of TOF_FIELDS
+    missing, or one that is not a single number per point (PointField count > 1)."""
+    names = dtype.names or ()
+    missing = [f for f in TOF_FIELDS if f not in names]
+    if missing:
+        return f"cloud lacks fields {', '.join(missing)}"
+    for f in TOF_FIELDS:
+        fdt = dtype.fields[f][0]
+        if fdt.shape != ():
+            return f'field {f} has count {int(np.prod(fdt.shape))}, expected 1'
+        if fdt.kind not in 'uif':
+            return f'field {f} has type {fdt}, expected a number'
+    return None
+
+
+def _not_uint32(col: np.ndarray) -> np.ndarray:
+    """Rows of ``col`` (seq or scan_id, any PointField type) whose value is no uint32:
+    negative, fractional, non-finite or beyond 2^32 - 1 (a FLOAT64 or INT32 field can hold
+    them; fusion and the published UINT32 fields cannot)."""
+    if col.dtype.kind == 'u' and col.dtype.itemsize <= 4:
+        return np.zeros(col.shape, bool)
+    c = col.astype(np.float64)
+    with np.errstate(invalid='ignore'):
+        return ~(np.isfinite(c) & (c >= 0) & (c <= _UINT32_MAX) & (np.floor(c) == c))
+
 
 def _row_checks(rows: np.ndarray) -> list[tuple[str, np.ndarray]]:
-    """The per-row checks of a TOF_FIELDS cloud, in order: (reason, failing rows). Rows
-    failing an earlier check are exempt from the later ones (no NaN reaches eigvalsh).
-    Eigenvalues are per matrix (one LAPACK call each), so a row's verdict does not depend on
-    the rows it is batched with."""
-    nonfinite = np.zeros(rows.size, bool)
-    for f in _FLOATS:
-        nonfinite |= ~np.isfinite(rows[f])
-    cov = unpack_covariance(rows).astype(np.float64)
-    cov[nonfinite] = np.eye(3)
+    """The per-row checks of a TOF_FIELDS cloud (of a layout :func:`_layout_problem` accepts),
+    in order: (reason, failing rows). Rows failing an earlier check are exempt from the later
+    ones (no NaN reaches eigvalsh). Eigenvalues are per matrix (one LAPACK call each), so a
+    row's verdict does not depend on the rows it is batched with.
+
+    Besides what fusion needs (finite values, a PSD covariance with sigma_range^2 along the
+    beam), the checks keep out what fusion would pass on to the contour and poison it until
+    a reset: a zero or non-unit beam direction (the contour's off-surface training points
+    are x -+ delta v / |v|: NaN for v = 0), a non-positive sigma_range or no variance along
+    the beam (a zero-variance point), a position beyond MAX_COORD, a seq or scan_id that is no
+    uint32 (it would wrap when fused and published)."""
+    n = rows.size
+    x = np.stack([rows['x'], rows['y'], rows['z']], axis=-1).astype(np.float64)
+    v = np.stack([rows['vx'], rows['vy'], rows['vz']], axis=-1).astype(np.float64)
+    sigma = rows['sigma_range'].astype(np.float64)
+    cov = unpack_covariance(rows)  # float64, a new array
+    # every field of _FLOATS finite (float64 keeps a float32 NaN / Inf as it is)
+    ok = (np.isfinite(x).all(axis=1) & np.isfinite(v).all(axis=1) & np.isfinite(sigma)
+          & np.isfinite(cov.reshape(n, 9)).all(axis=1))
+    nonfinite = ~ok
+    if nonfinite.any():
+        x[nonfinite], v[nonfinite], sigma[nonfinite] = 0.0, 0.0, 1.0
+        cov[nonfinite] = np.eye(3)
+    far = np.abs(x).max(axis=1, initial=0.0) > MAX_COORD
     lam = np.linalg.eigvalsh(cov)
     scale = np.maximum(np.trace(cov, axis1=1, axis2=2), 1e-30)
-    not_psd = ~nonfinite & (lam[:, 0] < -1e-6 * scale)
-    v = np.stack([rows['vx'], rows['vy'], rows['vz']], axis=-1).astype(np.float64)
-    v[nonfinite] = 0.0
+    not_psd = lam[:, 0] < -1e-6 * scale
+    not_unit = np.abs(np.sqrt(np.einsum('ni,ni->n', v, v)) - 1.0) > UNIT_TOL
+    no_sigma = ~(sigma > 0)
     along = np.einsum('ni,nij,nj->n', v, cov, v)
-    short = ~nonfinite & ~not_psd & (
-        rows['sigma_range'].astype(np.float64) ** 2 > along * (1 + 1e-3) + 1e-18)
+    flat = ~not_psd & ~not_unit & ~(along > 0)
+    short = ~not_psd & (sigma ** 2 > along * (1 + 1e-3) + 1e-18)
+    if nonfinite.any():  # those rows fail the first check only
+        far &= ok
+        not_psd &= ok
+        not_unit &= ok
+        no_sigma &= ok
+        flat &= ok
+        short &= ok
     return [('non-finite', nonfinite),
+            ('seq', _not_uint32(rows['seq'])),
+            ('scan_id', _not_uint32(rows['scan_id'])),
+            ('position', far),
+            ('direction', not_unit),
+            ('sigma_range not positive', no_sigma),
             ('covariance not positive semi-definite', not_psd),
+            ('covariance has no variance along the beam', flat),
             ('sigma_range exceeds the covariance along the beam', short),
             ('modality', (rows['modality'] != OA) & (rows['modality'] != US))]
 
 
-def validate_tof_rows(rows: np.ndarray) -> str | None:
-    """Why a decoded /dmdsm/tof/points cloud cannot be fused, or None if it can.
+def _values(col: np.ndarray, bad: np.ndarray, limit: int = 3) -> str:
+    """Up to ``limit`` distinct failing values of ``col``, for a reason text."""
+    return ', '.join(f'{float(q):.10g}' for q in np.unique(col[bad])[:limit])
 
-    Checked: every field of TOF_FIELDS present; positions, covariances, directions and
-    sigma_range finite; covariances positive semi-definite, with at least sigma_range^2 along
-    the beam (eq. 4 adds sigma_range^2 v v^T to the pose part; fusion relies on it); modality 1
-    (OA) or 2 (US); at most one row per modality and seq.
-    Used by fusion_node and by ``dmdsm process`` alike (through validate_tof_batch).
-    """
-    names = rows.dtype.names or ()
-    missing = [f for f in TOF_FIELDS if f not in names]
-    if missing:
-        return f"cloud lacks fields {', '.join(missing)}"
-    if rows.size == 0:
-        return None
+
+def _tof_rows_problem(rows: np.ndarray) -> str | None:
+    problem = _layout_problem(rows.dtype)
+    if problem is not None or rows.size == 0:
+        return problem
+    rows = rows.reshape(-1)
     for reason, bad in _row_checks(rows):
         if not bad.any():
             continue
         if reason == 'non-finite':
             fields = [f for f in _FLOATS if not np.all(np.isfinite(rows[f]))]
             return f"non-finite values in {', '.join(fields)}"
+        if reason in ('seq', 'scan_id'):
+            return (f'{reason} must be an integer in [0, {_UINT32_MAX}], got '
+                    f'{_values(rows[reason], bad)}')
+        if reason == 'position':
+            big = np.max(np.abs(xyz(rows[bad])))
+            return f'position beyond {MAX_COORD:g} m of the frame origin (|x|, |y|, |z| up ' \
+                   f'to {big:.3g} m)'
+        if reason == 'direction':
+            v = np.stack([rows['vx'], rows['vy'], rows['vz']], axis=-1)[bad]
+            norms = np.unique(np.linalg.norm(v.astype(np.float64), axis=1))[:3]
+            return ('beam direction is not a unit vector (|v| = '
+                    f"{', '.join(f'{q:.6g}' for q in norms)})")
+        if reason == 'sigma_range not positive':
+            return f"sigma_range must be positive, got {_values(rows['sigma_range'], bad)}"
         if reason == 'modality':
             return f'modality must be 1 (OA) or 2 (US), got {sorted(set(rows["modality"]))}'
         return reason
@@ -100,16 +175,32 @@ def validate_tof_rows(rows: np.ndarray) -> str | None:
     return None
 
 
-def validate_tof_batch(batch: list[np.ndarray]) -> list[str | None]:
-    """``[validate_tof_rows(r) for r in batch]``, with one vectorised pass over the clouds
-    that share the first one's layout; the reason is then worked out only for the clouds that
-    fail it (and for clouds of another layout)."""
-    out: list[str | None] = [None] * len(batch)
-    if not batch:
-        return out
+def validate_tof_rows(rows: np.ndarray) -> str | None:
+    """Why a decoded /dmdsm/tof/points cloud cannot be fused, or None if it can.
+
+    Checked: every field of TOF_FIELDS present, each one number per point (PointField count
+    1); positions, covariances, directions and sigma_range finite; seq and scan_id integers
+    in the uint32 range (whatever their field type); positions within MAX_COORD of the
+    origin; beam directions unit vectors (within UNIT_TOL, as the tof node checks them);
+    sigma_range positive; covariances positive semi-definite, with variance along the beam
+    and at least sigma_range^2 of it (eq. 4 adds sigma_range^2 v v^T to the pose part;
+    fusion relies on it); modality 1 (OA) or 2 (US); at most one row per modality and seq.
+    Never raises: a check that fails unexpectedly is a reason too.
+    Used by fusion_node and by ``dmdsm process`` alike (through validate_tof_batch).
+    """
+    try:
+        return _tof_rows_problem(rows)
+    except Exception as exc:  # noqa: BLE001 - an unforeseen cloud is rejected, not fatal
+        return f'cannot check the cloud: {type(exc).__name__}: {exc}'
+
+
+def _batch_suspects(batch: list[np.ndarray]) -> list[int]:
+    """Indices of the clouds of ``batch`` that may fail :func:`validate_tof_rows`: those of
+    another layout than the first one (or of a layout it refuses), and those with a failing
+    row (one vectorised pass over the others)."""
     dtype = batch[0].dtype
-    same = [i for i, r in enumerate(batch) if r.dtype == dtype and r.size] \
-        if all(f in (dtype.names or ()) for f in TOF_FIELDS) else []
+    same = [i for i, r in enumerate(batch) if r.dtype == dtype and r.ndim == 1 and r.size] \
+        if _layout_problem(dtype) is None else []
     check = sorted(set(range(len(batch))) - set(same))
     if same:
         rows = concat_rows([batch[i] for i in same], dtype)
@@ -119,14 +210,57 @@ def validate_tof_batch(batch: list[np.ndarray]) -> list[str | None]:
             bad |= failing
         owner = np.repeat(np.arange(len(same)), sizes)
         failed = np.bincount(owner, weights=bad, minlength=len(same)) > 0
-        key = rows['seq'].astype(np.uint64) * 4 + rows['modality']
+        # rows that failed a check count as seq 0 / modality 0 (their cloud failed already)
+        key = (np.where(bad, 0, rows['seq']).astype(np.uint64) * 4
+               + np.where(bad, 0, rows['modality']))
         order = np.lexsort((key, owner))
         o, k = owner[order], key[order]
         failed[o[1:][(o[1:] == o[:-1]) & (k[1:] == k[:-1])]] = True  # a duplicate in a cloud
         check += [same[j] for j in np.flatnonzero(failed)]
+    return check
+
+
+def validate_tof_batch(batch: list[np.ndarray]) -> list[str | None]:
+    """``[validate_tof_rows(r) for r in batch]``, with one vectorised pass over the clouds
+    that share the first one's layout; the reason is then worked out only for the clouds that
+    fail it (and for clouds of another layout). Never raises: should the vectorised pass
+    fail, every cloud is checked alone, so a bad cloud costs only itself."""
+    out: list[str | None] = [None] * len(batch)
+    if not batch:
+        return out
+    try:
+        check: Any = _batch_suspects(batch)
+    except Exception:  # noqa: BLE001 - then each cloud alone: validate_tof_rows never raises
+        check = range(len(batch))
     for i in check:
         out[i] = validate_tof_rows(batch[i])
     return out
+
+
+def frame_problem(contour_frame: str | None, frame_id: str) -> str | None:
+    """Why a cloud in ``frame_id`` may not join a contour whose points are in
+    ``contour_frame`` (None: no points yet, any frame may start it), or None. Frames are
+    compared as strings, the empty frame_id being a frame name like any other (the
+    project passes header.frame_id through unchanged from the driver on)."""
+    if contour_frame is None or frame_id == contour_frame:
+        return None
+    return f'cloud in frame {frame_id!r}, the contour is in frame {contour_frame!r}'
+
+
+def reason_key(reason: str) -> str:
+    """Diagnostics counter key (``rejected.<key>``) of a :func:`validate_tof_rows` or
+    :func:`fuse_batch` reason."""
+    for prefix, key in (('cloud lacks', 'missing_fields'), ('field ', 'bad_fields'),
+                        ('non-finite', 'non_finite'), ('seq ', 'bad_seq'),
+                        ('scan_id ', 'bad_scan_id'), ('position ', 'bad_position'),
+                        ('beam direction', 'bad_direction'), ('modality', 'bad_modality'),
+                        ('more than one', 'duplicate_rows'), ('covariance', 'bad_covariance'),
+                        ('sigma_range', 'bad_covariance'), ('fusion failed', 'fusion_failed'),
+                        ('cloud in frame', 'frame_changed'),
+                        ('cannot check', 'internal_error')):
+        if reason.startswith(prefix):
+            return key
+    return 'invalid'
 
 
 #: chi^2 with 3 degrees of freedom at 99.9 %: the default consistency gate of fuse_rows.
@@ -232,6 +366,39 @@ def fuse_rows(rows: np.ndarray, shared_pose: bool = True,
     return out
 
 
+def _fuse_together(row_sets: list[np.ndarray], shared_pose: bool, gate_chi2: float,
+                   stats: dict) -> list[np.ndarray] | None:
+    """fuse_batch's vectorised path: one fuse_rows call over all clouds, split per cloud;
+    None if the clouds cannot share one call (a seq in two clouds, or two dtypes)."""
+    # every row's seq and cloud, sorted by seq: a seq in two clouds makes the batch unsafe
+    owner = np.repeat(np.arange(len(row_sets)), [r.size for r in row_sets])
+    all_seq = np.concatenate([r['seq'] for r in row_sets])
+    order = np.argsort(all_seq, kind='stable')
+    seq_sorted, owner_sorted = all_seq[order], owner[order]
+    same_seq = seq_sorted[1:] == seq_sorted[:-1]
+    if (np.any(same_seq & (owner_sorted[1:] != owner_sorted[:-1]))
+            or len({r.dtype for r in row_sets}) != 1):
+        return None
+    fused = fuse_rows(concat_rows(row_sets, row_sets[0].dtype), shared_pose, gate_chi2, stats)
+    stats['finite'] = _finite_fused(fused)  # all of them: no cloud needs a check of its own
+    # fused rows follow the first appearance of their seq, i.e. the order of row_sets
+    who = owner_sorted[np.searchsorted(seq_sorted, fused['seq'])]
+    bounds = [0, *np.searchsorted(who, np.arange(1, len(row_sets))).tolist(), fused.size]
+    return [fused[a:b] for a, b in zip(bounds[:-1], bounds[1:])]  # np.split, less overhead
+
+
+_FUSED_FLOATS = ('x', 'y', 'z', *COV_FIELDS)
+
+
+def _finite_fused(rows: np.ndarray) -> bool:
+    """Whether every position and covariance of FUSED_DTYPE rows is finite (float32: an
+    absurd but finite input can overflow); one pass over the 9 fields' bytes."""
+    if not rows.size:
+        return True
+    cols = np.stack([rows[f] for f in _FUSED_FLOATS])
+    return bool(np.isfinite(cols).all())
+
+
 def fuse_batch(row_sets: list[np.ndarray], shared_pose: bool = True,
                gate_chi2: float = GATE_CHI2_999, stats: dict | None = None
                ) -> list[np.ndarray | None]:
@@ -241,46 +408,40 @@ def fuse_batch(row_sets: list[np.ndarray], shared_pose: bool = True,
 
     Clouds that share a seq, or whose dtypes differ, are fused one by one instead (a seq
     must not pull rows of two messages into one pulse); so is the whole batch when the
-    vectorised call raises, and a cloud that raises alone gets ``None`` (its reason in
-    ``stats['errors'][index]``) without costing the others. ``stats['gated']``: total
-    mixtures.
+    vectorised call raises (anything: it is never the end of the batch), and a cloud that
+    raises alone, or whose fused points or covariances are not finite, gets ``None`` (its
+    reason, starting 'fusion failed', in ``stats['errors'][index]``) without costing the
+    others. ``stats['gated']``: total mixtures.
     """
     gated = 0
     errors: dict[int, str] = {}
-    # every row's seq and cloud, sorted by seq: a seq in two clouds makes the batch unsafe
-    owner = np.repeat(np.arange(len(row_sets)), [r.size for r in row_sets])
-    all_seq = (np.concatenate([r['seq'] for r in row_sets]) if row_sets
-               else np.zeros(0, np.uint32))
-    order = np.argsort(all_seq, kind='stable')
-    seq_sorted, owner_sorted = all_seq[order], owner[order]
-    same_seq = seq_sorted[1:] == seq_sorted[:-1]
-    batchable = (len(row_sets) > 1 and not np.any(same_seq & (owner_sorted[1:]
-                                                               != owner_sorted[:-1]))
-                 and len({r.dtype for r in row_sets}) == 1)
-    fused = None
-    if batchable:
+    out: list[np.ndarray | None] | None = None
+    finite = False  # every fused row of out known finite
+    if len(row_sets) > 1:
         st: dict = {}
         try:
-            fused = fuse_rows(concat_rows(row_sets, row_sets[0].dtype), shared_pose, gate_chi2,
-                              st)
+            out = _fuse_together(row_sets, shared_pose, gate_chi2, st)  # type: ignore[assignment]
+        except Exception:  # noqa: BLE001 - one by one below: a bad cloud costs only itself
+            out = None
+        if out is not None:
             gated = st.get('gated', 0)
-        except (ValueError, np.linalg.LinAlgError):
-            fused = None
-    if fused is None:
-        out: list[np.ndarray | None] = []
+            finite = st.get('finite', False)
+    if out is None:
+        out = []
         for i, rows in enumerate(row_sets):
             st = {}
             try:
                 out.append(fuse_rows(rows, shared_pose, gate_chi2, st))
-            except (ValueError, np.linalg.LinAlgError) as exc:
+            except Exception as exc:  # noqa: BLE001 - reported per cloud, never raised
                 out.append(None)
-                errors[i] = f'fusion failed: {exc}'
+                errors[i] = f'fusion failed: {exc}' if isinstance(
+                    exc, (ValueError, np.linalg.LinAlgError)) else \
+                    f'fusion failed: {type(exc).__name__}: {exc}'
             gated += st.get('gated', 0)
-    else:
-        # fused rows follow the first appearance of their seq, i.e. the order of row_sets
-        who = owner_sorted[np.searchsorted(seq_sorted, fused['seq'])]
-        bounds = [0, *np.searchsorted(who, np.arange(1, len(row_sets))).tolist(), fused.size]
-        out = [fused[a:b] for a, b in zip(bounds[:-1], bounds[1:])]  # np.split, less overhead
+    for i, fused in enumerate(out):
+        if not finite and fused is not None and not _finite_fused(fused):
+            out[i] = None
+            errors[i] = 'fusion failed: non-finite fused position or covariance'
     if stats is not None:
         stats['gated'] = gated
         stats['errors'] = errors

@@ -1,6 +1,7 @@
 """The fusion stage shared by fusion_node and dmdsm process."""
 
 import numpy as np
+import pytest
 
 from dmdsm_common.pointcloud import pack_covariance
 from dmdsm_fusion.stage import (
@@ -181,9 +182,22 @@ def test_batch_validation_equals_one_by_one():
             rows['modality'][i] = 7
         elif kind == 'dup':
             rows['modality'][:] = 1
+        elif kind == 'zero_dir':
+            rows['vz'][i] = 0.0
+            rows['sigma_range'][i] = rng.choice([0.0, 5e-5])
+        elif kind == 'non_unit':
+            rows['vz'][i] = -1.01
+        elif kind == 'sigma':
+            rows['sigma_range'][i] = rng.choice([0.0, -1e-4])
+        elif kind == 'far':
+            rows['y'][i] = rng.choice([2e4, -1e30])
+        elif kind == 'flat':
+            rows['sigma_range'][i] = 1e-20
+            pack_covariance(rows[i:i + 1], np.zeros((1, 3, 3)))
         return rows
 
-    kinds = ['nan', 'psd', 'short', 'modality', 'dup']
+    kinds = ['nan', 'psd', 'short', 'modality', 'dup', 'zero_dir', 'non_unit', 'sigma', 'far',
+             'flat']
     for _ in range(40):
         batch = []
         for _ in range(rng.integers(1, 12)):
@@ -203,3 +217,192 @@ def test_batch_validation_equals_one_by_one():
     assert validate_tof_batch([_rows([(1, 1, 0.01)])] * 3) == [None] * 3
     worst = [corrupt(corrupt(_rows([(1, 1, 0.01), (1, 2, 0.01)]), 'psd'), 'nan')]
     assert validate_tof_batch(worst)[0].startswith('non-finite')
+
+
+# -- robustness: a bad cloud is rejected with a reason and costs only itself -------------------
+def _with_field(rows: np.ndarray, name: str, typ, count: int = 1) -> np.ndarray:
+    """``rows`` in a layout where field ``name`` has type ``typ`` and PointField count
+    ``count`` (the other fields as they are; a count-``count`` field repeats the value)."""
+    from dmdsm_common.pointcloud import make_dtype
+    spec = [(n, rows.dtype[n]) if n != name else (n, typ, count) for n in rows.dtype.names]
+    out = np.zeros(rows.size, make_dtype(spec))
+    for n in rows.dtype.names:
+        out[n] = rows[n][:, None] if (n == name and count > 1) else rows[n]
+    return out
+
+
+def test_a_field_of_count_2_rejects_that_cloud_only():
+    good = [_rows([(1, 1, 0.01), (1, 2, 0.0101)]), _rows([(2, 2, 0.02)])]
+    bad = _with_field(_rows([(3, 1, 0.03)]), 'sigma_range', np.float32, 2)
+    assert validate_tof_rows(bad) == 'field sigma_range has count 2, expected 1'
+    # first in the batch (its layout is the one the vectorised pass would use) and in between
+    for batch in ([bad, *good], [good[0], bad, good[1]]):
+        whys = validate_tof_batch(batch)
+        assert [w is None for w in whys] == [b is not bad for b in batch]
+    assert 'count 2' in validate_tof_rows(_with_field(good[0], 'seq', np.uint32, 2))
+    assert 'expected 1' in validate_tof_rows(_with_field(good[0], 'x', np.float32, 3))
+
+
+def test_a_seq_or_scan_id_that_is_no_uint32_is_rejected():
+    base = _rows([(1, 1, 0.01), (2, 2, 0.02)])
+    for field, typ, value in [('seq', np.float64, -1.0), ('seq', np.float64, 2.5),
+                              ('seq', np.float64, np.nan), ('seq', np.float64, np.inf),
+                              ('seq', np.float64, 2.0 ** 32), ('seq', np.int32, -7),
+                              ('scan_id', np.float64, -1.0), ('scan_id', np.int16, -1)]:
+        rows = _with_field(base, field, typ)
+        assert validate_tof_rows(rows) is None  # the same values in another field type: fine
+        rows[field][1] = value
+        why = validate_tof_rows(rows)
+        assert why is not None and why.startswith(f'{field} must be an integer'), (field, why)
+        good = _with_field(_rows([(5, 1, 0.01)]), field, typ)
+        assert validate_tof_batch([good, rows, good]) == [None, why, None]
+
+
+def test_valid_float64_seq_fuses_exactly_as_uint32():
+    rows = _rows([(1, 1, 0.010), (1, 2, 0.0101), (4_000_000_000, 2, 0.02)])
+    as_f64 = _with_field(rows, 'seq', np.float64)
+    assert validate_tof_rows(as_f64) is None
+    assert fuse_rows(as_f64).tobytes() == fuse_rows(rows).tobytes()
+    other = _with_field(_rows([(9, 1, 0.03)]), 'seq', np.float64)
+    got = fuse_batch([as_f64, other])
+    assert got[0].tobytes() == fuse_rows(rows).tobytes()
+    assert got[1].tobytes() == fuse_rows(_rows([(9, 1, 0.03)])).tobytes()
+
+
+def test_fuse_batch_never_raises_a_bad_cloud_costs_only_itself():
+    # a FLOAT64 seq of -1 (unvalidated) in a batch of two used to raise IndexError
+    a = _with_field(_rows([(1, 1, 0.01)]), 'seq', np.float64)
+    b = _with_field(_rows([(2, 1, 0.02)]), 'seq', np.float64)
+    b['seq'] = -1.0
+    got = fuse_batch([a, b])
+    assert got[0].tobytes() == fuse_rows(a).tobytes()
+    # a cloud fuse_rows cannot take at all (no seq): None with a reason, the others fused
+    no_seq = _rows([(3, 1, 0.03)])[['x', 'y', 'z', 'modality']]
+    sets = [_rows([(4, 1, 0.04)]), no_seq, _rows([(5, 2, 0.05), (5, 1, 0.0501)])]
+    stats: dict = {}
+    got = fuse_batch(sets, stats=stats)
+    assert got[1] is None and stats['errors'][1].startswith('fusion failed')
+    assert got[0].tobytes() == fuse_rows(sets[0]).tobytes()
+    assert got[2].tobytes() == fuse_rows(sets[2]).tobytes()
+
+
+@pytest.mark.filterwarnings('ignore:overflow encountered:RuntimeWarning')
+def test_fuse_batch_rejects_a_non_finite_fused_point():
+    # absurd but finite inputs (not what validation lets through) whose mixture overflows
+    # float32: that cloud gets None, it never reaches a contour; the other one is fused
+    huge = _rows([(1, 1, 3e38), (1, 2, -3e38)])
+    good = _rows([(2, 1, 0.01)])
+    for batch in ([good, huge], [huge]):
+        stats: dict = {}
+        got = fuse_batch(batch, stats=stats)
+        i = len(batch) - 1
+        assert got[i] is None and 'non-finite' in stats['errors'][i]
+        if len(batch) > 1:
+            assert got[0].tobytes() == fuse_rows(good).tobytes()
+
+
+def _degenerate(kind: str) -> np.ndarray:
+    rows = _rows([(s, 2, 0.0) for s in range(12)])
+    rows['x'], rows['z'] = 0.033, np.linspace(0.02, 0.06, 12)
+    rows['vx'], rows['vz'] = -1.0, 0.0
+    if kind == 'zero direction and sigma':   # the reviewer's case: passed, then NaN contours
+        rows['vx'][4], rows['sigma_range'][4] = 0.0, 0.0
+    elif kind == 'zero direction':
+        rows['vx'][4] = 0.0
+    elif kind == 'non-unit direction':
+        rows['vx'][4] = -2.0
+    elif kind == 'zero sigma':
+        rows['sigma_range'][4] = 0.0
+    elif kind == 'negative sigma':
+        rows['sigma_range'][4] = -5e-5
+    elif kind == 'zero covariance':  # no variance along the beam; sigma_range ~ 0 too
+        rows['sigma_range'][4] = 1e-20
+        pack_covariance(rows[4:5], np.zeros((1, 3, 3)))
+    elif kind == 'far':              # one point 1e30 m away: the contour goes NaN
+        rows['x'][4] = 1e30
+    return rows
+
+
+DEGENERATE = {'zero direction and sigma': 'beam direction', 'zero direction': 'beam direction',
+              'non-unit direction': 'beam direction', 'zero sigma': 'sigma_range must be',
+              'negative sigma': 'sigma_range must be',
+              'zero covariance': 'covariance has no variance', 'far': 'position beyond'}
+
+
+def test_degenerate_rows_are_rejected_and_never_reach_the_contour():
+    import warnings
+
+    from dmdsm_fusion.contour import ContourModel
+    from dmdsm_fusion.stage import add_fused, contour_rows, reason_key
+
+    keys = set()
+    for kind, reason in DEGENERATE.items():
+        rows = _degenerate(kind)
+        why = validate_tof_rows(rows)
+        assert why is not None and why.startswith(reason), (kind, why)
+        assert validate_tof_batch([_degenerate('none'), rows]) == [None, why]
+        keys.add(reason_key(why))
+        # what would have happened had it been let through: the contour model poisoned
+        if kind in ('zero direction and sigma', 'far'):
+            model = ContourModel()
+            with warnings.catch_warnings():
+                warnings.simplefilter('ignore', RuntimeWarning)
+                add_fused(model, fuse_rows(rows))
+                try:
+                    c = contour_rows(model)
+                except ValueError:
+                    pass  # 'array must not contain infs or NaNs'
+                else:  # NaN band and GP variance on every point
+                    assert not np.all(np.isfinite(c['band']))
+    assert keys == {'bad_direction', 'bad_covariance', 'bad_position'}
+    rows = _degenerate('none')
+    assert validate_tof_rows(rows) is None
+    model = ContourModel()
+    add_fused(model, fuse_rows(rows))
+    c = contour_rows(model)
+    assert c.size > rows.size
+    assert all(np.all(np.isfinite(c[f])) for f in c.dtype.names if c[f].dtype.kind == 'f')
+
+
+def test_validate_batch_never_raises(monkeypatch):
+    from dmdsm_fusion import stage
+
+    real = stage._row_checks
+
+    def flaky(rows):  # a check that raises on one cloud's rows
+        if np.any(rows['seq'] == 13):
+            raise FloatingPointError('boom')
+        return real(rows)
+
+    monkeypatch.setattr(stage, '_row_checks', flaky)
+    batch = [_rows([(1, 1, 0.01)]), _rows([(13, 1, 0.01)]), _rows([(2, 2, 0.02)])]
+    whys = validate_tof_batch(batch)
+    assert whys[0] is None and whys[2] is None
+    assert whys[1].startswith('cannot check the cloud: FloatingPointError')
+    assert stage.reason_key(whys[1]) == 'internal_error'
+
+
+def test_frame_problem_and_reason_keys():
+    from dmdsm_fusion.stage import frame_problem, reason_key
+
+    assert frame_problem(None, 'odom') is None and frame_problem('base', 'base') is None
+    why = frame_problem('base', 'odom')
+    assert "'odom'" in why and "'base'" in why and reason_key(why) == 'frame_changed'
+    # the empty frame_id is a frame like any other: it never matches a named one
+    assert frame_problem('base', '') is not None and frame_problem('', 'base') is not None
+    assert frame_problem('', '') is None and frame_problem(None, '') is None
+    for reason, key in [('cloud lacks fields seq', 'missing_fields'),
+                        ('field sigma_range has count 2, expected 1', 'bad_fields'),
+                        ('non-finite values in x', 'non_finite'),
+                        ('seq must be an integer in [0, 4294967295], got -1', 'bad_seq'),
+                        ('scan_id must be an integer in [0, 4294967295], got -1',
+                         'bad_scan_id'),
+                        ('position beyond 10000 m of the frame origin', 'bad_position'),
+                        ('beam direction is not a unit vector (|v| = 0)', 'bad_direction'),
+                        ('sigma_range must be positive, got 0', 'bad_covariance'),
+                        ('covariance has no variance along the beam', 'bad_covariance'),
+                        ('covariance not positive semi-definite', 'bad_covariance'),
+                        ('sigma_range exceeds the covariance along the beam', 'bad_covariance'),
+                        ('modality must be 1 (OA) or 2 (US), got [7]', 'bad_modality'),
+                        ('more than one row of one modality for a seq', 'duplicate_rows')]:
+        assert reason_key(reason) == key, reason

@@ -29,7 +29,7 @@ from std_srvs.srv import Trigger
 from dmdsm_common.diagnostics import status_values
 from dmdsm_common.messages import stamp_to_ns
 from dmdsm_common.params import resolve_table
-from dmdsm_common.pointcloud import FLOAT32, from_array, to_array
+from dmdsm_common.pointcloud import FLOAT32, from_array, make_dtype, to_array
 from dmdsm_common.qos import throttled
 from dmdsm_common.testing import (
     Graph,
@@ -359,7 +359,19 @@ def test_bad_clouds_rejected_counted_node_keeps_going(graph: FusionGraph,
     want = dict(before)
     for _, key in bad:
         want[f'rejected.{key}'] = want.get(f'rejected.{key}', 0) + 1
-    total = sum(v for k, v in want.items())
+    values = wait_counts(graph, before, {k: want[k] - before.get(k, 0) for k in want})
+    assert rejected_counts(values) == want
+    assert int(values['rejected']) == sum(want.values())
+    graph.fusion.check_alive()
+    assert len(graph.fused_clouds()) == n0 + len(good_sent)  # nothing for the bad ones
+    graph.do_reset()
+
+
+def wait_counts(graph: FusionGraph, before: dict[str, int], added: dict[str, int]
+                ) -> dict[str, str]:
+    """Wait until the node's /diagnostics holds ``added`` more rejections than ``before``;
+    returns its values then."""
+    total = sum(before.values()) + sum(added.values())
     got: dict[str, dict[str, str]] = {}
 
     def counted() -> bool:
@@ -370,10 +382,134 @@ def test_bad_clouds_rejected_counted_node_keeps_going(graph: FusionGraph,
         return False
 
     graph.g.wait_until(counted, TIMEOUT, f'{total} rejections on {NODE}', graph.procs)
-    assert rejected_counts(got['v']) == want
-    assert int(got['v']['rejected']) == total
+    return got['v']
+
+
+def relayout(rows: np.ndarray, name: str, typ: Any, count: int = 1) -> np.ndarray:
+    """``rows`` with field ``name`` of type ``typ`` and PointField count ``count``."""
+    spec = [(n, rows.dtype[n]) if n != name else (n, typ, count) for n in rows.dtype.names]
+    out = np.zeros(rows.size, make_dtype(spec))
+    for n in rows.dtype.names:
+        out[n] = rows[n][:, None] if (n == name and count > 1) else rows[n]
+    return out
+
+
+def degenerate_clouds(good: np.ndarray) -> list[tuple[PointCloud2, str]]:
+    """/dmdsm/tof/points clouds that used to cost a whole batch or poison the contour, each
+    with its counter key."""
+    out = [(from_array(relayout(good, 'sigma_range', np.float32, 2), 'base'), 'bad_fields')]
+    for value in (-1.0, 2.5):  # a FLOAT64 seq that is no uint32
+        rows = relayout(good, 'seq', np.float64)
+        rows['seq'] = value
+        out.append((from_array(rows, 'base'), 'bad_seq'))
+    zero = good.copy()  # zero beam direction and sigma_range: NaN contours ever after
+    zero['vx'], zero['vy'], zero['vz'], zero['sigma_range'] = 0.0, 0.0, 0.0, 0.0
+    out.append((from_array(zero, 'base'), 'bad_direction'))
+    long = good.copy()
+    long['vx'] *= 3.0
+    long['vy'] *= 3.0
+    long['vz'] *= 3.0
+    out.append((from_array(long, 'base'), 'bad_direction'))
+    nosig = good.copy()
+    nosig['sigma_range'][-1] = 0.0
+    out.append((from_array(nosig, 'base'), 'bad_covariance'))
+    far = good.copy()
+    far['x'] = 1e30
+    out.append((from_array(far, 'base'), 'bad_position'))
+    return out
+
+
+def test_degenerate_clouds_rejected_among_good_ones_contour_stays_sound(
+        graph: FusionGraph, raws: list[RawScan]) -> None:
+    """Clouds with a count-2 field, a negative or fractional FLOAT64 seq, a zero or non-unit
+    beam direction, a zero sigma_range or a position at 1e30 m, sent in a burst between good
+    ones (so they share the worker's batches): each is rejected and counted under its key,
+    every good one is fused exactly as offline, and the contour of the good ones is computed
+    (no contour_failed, finite values)."""
+    graph.do_reset()
+    tof_rows = offline_tof([copy_raw(m, 10_000 + i) for i, m in enumerate(raws[:12])])
+    bad = degenerate_clouds(tof_rows[0])
+    assert len(bad) < len(tof_rows)
+    before = rejected_counts(latest_values(graph.diag, NODE) or {})
+    n0, c0 = len(graph.fused_clouds()), len(graph.contour)
+    for i, rows in enumerate(tof_rows):
+        graph.tof_pub.publish(from_array(rows, 'base'))
+        if i < len(bad):
+            graph.tof_pub.publish(bad[i][0])
+    fused_msgs = graph.wait_fused(n0 + len(tof_rows))[n0:]
+    for msg, rows in zip(fused_msgs, tof_rows):
+        assert to_array(msg).tobytes() == offline_fuse(rows).tobytes()
+    added: dict[str, int] = {}
+    for _, key in bad:
+        added[f'rejected.{key}'] = added.get(f'rejected.{key}', 0) + 1
+    values = wait_counts(graph, before, added)
+    want = dict(before)
+    for k, n in added.items():
+        want[k] = want.get(k, 0) + n
+    assert rejected_counts(values) == want  # no internal_error, no fusion_failed
+    live = graph.wait_contour(c0, lambda c: scan_part(c).size == len(tof_rows),
+                              f'a contour of the {len(tof_rows)} good points')
+    for f in live.dtype.names:
+        if live[f].dtype.kind == 'f':
+            assert np.all(np.isfinite(live[f])), f
+    want_contour = offline_contour([offline_fuse(r) for r in tof_rows])
+    assert live.size == want_contour.size
+    time.sleep(1.5)  # a few more contour periods and a /diagnostics publication
+    assert 'rejected.contour_failed' not in rejected_counts(latest_values(graph.diag, NODE))
     graph.fusion.check_alive()
-    assert len(graph.fused_clouds()) == n0 + len(good_sent)  # nothing for the bad ones
+    assert len(graph.fused_clouds()) == n0 + len(tof_rows)  # nothing for the bad ones
+    graph.do_reset()
+
+
+def test_cloud_in_another_frame_rejected_until_reset(graph: FusionGraph,
+                                                     raws: list[RawScan]) -> None:
+    """The contour is in the frame of its first points: a cloud in another frame is
+    rejected (frame_changed, no fused output) while the others go on; after a reset the
+    frame is learned again, and the contour is published in it."""
+    graph.do_reset()
+    tof_rows = offline_tof([copy_raw(m, 11_000 + i) for i, m in enumerate(raws[:9])])
+    before = rejected_counts(latest_values(graph.diag, NODE) or {})
+    n0, c0 = len(graph.fused_clouds()), len(graph.contour)
+    frames = ['base', 'base', 'odom', 'base', '', 'base']
+    for rows, frame in zip(tof_rows, frames):
+        graph.tof_pub.publish(from_array(rows, frame))
+    kept = [r for r, f in zip(tof_rows, frames) if f == 'base']
+    fused_msgs = graph.wait_fused(n0 + len(kept))[n0:]
+    values = wait_counts(graph, before, {'rejected.frame_changed': 2})
+    assert int(values['rejected.frame_changed']) == before.get('rejected.frame_changed', 0) + 2
+    assert 'odom' in values['last_rejection'] or "''" in values['last_rejection']
+    for msg, rows in zip(fused_msgs, kept):
+        assert msg.header.frame_id == 'base'
+        assert to_array(msg).tobytes() == offline_fuse(rows).tobytes()
+
+    def contour_in(start: int, frame: str, n: int) -> PointCloud2:
+        found: list[PointCloud2] = []
+
+        def ok() -> bool:
+            for msg in graph.contour.snapshot()[start:]:
+                if scan_part(to_array(msg)).size == n:
+                    found.append(msg)
+                    return True
+            return False
+
+        graph.g.wait_until(ok, TIMEOUT, f'a contour of {n} points', graph.procs)
+        assert found[0].header.frame_id == frame
+        return found[0]
+
+    contour_in(c0, 'base', len(kept))
+    graph.fusion.check_alive()
+    assert len(graph.fused_clouds()) == n0 + len(kept)
+
+    graph.do_reset()  # a new object, in another frame
+    n1, c1 = len(graph.fused_clouds()), len(graph.contour)
+    for rows in tof_rows[6:8]:
+        graph.tof_pub.publish(from_array(rows, 'odom'))
+    graph.tof_pub.publish(from_array(tof_rows[8], 'base'))
+    fused_msgs = graph.wait_fused(n1 + 2)[n1:]
+    assert [m.header.frame_id for m in fused_msgs] == ['odom', 'odom']
+    wait_counts(graph, before, {'rejected.frame_changed': 3})
+    contour_in(c1, 'odom', 2)
+    assert len(graph.fused_clouds()) == n1 + 2
     graph.do_reset()
 
 
