@@ -33,6 +33,7 @@ from dmdsm_fusion.stage import (
     FUSED_DTYPE,
     add_fused,
     contour_rows,
+    frame_problem,
     fuse_batch,
     validate_tof_batch,
 )
@@ -243,6 +244,7 @@ def _run_stages(chunks: Iterable[list[Any]], reading: _Reading, tof: ToFStage,
     values = params['msm_node']
     stage: Future | None = None  # (msm stage or None, note), loaded on the BOSS thread
     waiting: list[list[Any]] = []  # scan pulses of chunks read before the stage was known
+    contour_frame: str | None = None  # fusion_node's rule: one frame per contour
     for batch in chunks:
         done, scan = [], []
         tofs = tof.process_messages(batch)
@@ -269,6 +271,12 @@ def _run_stages(chunks: Iterable[list[Any]], reading: _Reading, tof: ToFStage,
                 fused = fused_list[k]
                 if fused is None:
                     reason = f"fusion: {st['errors'][k]}"  # what fusion_node rejects too
+                else:
+                    why = frame_problem(contour_frame, msg.header.frame_id)
+                    if why is not None:
+                        fused, reason = None, f'fusion: {why}'
+                    elif fused.size and contour_frame is None:
+                        contour_frame = msg.header.frame_id
                 k += 1
             if fused is not None and fused.size:
                 scan.append((msg, fused))

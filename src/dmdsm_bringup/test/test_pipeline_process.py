@@ -137,3 +137,37 @@ def test_an_unreadable_rawscan_record_is_skipped_and_counted(tmp_path):
         == {k: v for k, v in b.metrics.items() if k != 'n_unreadable'}
     np.testing.assert_array_equal(a.probs, b.probs)
     assert a.map.rows.tobytes() == b.map.rows.tobytes()
+
+
+def test_pulses_in_another_frame_are_rejected_as_fusion_node_rejects_them(tmp_path):
+    """fusion_node keeps one contour in one frame (a cloud in another is rejected until a
+    reset); `dmdsm process` applies the same rule, so the live graph and the offline path
+    agree on a bag whose frames change: those pulses are left out, the others unchanged."""
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    from dmdsm_driver.bag import BagReader, BagWriter
+    from dmdsm_msgs.msg import RawScan
+
+    src = BAGS / 'water_bottle'
+    moved = tmp_path / 'moved'
+    with BagReader(src) as reader, BagWriter(moved) as writer:
+        _same_topics(reader, writer)
+        raws = 0
+        for r in reader.records():
+            data = r.data
+            if r.topic == pipeline.bagmod.RAW_TOPIC:
+                raws += 1
+                if raws in (5, 12):
+                    msg = deserialize_message(data, RawScan)
+                    msg.header.frame_id = 'elsewhere'
+                    data = serialize_message(msg)
+            writer.write(r.topic, r.t_ns, data)
+    a, b = pipeline.run(src), pipeline.run(moved)
+    assert len(a.pulses) == len(b.pulses)
+    for i, (pa, pb) in enumerate(zip(a.pulses, b.pulses)):
+        if i in (4, 11):
+            assert pb.fused is None and pa.fused is not None
+            assert "frame 'elsewhere', the contour is in frame 'base'" in pb.reason
+        else:
+            assert pb.reason == pa.reason
+            assert pb.fused.tobytes() == pa.fused.tobytes()
