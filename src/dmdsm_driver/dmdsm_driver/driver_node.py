@@ -16,6 +16,28 @@ blocks in ``main``. Each good frame becomes one RawScan:
   ``pose_tolerance_s`` of wall time after its reception, so that it is interpolated instead of
   given the last pose held; after that wait it gets what the buffer holds (the newest pose if
   within the tolerance, else it is dropped).
+  Poses are checked before they are kept (:meth:`~dmdsm_driver.pose_interp.PoseBuffer.offer`,
+  the policy in :mod:`dmdsm_driver.pose_interp`); a rejected one is counted under
+  ``rejected.<key>`` with its reason logged, and the node goes on:
+
+  - ``bad_pose``: non-finite position, or a covariance that is not finite, symmetric and
+    positive semi-definite within the tolerances tof applies to a RawScan (so no pulse made
+    from an accepted pose is rejected by tof for its covariance);
+  - ``pose_ahead``: stamped more than ``pose_max_ahead_s`` (default 1 s) after the trigger
+    clock's "now": the ROS clock with ``stamp_source: ros``, else estimated from the pulses
+    read (:class:`~dmdsm_driver.pose_interp.TriggerClock`: the least delayed pulse's trigger
+    stamp advanced by the monotonic time since). Poses lag the triggers, so the bound is the
+    clock skew between pose source and DAQ a deployment may have. Kept, such a pose would
+    stay the newest for good and every later pulse would be dropped (``dropped.no_pose``).
+    Poses kept that far ahead of a new "now" (accepted before the first pulse, or a trigger
+    clock that went back when the device restarted) are dropped (``poses_pruned``, logged).
+  - before the first pulse (``stamp_source: device``), a pose more than ``pose_max_ahead_s``
+    older than the newest kept (the pose source restarted, or the newest was bogus) clears
+    the buffer and starts it over (``pose_restarts``, logged). Afterwards an older pose is
+    sorted in (``poses_out_of_order``): a late pose is harmless; a pose source restarted on
+    its own clock serves no pulse (they are dropped, ``dropped.no_pose``) until its stamps are
+    on the trigger clock again; when both clocks went back, the first pulse of the new epoch
+    prunes the old poses and the next poses serve it.
 
 Publication: the RawScans made within ``publish_period_s`` (default 5 ms) are published back
 to back by a flusher thread, in seq order, instead of one at a time as they are read: the
@@ -53,7 +75,7 @@ from dmdsm_common.messages import raw_cdr
 from dmdsm_common.node import publish_retrying, run_node
 from dmdsm_common.params import ParamSpec, apply_cpu_priority, cpu_priority, declare_table
 from dmdsm_common.qos import QOS_CHOICES, stream_profile
-from dmdsm_driver.pose_interp import Pose, PoseBuffer
+from dmdsm_driver.pose_interp import Pose, PoseBuffer, TriggerClock
 from dmdsm_driver.protocol import MAX_SAMPLES, Frame
 from dmdsm_driver.rig import RigParams, forward
 from dmdsm_driver.serial_reader import SerialReader
@@ -83,6 +105,11 @@ TABLE: dict[str, ParamSpec] = {
                             read_only=True),
     'pose_tolerance_s': ParamSpec(0.05, 'a pulse needs poses within this of its trigger [s]',
                                   0.0, 10.0),
+    'pose_max_ahead_s': ParamSpec(1.0, 'a pose stamped more than this after the trigger clock '
+                                  '(the newest pulse\'s, or the ROS clock with stamp_source: '
+                                  'ros) is rejected: the largest clock skew between pose source '
+                                  'and DAQ; before the first pulse a pose this much older than '
+                                  'the newest kept restarts the buffer [s]', 0.01, 3600.0),
     'pose_buffer': ParamSpec(2000, 'poses kept for interpolation', 2, 1_000_000,
                              read_only=True),
     'beam_axis': ParamSpec([0.0, 0.0, 1.0], 'beam direction in the sensor frame (topic mode)',
@@ -187,6 +214,7 @@ class DriverNode(Node):
         self.add_post_set_parameters_callback(self._on_params_set)
         self._lock = threading.RLock()  # pose buffer, pending pulses, publication order
         self._poses: PoseBuffer | None = None
+        self._trigger_clock = TriggerClock()  # "now" on the trigger clock (stamp_source device)
         self._pending: collections.deque[tuple[float, int, Frame]] = collections.deque()
         self._pub = self.create_publisher(RawScan, '/dmdsm/raw',
                                           stream_profile(self.values['qos']))
@@ -197,7 +225,9 @@ class DriverNode(Node):
             self._poses = PoseBuffer(max_len=self.values['pose_buffer'],
                                      tolerance_ns=int(round(self.values['pose_tolerance_s']
                                                             * 1e9)),
-                                     beam_axis=beam_axis)
+                                     beam_axis=beam_axis,
+                                     max_ahead_ns=int(round(self.values['pose_max_ahead_s']
+                                                            * 1e9)))
             self._pose_sub = self.create_subscription(
                 PoseWithCovarianceStamped, self.values['pose_topic'], self._on_pose,
                 stream_profile('reliable'))
@@ -229,19 +259,51 @@ class DriverNode(Node):
                     self.values[prm.name] = float(prm.value)
                     if self._poses is not None:
                         self._poses.tolerance_ns = int(round(float(prm.value) * 1e9))
+                elif prm.name == 'pose_max_ahead_s':
+                    self.values[prm.name] = float(prm.value)
+                    if self._poses is not None:
+                        self._poses.max_ahead_ns = int(round(float(prm.value) * 1e9))
+
+    def _trigger_now(self) -> int | None:
+        """The trigger clock's "now" [ns]: the ROS clock with ``stamp_source: ros``, else the
+        estimate from the pulses read (None before the first)."""
+        if self.values['stamp_source'] == 'ros':
+            return self.get_clock().now().nanoseconds
+        return self._trigger_clock.now(time.monotonic_ns())
+
+    def _prune_ahead(self, now_ns: int | None, why: str) -> None:
+        """Drop the poses kept that are stamped too far after ``now_ns`` (lock held)."""
+        if now_ns is None:
+            return
+        n = self._poses.prune_ahead(now_ns)
+        if n:
+            self.diag.count('poses_pruned', n)
+            self.get_logger().warning(
+                f'{n} pose(s) stamped more than pose_max_ahead_s '
+                f'{self.values["pose_max_ahead_s"]} s after the trigger clock dropped ({why})',
+                throttle_duration_sec=1.0)
 
     def _on_pose(self, msg: PoseWithCovarianceStamped) -> None:
         p, q = msg.pose.pose.position, msg.pose.pose.orientation
         try:
             pose = Pose.make(msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec,
                              (p.x, p.y, p.z), (q.x, q.y, q.z, q.w), msg.pose.covariance)
-            if not (np.all(np.isfinite(pose.position)) and np.all(np.isfinite(pose.covariance))):
-                raise ValueError('position and covariance must be finite')
         except ValueError as exc:
             self.diag.reject('bad_pose', str(exc))
             return
         with self._lock:
-            self._poses.add(pose)
+            now_ns = self._trigger_now()
+            self._prune_ahead(now_ns, 'the trigger clock went back')
+            offer = self._poses.offer(pose, now_ns)
+        if offer.outcome == 'rejected':
+            self.diag.reject(offer.key, f'stamp {pose.stamp_ns} ns: {offer.reason}')
+            return
+        if offer.outcome == 'restart':
+            self.diag.count('pose_restarts')
+            self.get_logger().warning(f'{offer.reason}: {offer.dropped} pose(s) dropped, '
+                                      'the pose buffer starts over', throttle_duration_sec=1.0)
+        elif offer.outcome == 'out_of_order':
+            self.diag.count('poses_out_of_order')
         self.diag.count('poses')
         self._release()
 
@@ -261,6 +323,7 @@ class DriverNode(Node):
 
     def _on_frame(self, frame: Frame) -> None:
         """Runs in the reader thread for every good frame."""
+        t_read = time.monotonic_ns()  # before a hold: the trigger clock's offset (TriggerClock)
         if not self._matched:
             self._hold_until_matched()
         try:
@@ -279,6 +342,14 @@ class DriverNode(Node):
                 self._publish(frame, stamp_ns, p, cov_p, v, cov_v)
                 return
             with self._lock:
+                if self.values['stamp_source'] == 'device':
+                    went_back = self._trigger_clock.observe(stamp_ns, t_read)
+                    self._prune_ahead(self._trigger_clock.now(time.monotonic_ns()),
+                                      'the trigger clock went back: device restarted?'
+                                      if went_back else 'kept before a pulse showed the '
+                                      'trigger clock')
+                else:
+                    self._prune_ahead(stamp_ns, 'the ROS clock went back')
                 self._pending.append((time.monotonic(), stamp_ns, frame))
             self._release()
         except Exception as exc:

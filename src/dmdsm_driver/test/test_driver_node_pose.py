@@ -302,6 +302,8 @@ def test_run_time_parameters_checked_and_applied(tmp_path):
         bad = [Parameter('pose_tolerance_s', value=20.0),
                Parameter('pose_tolerance_s', value=-0.5),
                Parameter('pose_tolerance_s', value='wide'),
+               Parameter('pose_max_ahead_s', value=0.0),
+               Parameter('pose_max_ahead_s', value=1e5),
                Parameter('port', value='/dev/null')]
         for prm in bad:
             res = call(client.set_parameters([prm])).results[0]
@@ -339,6 +341,147 @@ def test_run_time_parameters_checked_and_applied(tmp_path):
                                    rtol=0, atol=1e-12)
         np.testing.assert_allclose(np.asarray(m.direction_covariance).reshape(3, 3), cov_v,
                                    rtol=0, atol=1e-17)
+
+
+def pose_msg(t_ns: int, cov: np.ndarray) -> Any:
+    """A PoseWithCovarianceStamped at ``t_ns`` (identity orientation) with covariance ``cov``."""
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+
+    msg = PoseWithCovarianceStamped()
+    msg.header.frame_id = 'world'
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(t_ns, 1_000_000_000)
+    msg.pose.pose.orientation.w = 1.0
+    msg.pose.covariance = np.asarray(cov, np.float64).reshape(36)
+    return msg
+
+
+def check_published(got: list, expected: dict) -> None:
+    """Every published pulse as the hand computation from the poses sent says."""
+    for m in got:
+        t, kind, (p, cov_p, v, cov_v) = expected[m.seq]
+        assert stamp_ns(m) == t
+        np.testing.assert_allclose([m.position.x, m.position.y, m.position.z], p,
+                                   rtol=0, atol=1e-12, err_msg=f'seq {m.seq} ({kind})')
+        np.testing.assert_allclose([m.direction.x, m.direction.y, m.direction.z], v,
+                                   rtol=0, atol=1e-12, err_msg=f'seq {m.seq} ({kind})')
+        np.testing.assert_allclose(np.asarray(m.position_covariance).reshape(3, 3), cov_p,
+                                   rtol=0, atol=1e-18)
+        np.testing.assert_allclose(np.asarray(m.direction_covariance).reshape(3, 3), cov_v,
+                                   rtol=0, atol=1e-17)
+
+
+def run_pulses(g: Graph, tmp: Path, driver: NodeProcess, raw: Collector, diag: Collector,
+               poses: PoseStream, n_pulses: int, tol_s: float, during: Any = None
+               ) -> tuple[list, dict, dict[str, str]]:
+    """Serve ``n_pulses`` at 100 Hz while ``poses`` streams (``during()`` once 20 are out);
+    returns the RawScans, the expected outcome per seq and the driver's diagnostics."""
+    def out() -> int:  # pulses published or dropped so far
+        vals = driver_values(diag) or {}
+        return int(vals.get('published', 0)) + int(vals.get('dropped.no_pose', 0))
+
+    try:
+        g.wait_until(lambda: int((driver_values(diag) or {}).get('poses', 0)) > 0, 10,
+                     'poses received by the driver', processes=[driver])
+        dev = start_device(g, tmp, tmp / 'dmdsm0', '--count', str(n_pulses), '--rate', '100')
+        if during is not None:
+            g.wait_until(lambda: out() >= 20, 20, '20 pulses out', processes=[driver])
+            during()
+        assert dev.wait_exit(30) == 0
+        g.wait_until(lambda: out() >= n_pulses, 10, 'every pulse published or dropped',
+                     processes=[driver])
+    finally:
+        poses.stop()
+    truth = read_truth(tmp)
+    assert len(truth) == n_pulses
+    expected = {t['seq']: (t['stamp_ns'], *expected_pose(poses.sent, t['stamp_ns'],
+                                                         int(tol_s * 1e9)))
+                for t in truth}
+    n_dropped = [e[1] for e in expected.values()].count('dropped')
+    got = g.wait_for_count(raw, n_pulses - n_dropped, timeout=10, processes=[driver])
+    want = {'published': n_pulses - n_dropped, 'pending': 0}
+    if n_dropped:  # a counter never counted is not shown
+        want['dropped.no_pose'] = n_dropped
+    vals = wait_diag(g, diag, want, [driver])
+    time.sleep(0.2)
+    assert len(raw) == n_pulses - n_dropped
+    assert (driver_values(diag) or {}).get('dropped.no_pose', '0') == str(n_dropped)
+    assert [m.seq for m in got] == [s for s, e in expected.items() if e[1] != 'dropped']
+    return got, expected, vals
+
+
+def test_pose_stamped_far_ahead_rejected_and_cannot_poison_the_buffer(tmp_path):
+    """A pose stamped an hour ahead stayed the newest pose for good (eviction drops the
+    oldest) and every later pulse was dropped (``dropped.no_pose``). With pulses flowing it
+    is rejected against the trigger clock (``rejected.pose_ahead``); before the first pulse
+    (no trigger clock yet) it is kept, and the next real pose, an hour older, starts the
+    buffer over (``pose_restarts``). Either way every pulse is served as without it."""
+    tol_s, n_pulses, hour = 0.25, 120, 3600 * 1_000_000_000
+    cov = np.diag([1e-6, 1e-6, 1e-6, 1e-4, 1e-4, 1e-4])
+    with Graph() as g:
+        driver, raw, diag, pose_pub, link = setup_graph(g, tmp_path, pose_tolerance_s=tol_s)
+        poses = PoseStream(pose_pub, 0.01).start()
+        g.wait_until(lambda: int((driver_values(diag) or {}).get('poses', 0)) > 0, 10,
+                     'poses received by the driver', processes=[driver])
+        n0 = int(driver_values(diag).get('poses', 0))
+        pose_pub.publish(pose_msg(time.time_ns() + hour, cov))  # before any pulse
+        g.wait_until(lambda: int((driver_values(diag) or {}).get('poses', 0)) >= n0 + 5, 10,
+                     'poses after the bogus one received', processes=[driver])
+        got, expected, vals = run_pulses(
+            g, tmp_path, driver, raw, diag, poses, n_pulses, tol_s,
+            during=lambda: pose_pub.publish(pose_msg(time.time_ns() + hour, cov)))
+        vals = wait_diag(g, diag, {'rejected.pose_ahead': 1, 'pose_restarts': 1}, [driver])
+        driver.check_alive()
+    kinds = [e[1] for e in expected.values()]
+    assert kinds.count('interpolated') >= 30  # see the first test: a loaded machine holds more
+    assert vals.get('rejected.bad_pose', '0') == '0'
+    check_published(got, expected)
+
+
+class BadCovariancePoseStream(PoseStream):
+    """Every third pose carries a covariance tof would reject (not symmetric, not PSD, or a
+    position block not PSD on its own scale); these are not in ``sent``."""
+
+    BAD = [np.diag([1e-6, 1e-6, 1e-6, 1e-4, 1e-4, 1e-4]) + np.triu(np.full((6, 6), 1e-6), 1),
+           np.diag([1e-6, -1e-6, 1e-6, 1e-4, 1e-4, 1e-4]),
+           np.diag([1e-15, 1e-15, 1e-15, 1.0, 1.0, 1.0]) + 2e-15 * (np.eye(6, k=1)
+                                                                  + np.eye(6, k=-1))]
+
+    def __init__(self, pub: Any, period: float) -> None:
+        super().__init__(pub, period)
+        self.bad_sent = 0
+
+    def publish_one(self, j: int) -> None:
+        if j % 3 != 2:
+            super().publish_one(j)
+            return
+        self.pub.publish(pose_msg(time.time_ns(), self.BAD[self.bad_sent % len(self.BAD)]))
+        self.bad_sent += 1
+
+
+def test_pose_with_bad_covariance_rejected_and_pulses_pass_tof(tmp_path):
+    """A non-symmetric / non-PSD pose covariance was copied into position_covariance (tof then
+    rejected the pulses, the pose itself never was): rejected at the driver with its reason
+    (``rejected.bad_pose``); the pulses are interpolated between the good poses and pass
+    tof's validation."""
+    from dmdsm_tof.estimator import validate_raw_batch
+
+    tol_s, n_pulses = 0.25, 60
+    with Graph() as g:
+        driver, raw, diag, pose_pub, link = setup_graph(g, tmp_path, pose_tolerance_s=tol_s)
+        poses = BadCovariancePoseStream(pose_pub, 0.01).start()
+        got, expected, _ = run_pulses(g, tmp_path, driver, raw, diag, poses, n_pulses, tol_s)
+        wait_diag(g, diag, {'rejected.bad_pose': poses.bad_sent, 'poses': len(poses.sent)},
+                  [driver])
+        driver.check_alive()
+    assert poses.bad_sent >= 20
+    check_published(got, expected)
+    reasons = validate_raw_batch([np.asarray(m.voltage) for m in got],
+                                 np.array([m.sample_rate for m in got]),
+                                 np.array([[m.direction.x, m.direction.y, m.direction.z]
+                                           for m in got]),
+                                 np.array([m.position_covariance for m in got]),
+                                 np.array([m.direction_covariance for m in got]))
+    assert reasons == [None] * len(got)
 
 
 BAD_START = [

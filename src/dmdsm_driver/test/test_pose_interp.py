@@ -1,11 +1,14 @@
 """Pose interpolation at trigger times against hand-computed poses."""
 
 import math
+import os
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from dmdsm_driver.pose_interp import Pose, PoseBuffer, quat_to_matrix, slerp
+from dmdsm_driver.pose_interp import Pose, PoseBuffer, TriggerClock, quat_to_matrix, slerp
 
 MS = 1_000_000
 
@@ -107,3 +110,194 @@ def test_quat_to_matrix_and_flip():
     # ROS row-major (36,) covariance accepted
     p = Pose.make(0, [0, 0, 0], covariance=np.arange(36.0))
     assert p.covariance[1, 0] == 6.0
+
+
+# ----------------------------------------------------------------------------- acceptance
+S = 1_000_000_000
+
+
+def stream(b: PoseBuffer, stamps_ms, now_ns=None) -> list[str]:
+    """Offer plain poses at ``stamps_ms``; returns the outcomes."""
+    return [b.offer(Pose.make(t * MS, [t, 0, 0]), now_ns).outcome for t in stamps_ms]
+
+
+def test_pose_far_ahead_of_the_trigger_clock_is_rejected_and_cannot_poison():
+    """Kept, a pose stamped an hour ahead stayed the newest for good (eviction drops the
+    oldest) and every later trigger found no pose: rejected, the buffer serves on."""
+    b = PoseBuffer(max_len=5, tolerance_ns=20 * MS, max_ahead_ns=S)
+    assert stream(b, [0, 10, 20], now_ns=25 * MS) == ['added'] * 3
+    off = b.offer(Pose.make(3600 * S, [9, 9, 9]), now_ns=25 * MS)
+    assert (off.outcome, off.key) == ('rejected', 'pose_ahead') and 'ahead' in off.reason
+    assert b.newest_stamp == 20 * MS
+    # a skew within the bound is accepted (a pose clock a bit ahead of the DAQ's)
+    assert b.offer(Pose.make(25 * MS + S, [0, 0, 0]), now_ns=25 * MS).outcome == 'added'
+    assert b.prune_ahead(25 * MS) == 0
+    assert b.prune_ahead(24 * MS) == 1  # 1 ns beyond the bound now
+    for t in range(30, 200, 10):  # the stream goes on and overflows the buffer
+        assert b.offer(Pose.make(t * MS, [t, 0, 0]), now_ns=(t + 5) * MS).outcome == 'added'
+        assert b.offer(Pose.make(t * MS + 3600 * S, [0, 0, 0]),
+                       now_ns=(t + 5) * MS).outcome == 'rejected'
+    np.testing.assert_allclose(b.interpolate(185 * MS).position, [185, 0, 0])
+
+
+def test_without_trigger_clock_a_large_backwards_jump_restarts_the_buffer():
+    """Before any pulse there is no "now": a bogus future pose is kept, and the next real
+    pose (an hour older) clears it; a pose source whose clock went back likewise starts over
+    instead of being sorted in before poses it cannot be interpolated with (and, in a full
+    buffer, evicted at once as the oldest)."""
+    b = PoseBuffer(max_len=3, tolerance_ns=20 * MS, max_ahead_ns=S)
+    assert stream(b, [0, 10]) == ['added', 'added']
+    assert b.offer(Pose.make(3600 * S, [0, 0, 0])).outcome == 'added'
+    off = b.offer(Pose.make(20 * MS, [20, 0, 0]))
+    assert off.outcome == 'restart' and off.dropped == 3 and 'went back' in off.reason
+    assert len(b) == 1 and b.newest_stamp == 20 * MS
+    # small reorderings (< max_ahead) are sorted in, not restarts
+    assert stream(b, [40, 30, 50, 30]) == ['added', 'out_of_order', 'added', 'replaced']
+    # the pose source restarts its clock at 0 (buffer full): the new poses are kept
+    assert stream(b, [5000, 0, 10, 20]) == ['added', 'restart', 'added', 'added']
+    assert (b.oldest_stamp, b.newest_stamp) == (0, 20 * MS)
+    np.testing.assert_allclose(b.interpolate(15 * MS).position, [15, 0, 0])
+
+
+def test_with_trigger_clock_older_poses_are_sorted_in_and_prune_drops_stale_future():
+    """With a trigger clock a late pose is harmless and sorted in (a restart would throw the
+    good poses away); poses kept before the first pulse that are far ahead of it are pruned
+    once the trigger clock is known."""
+    b = PoseBuffer(max_len=10, tolerance_ns=20 * MS, max_ahead_ns=S)
+    assert stream(b, [0, 10, 3600_000]) == ['added'] * 3  # no pulse yet: kept
+    assert b.prune_ahead(15 * MS) == 1 and b.newest_stamp == 10 * MS
+    assert stream(b, [5000, 20], now_ns=5 * S) == ['added', 'out_of_order']
+    assert len(b) == 4
+
+
+def test_trigger_clock_estimate():
+    """The least delayed pulse sets the offset; a backlog read late does not pull "now"
+    back; a stamp that goes back (device restarted) starts over."""
+    c = TriggerClock()
+    assert c.now(0) is None
+    assert not c.observe(1000 * S, 5 * S)  # read 0 s late: offset 995 s
+    assert not c.observe(1000 * S + 10 * MS, 5 * S + 2 * MS + 10 * MS)  # 2 ms late
+    assert c.now(6 * S) == 1001 * S
+    assert not c.observe(1000 * S + 20 * MS, 8 * S)  # a backlog pulse read 3 s late
+    assert c.now(8 * S) == 1003 * S
+    assert c.observe(3 * S, 9 * S)  # device restarted its clock
+    assert c.now(10 * S) == 4 * S
+
+
+def test_bad_covariance_rejected_with_reason():
+    """Non-symmetric / non-PSD / non-finite / absurd covariances are rejected with a reason
+    saying which; a symmetric PSD one (within tolerance) is kept, symmetrised."""
+    good = np.diag([1e-6, 2e-6, 3e-6, 1e-4, 2e-4, 3e-4])
+    asym = good.copy()
+    asym[0, 1] = 1e-7  # c[1, 0] stays 0
+    neg = good.copy()
+    neg[2, 2] = -1e-6
+    corr = good.copy()
+    corr[0, 1] = corr[1, 0] = 5e-6  # |rho| > 1: indefinite position block
+    cross = good.copy()
+    cross[0, 3] = cross[3, 0] = 1e-4  # blocks fine, 6x6 indefinite
+    tiny_block = np.diag([1e-15, 1e-15, 1e-15, 1.0, 1.0, 1.0])
+    tiny_block[0, 1] = tiny_block[1, 0] = 2e-15  # negligible for the 6x6, not for the block
+    nan = good.copy()
+    nan[4, 4] = np.nan
+    huge = good.copy()
+    huge[3, 3] = 1e308
+    cases = {'asym': (asym, 'not symmetric'), 'neg': (neg, 'not positive semi-definite'),
+             'corr': (corr, 'covariance not positive semi-definite'),
+             'cross': (cross, 'covariance not positive semi-definite'),
+             'tiny_block': (tiny_block, 'position covariance block not positive'),
+             'nan': (nan, 'NaN'), 'huge': (huge, 'absurd')}
+    b = PoseBuffer()
+    for name, (cov, text) in cases.items():
+        off = b.offer(Pose.make(0, [0, 0, 0], covariance=cov))
+        assert (off.outcome, off.key) == ('rejected', 'bad_pose'), name
+        assert text in off.reason, (name, off.reason)
+    assert b.offer(Pose.make(0, [np.nan, 0, 0])).key == 'bad_pose'
+    assert len(b) == 0
+    almost = good.copy()
+    almost[0, 1] = 1e-13  # asymmetry 1e-13 <= 1e-9 x 3e-4
+    assert b.offer(Pose.make(0, [0, 0, 0], covariance=almost)).outcome == 'added'
+    np.testing.assert_array_equal(b._poses[0].covariance, b._poses[0].covariance.T)
+    assert b.offer(Pose.make(1, [0, 0, 0])).outcome == 'added'  # zeros: unknown, fine
+
+
+def _tof_reasons(r) -> str | None:
+    from dmdsm_tof.estimator import validate_raw_batch
+
+    return validate_raw_batch([np.zeros(4)], 1.0, r.direction[None],
+                              r.position_cov.reshape(1, 9), r.direction_cov.reshape(1, 9))[0]
+
+
+def test_same_tolerances_as_tof():
+    """The driver checks pose covariances with tof's tolerances (its defaults)."""
+    pytest.importorskip('dmdsm_tof')
+    import inspect
+
+    from dmdsm_driver import pose_interp
+    from dmdsm_tof import estimator
+
+    params = inspect.signature(estimator.validate_raw_batch).parameters
+    assert params['sym_tol'].default == pose_interp.COV_SYM_TOL
+    assert params['psd_tol'].default == pose_interp.COV_PSD_TOL
+    assert estimator.COV_ENTRY_MAX == pose_interp.COV_ENTRY_MAX
+
+
+def test_blend_of_accepted_covariances_is_accepted_by_tof():
+    """Two covariances each PSD within the tolerance (smallest eigenvalue -0.9e-9 x scale) on
+    different axes blend to one at -1.8e-9 x its scale, which tof rejects: the interpolated
+    covariance is projected onto the PSD cone."""
+    pytest.importorskip('dmdsm_tof')
+    a = np.diag([1.0, 0.0, -0.9e-9, 1e-4, 1e-4, 1e-4])
+    c = np.diag([0.0, 1.0, -0.9e-9, 1e-4, 1e-4, 1e-4])
+    b = PoseBuffer(tolerance_ns=100 * MS)
+    assert b.offer(Pose.make(0, [0, 0, 0], covariance=a)).outcome == 'added'
+    assert b.offer(Pose.make(100 * MS, [0, 0, 0], covariance=c)).outcome == 'added'
+    r = b.interpolate(50 * MS)
+    raw = 0.5 * (a + c)[:3, :3]
+    assert np.linalg.eigvalsh(raw)[0] < -1e-9 * np.max(np.abs(raw))  # what tof would reject
+    assert _tof_reasons(r) is None
+    np.testing.assert_allclose(r.position_cov, np.diag([0.5, 0.5, 0.0]), atol=1e-15)
+
+
+@settings(max_examples=int(os.environ.get('DMDSM_HYPOTHESIS_EXAMPLES', '60')), deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), alpha=st.floats(0.0, 1.0),
+       asym=st.sampled_from([0.0, 0.5e-9, 2e-9, 1e-6]),
+       neg=st.sampled_from([0.0, 0.5e-9, 0.99e-9, 1.5e-9, 1e-3]),
+       log_ratio=st.floats(-14.0, 0.0))
+def test_accepted_pose_never_gives_a_pulse_tof_rejects(seed, alpha, asym, neg, log_ratio):
+    """Random covariances (position and rotation blocks on scales up to 1e14 apart, cross
+    terms, asymmetry and negative eigenvalues around the tolerance): a pose the driver
+    accepts, held or blended with another accepted one at any orientation, gives covariances
+    tof accepts; a pose whose position block tof would reject is rejected."""
+    pytest.importorskip('dmdsm_tof')
+    from dmdsm_tof.estimator import validate_raw_batch
+
+    rng = np.random.default_rng(seed)
+
+    def random_cov() -> np.ndarray:
+        m = rng.normal(size=(6, 6))
+        m[:3] *= 10.0 ** (0.5 * log_ratio)
+        c = m @ m.T
+        w, u = np.linalg.eigh(c)
+        w[rng.integers(6)] = -neg * np.max(np.abs(c))
+        c = (u * w) @ u.T
+        c = 0.5 * (c + c.T)
+        c[rng.integers(6), rng.integers(6)] += asym * np.max(np.abs(c))
+        return c
+
+    b = PoseBuffer(tolerance_ns=100 * MS, beam_axis=rng.normal(size=3))
+    kept = 0
+    for t in (0, 100 * MS):
+        cov = random_cov()
+        q = rng.normal(size=4)
+        off = b.offer(Pose.make(t, rng.normal(size=3), q, cov))
+        sym = 0.5 * (cov + cov.T)
+        tof_pos = validate_raw_batch([np.zeros(4)], 1.0, np.array([[0.0, 0.0, 1.0]]),
+                                     sym[:3, :3].reshape(1, 9), np.zeros((1, 9)))[0]
+        if tof_pos is not None:
+            assert off.outcome == 'rejected', tof_pos
+        kept += off.outcome != 'rejected'
+    for t in (0, int(alpha * 100 * MS), 100 * MS):
+        r = b.interpolate(t)
+        if r is not None:
+            assert kept and _tof_reasons(r) is None, (t, _tof_reasons(r))
