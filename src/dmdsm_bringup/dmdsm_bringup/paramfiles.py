@@ -27,11 +27,13 @@ def node_tables() -> dict[tuple[str, str], dict[str, Any]]:
 
 def documented_tables() -> dict[tuple[str, str], dict[str, Any]]:
     """The tables of docs/parameters.md: every node of :func:`node_tables`, and the
-    recorder, which has no shipped parameter file (its ``output`` is per run:
-    ``dmdsm run --record OUT`` sets it)."""
+    recorder and the player, which have no shipped parameter file (their ``output`` /
+    ``bag`` is per run: ``dmdsm run --record OUT`` / ``dmdsm play BAG`` set it)."""
+    from dmdsm_driver.player_node import TABLE as PLAYER
     from dmdsm_driver.recorder_node import TABLE as RECORDER
 
-    return {**node_tables(), ('dmdsm_driver', 'recorder_node'): RECORDER}
+    return {**node_tables(), ('dmdsm_driver', 'recorder_node'): RECORDER,
+            ('dmdsm_driver', 'player_node'): PLAYER}
 
 
 def render(node: str, table: dict[str, Any]) -> str:

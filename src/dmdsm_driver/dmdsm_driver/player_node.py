@@ -21,11 +21,15 @@
   logs ``playback finished: N messages ...`` and exits 0 (unless ``exit_when_done`` is false:
   then it keeps running, e.g. to serve latched topics). Exit codes: 0 done or stopped by
   SIGINT / SIGTERM, 1 subscribers did not appear in time, 2 the bag cannot be read or holds a
-  type that is not installed.
+  type that is not installed, or a bad start-up parameter (out of range, e.g. ``rate:=-1.0``,
+  wrong type, a malformed ``-p`` rule: one line ``[player_node] refusing to start: bad
+  parameter: ...`` naming it, as :func:`dmdsm_common.node.run_node` says it for the other
+  nodes).
 """
 
 from __future__ import annotations
 
+import functools
 import threading
 import time
 from typing import Any
@@ -54,17 +58,45 @@ from dmdsm_common.node import (
     shutting_down,
     until_shutdown,
 )
-from dmdsm_common.params import declare
+from dmdsm_common.params import ParamSpec, declare
 from dmdsm_driver.bag import BagError, BagReader, typestore
-from dmdsm_driver.recorder_node import message_class
+from dmdsm_driver.recorder_node import init_context, message_class, refuse_to_start, start_node
 
 EXIT_OK, EXIT_NO_SUBSCRIBERS, EXIT_BAD_INPUT = 0, 1, 2
 
 
-def _ro(node: Node, name: str, default: Any, description: str, lo: float | None = None,
-        hi: float | None = None) -> Any:
-    """Declare a read-only parameter (None for an unset string array)."""
-    return declare(node, name, default, description, lo=lo, hi=hi, read_only=True)
+#: player_node's parameters (all read-only; an empty list means "all": see their text)
+TABLE = {
+    'bag': ParamSpec('', 'bag directory to play; required', read_only=True),
+    'rate': ParamSpec(1.0, 'speed factor of the recorded timing; 0 = as fast as possible '
+                      '(flow-controlled)', 0.0, 1000.0, read_only=True),
+    'loop': ParamSpec(False, 'repeat the bag until stopped', read_only=True),
+    'topics': ParamSpec([], 'topics to play (default: all topics of the bag)', read_only=True),
+    'wait_for_subscribers': ParamSpec(0, 'matched subscriptions every waited-on topic needs '
+                                      'before playback starts', 0, 1000, read_only=True),
+    'wait_topics': ParamSpec([], 'topics whose subscribers are waited for (default: all '
+                             'played topics)', read_only=True),
+    'wait_timeout_s': ParamSpec(30.0, 'longest wait for subscribers [s]', 0.0, 3600.0,
+                                read_only=True),
+    'flow_window_mb': ParamSpec(64.0, 'at rate 0: data sent before waiting for the '
+                                'acknowledgements of reliable subscribers [MB]', 0.01, 1e6,
+                                read_only=True),
+    'ack_timeout_s': ParamSpec(10.0, 'longest wait for acknowledgements at the end [s]', 0.0,
+                               3600.0, read_only=True),
+    'exit_when_done': ParamSpec(True, 'exit after the last message (false: keep running)',
+                                read_only=True),
+    'recover': ParamSpec(False, 'recover a bag whose recorder was killed (in place) before '
+                         'playing it', read_only=True),
+}
+
+
+def _ro(node: Node, name: str) -> Any:
+    """Declare parameter ``name`` of :data:`TABLE` (None for an unset string array)."""
+    spec = TABLE[name]
+    # an empty list has no element type for rclpy: declared as a string array left unset
+    default = Parameter.Type.STRING_ARRAY if spec.default == [] else spec.default
+    return declare(node, name, default, spec.description, lo=spec.lo, hi=spec.hi,
+                   read_only=spec.read_only)
 
 
 class PlayerError(RuntimeError):
@@ -121,32 +153,17 @@ class PlayerNode(Node):
         self._stop = threading.Event()
         self._reader: BagReader | None = None
         self._worker: threading.Thread | None = None
-        self.bag_path = _ro(self, 'bag', '', 'bag directory to play')
-        self.rate = _ro(self, 'rate', 1.0,
-                                'speed factor of the recorded timing; 0 = as fast as possible '
-                                '(flow-controlled)', 0.0, 1000.0)
-        self.loop = _ro(self, 'loop', False, 'repeat the bag until stopped')
-        topics = _ro(self, 'topics', Parameter.Type.STRING_ARRAY,
-                             'topics to play (default: all topics of the bag)')
-        self.wait_count = _ro(self, 'wait_for_subscribers', 0,
-                                      'matched subscriptions every waited-on topic needs '
-                                      'before playback starts', 0, 1000)
-        wait_topics = _ro(self, 'wait_topics', Parameter.Type.STRING_ARRAY,
-                                  'topics whose subscribers are waited for (default: all '
-                                  'played topics)')
-        self.wait_timeout_s = _ro(self, 'wait_timeout_s', 30.0,
-                                          'longest wait for subscribers [s]', 0.0, 3600.0)
-        self.flow_window_mb = _ro(self, 'flow_window_mb', 64.0,
-                                  'at rate 0: data sent before waiting for the '
-                                  'acknowledgements of reliable subscribers [MB]', 0.01, 1e6)
-        self.ack_timeout_s = _ro(self, 'ack_timeout_s', 10.0,
-                                         'longest wait for acknowledgements at the end [s]',
-                                         0.0, 3600.0)
-        self.exit_when_done = _ro(self, 'exit_when_done', True,
-                                          'exit after the last message (false: keep running)')
-        self.recover = _ro(self, 'recover', False,
-                                   'recover a bag whose recorder was killed (in place) '
-                                   'before playing it')
+        self.bag_path = _ro(self, 'bag')
+        self.rate = _ro(self, 'rate')
+        self.loop = _ro(self, 'loop')
+        topics = _ro(self, 'topics')
+        self.wait_count = _ro(self, 'wait_for_subscribers')
+        wait_topics = _ro(self, 'wait_topics')
+        self.wait_timeout_s = _ro(self, 'wait_timeout_s')
+        self.flow_window_mb = _ro(self, 'flow_window_mb')
+        self.ack_timeout_s = _ro(self, 'ack_timeout_s')
+        self.exit_when_done = _ro(self, 'exit_when_done')
+        self.recover = _ro(self, 'recover')
         if not self.bag_path:
             raise PlayerError('parameter bag (the bag directory to play) is required')
         try:
@@ -319,17 +336,26 @@ def run(overrides: dict[str, Any] | None = None, args: list[str] | None = None) 
         args: command-line arguments for rclpy (``--ros-args ...``).
     """
     enable_stack_dumps()
-    params = [Parameter(k, value=v) for k, v in (overrides or {}).items()]
+    try:
+        params = [Parameter(k, value=v) for k, v in (overrides or {}).items()]
+    except TypeError as exc:
+        return refuse_to_start('player_node', f'bad parameter: {exc}')
     code = EXIT_OK
     try:
         use_dynamic_dds_history()
-        with rclpy.init(args=args):
+        context = init_context(args, 'player_node')
+        if isinstance(context, int):
+            return context
+        with context:
             log = rclpy.logging.get_logger('player_node')
             try:
-                node = PlayerNode(parameter_overrides=params)
-            except (PlayerError, BagError, ValueError) as exc:
+                node = start_node(functools.partial(PlayerNode, parameter_overrides=params),
+                                  'player_node')
+            except (PlayerError, BagError) as exc:
                 log.error(str(exc))
                 return EXIT_BAD_INPUT
+            if isinstance(node, int):
+                return node
             process_housekeeping(node)
             executor = SingleThreadedExecutor()
             executor.add_node(node)
