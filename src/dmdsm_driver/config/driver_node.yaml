@@ -48,5 +48,7 @@ driver_node:
     publish_period_s: 0.005
     # longest hold for wait_for_subscribers [s]; then publish anyway (logged) [0.0, 3600.0] (read-only)
     wait_timeout_s: 30.0
+    # most pulses read and waiting to be published (a subscriber that stopped acknowledging holds the RELIABLE writer back); beyond it a pulse is dropped and counted (dropped.outbox_full), never silently [10, 10000000] (read-only)
+    outbox_limit: 100000
     # CPU scheduling of this node's threads: 'realtime' (Linux SCHED_RR priority 10: wakes up ahead of all normal work; for the per-pulse path when the machine has headroom: on slow stretches of a loaded 2-core machine its device -> driver hop stalled for seconds (docs/performance.md); needs root or an rtprio limit, else the node warns and runs at normal priority), 'idle' (Linux SCHED_IDLE: runs only on a core normal work leaves free; falls behind under a sustained load near the machine's capacity) or 'normal' (as started) (normal | idle | realtime) (read-only)
     cpu_priority: normal

@@ -137,6 +137,11 @@ TABLE: dict[str, ParamSpec] = {
                                   read_only=True),
     'wait_timeout_s': ParamSpec(30.0, 'longest hold for wait_for_subscribers [s]; then publish '
                                 'anyway (logged)', 0.0, 3600.0, read_only=True),
+    'outbox_limit': ParamSpec(100_000, 'most pulses read and waiting to be published (a '
+                              'subscriber that stopped acknowledging holds the RELIABLE writer '
+                              'back); beyond it a pulse is dropped and counted '
+                              '(dropped.outbox_full), never silently', 10, 10_000_000,
+                              read_only=True),
     'cpu_priority': cpu_priority('normal'),
 }
 
@@ -406,10 +411,20 @@ class DriverNode(Node):
         """Hand a pulse to the flusher; ``pose`` None: from the frame's encoders, computed
         by the flusher for its whole batch (``rig.forward`` costs ~0.1 ms per call)."""
         with self._out_cv:
-            if not self._outbox:
-                self._outbox_since = time.monotonic()
-                self._out_cv.notify()
-            self._outbox.append((stamp_ns, frame, pose))
+            if len(self._outbox) >= self.values['outbox_limit']:
+                full = True
+            else:
+                full = False
+                if not self._outbox:
+                    self._outbox_since = time.monotonic()
+                    self._out_cv.notify()
+                self._outbox.append((stamp_ns, frame, pose))
+        if full:
+            self.diag.count('dropped.outbox_full')
+            self.get_logger().error(
+                f"pulse seq {frame.seq} dropped: {self.values['outbox_limit']} pulses wait to "
+                'be published (outbox_limit); a subscriber of /dmdsm/raw stopped '
+                'acknowledging?', throttle_duration_sec=1.0)
 
     def _flush_loop(self) -> None:
         """Flusher thread: publish the outbox ``publish_period_s`` after its first pulse."""

@@ -186,6 +186,10 @@ TABLE = {
     'max_file_duration_s': ParamSpec(0.0, 'start a new .mcap file of the bag once the current '
                                      'one spans this many seconds of log time (0: never by '
                                      'duration)', 0.0, 1.0e7, read_only=True),
+    'queue_limit_mb': ParamSpec(2048.0, 'most message data waiting to be written [MiB] (a '
+                                'disk slower than the topics); beyond it a message is '
+                                'rejected and counted (rejected.queue_full), never silently',
+                                1.0, 1.0e6, read_only=True),
     'discovery_period_s': ParamSpec(0.5, 'period of polling the graph for new publishers [s]',
                                     0.05, 10.0, read_only=True),
     # off by default, as in rosbag2: RawScans are float32 noise (zstd level 1: ratio 1.08)
@@ -225,6 +229,9 @@ class RecorderNode(Node):
         self.diag = Diagnostics(self)
         self.diag.set('cpu_priority', priority)
         self._queue: queue.Queue = queue.Queue()
+        self._queued_bytes = 0  # message data in the queue (intake adds, the writer takes)
+        self._queued_lock = threading.Lock()
+        self._queue_limit = int(values['queue_limit_mb'] * 2**20)
         self._trim = BacklogTrim()
         self._subs: dict[str, Any] = {}
         self._intake = PolledIntake(self, values['intake_period_s'], self.diag)
@@ -284,6 +291,15 @@ class RecorderNode(Node):
         def on_message(data: bytes, info: Any) -> None:
             t_ns = (int(info.get('source_timestamp') or 0)
                     or int(info.get('received_timestamp') or 0) or time.time_ns())
+            with self._queued_lock:
+                full = self._queued_bytes + len(data) > self._queue_limit
+                if not full:
+                    self._queued_bytes += len(data)
+            if full:
+                self.diag.reject('queue_full', f'{topic} message not recorded: '
+                                 f'{self._queue_limit / 2**20:g} MiB wait to be written '
+                                 '(queue_limit_mb); the disk is slower than the topics')
+                return
             put((topic, t_ns, data))
 
         return on_message
@@ -303,6 +319,8 @@ class RecorderNode(Node):
                     self._bag.add_topic(topic, msgtype, offered)
                 else:
                     topic, t_ns, data = item
+                    with self._queued_lock:
+                        self._queued_bytes -= len(data)
                     self._bag.write(topic, t_ns, data)
                     self.diag.count('recorded')
                     self.diag.count('recorded' + topic)  # e.g. recorded/dmdsm/raw
