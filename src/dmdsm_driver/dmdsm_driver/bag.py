@@ -717,6 +717,7 @@ class RecoveryReport:
 
     path: Path
     repaired_files: list[str] = field(default_factory=list)   # .mcap files given a footer
+    removed_files: list[str] = field(default_factory=list)    # empty last files deleted
     dropped_bytes: int = 0             # incomplete tail cut off [bytes]
     metadata_written: bool = False
     counts: dict[str, int] = field(default_factory=dict)      # messages per topic now readable
@@ -724,7 +725,7 @@ class RecoveryReport:
 
     @property
     def changed(self) -> bool:
-        return bool(self.repaired_files or self.metadata_written)
+        return bool(self.repaired_files or self.removed_files or self.metadata_written)
 
     def __str__(self) -> str:
         if not self.changed:
@@ -735,6 +736,8 @@ class RecoveryReport:
                        if self.dropped_bytes else 'no partial record')
             parts.append(f"repaired {', '.join(self.repaired_files)} ({dropped}; index, "
                          'summary and footer written)')
+        if self.removed_files:
+            parts.append(f"removed the empty {', '.join(self.removed_files)}")
         if self.metadata_written:
             parts.append('regenerated metadata.yaml')
         total = sum(self.counts.values())
@@ -791,9 +794,18 @@ def recover(path: Path | str, log: Callable[[str], None] | None = None) -> Recov
              if isinstance(t, dict) and 'topic_metadata' in t}
     topics: dict[str, _TopicMeta] = {}
     files: list[_FileMeta] = []
-    for mcap in _mcap_files(path):
+    mcaps = _mcap_files(path)
+    for i, mcap in enumerate(mcaps):
         size = mcap.stat().st_size
-        if size == 0:
+        if size < len(MCAP_MAGIC):
+            if i == len(mcaps) - 1 and files:
+                # a split bag's writer killed as it started its next file: nothing of the
+                # stream is in it (the previous file was closed complete), so it goes
+                mcap.unlink()
+                report.removed_files.append(mcap.name)
+                report.notes.append(f'{mcap.name}: {size} bytes (the writer was killed as it '
+                                    'started this file): removed')
+                continue
             raise BagError(f'{mcap} is empty: the writer was killed before anything was '
                            'flushed; nothing to recover')
         complete = mcap_complete(mcap)

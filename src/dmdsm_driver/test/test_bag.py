@@ -279,6 +279,36 @@ def test_killed_split_writer_is_recovered_across_its_files(tmp_path):
     assert _mcap_messages(path) == _expected(3000)
 
 
+def test_split_writer_killed_as_it_started_a_file_is_recovered(tmp_path):
+    """Killed between creating its next file and writing into it (seen in CI: a SIGKILLed
+    recorder left ``<bag>_2.mcap`` at 0 bytes): the empty last file is removed, the closed ones
+    stay as they are, every message of them is readable."""
+    path = tmp_path / 'bag'
+    w = _write_bag(path, n=600, close=False, flush_every=20, compress=False,
+                    max_file_bytes=30_000)
+    w.split()                                    # closes the current file complete
+    names = w.files
+    w._writer.storage.bio.close()                # the process dies before the new file's header
+    empty = path / names[-1]
+    empty.write_bytes(b'')
+    before = {n: (path / n).read_bytes() for n in names[:-1]}
+    report = bagmod.recover(path)
+    assert report.removed_files == [names[-1]] and not empty.exists()
+    assert report.changed and 'removed' in str(report)
+    assert {n: (path / n).read_bytes() for n in names[:-1]} == before
+    assert bagmod._read_metadata(path)['relative_file_paths'] == names[:-1]
+    assert _rosbags_messages(path) == _expected(600)
+    assert _mcap_messages(path) == _expected(600)
+
+
+def test_a_bag_of_one_empty_file_has_nothing_to_recover(tmp_path):
+    path = tmp_path / 'bag'
+    path.mkdir()
+    (path / 'bag.mcap').write_bytes(b'')
+    with pytest.raises(BagError, match='empty'):
+        bagmod.recover(path)
+
+
 def test_truncated_mcap(tmp_path):
     path = tmp_path / 'bag'
     w = BagWriter(path, flush_period_s=1e9)

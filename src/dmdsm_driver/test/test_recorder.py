@@ -213,7 +213,9 @@ def test_sigkill_then_recover_loses_at_most_a_second(recorded):
     out = outs['sigkill']
     assert bagmod.bag_problems(out)                # not closed: needs recovery
     report = bagmod.recover(out)
-    assert report.repaired_files
+    # the file it was writing repaired, or, killed as it started a new one, that empty file
+    # removed (the previous file was closed complete)
+    assert report.repaired_files or report.removed_files
     with BagReader(out) as b:
         got = [bagmod.deserialize(r.data, r.msgtype) for r in b.records(['/dmdsm/raw'])]
     # a prefix of the stream, in order, with everything the recorder had written up to ~1 s
@@ -223,7 +225,8 @@ def test_sigkill_then_recover_loses_at_most_a_second(recorded):
     assert len(got) < N                            # it really was killed mid-stream
     for a, b in zip(sent, got):
         assert_raw_equal(a, b)
-    assert len(mcap_files(out)) >= 2               # it was killed in its second file or later
+    # it was killed in its second file or later
+    assert len(mcap_files(out)) + len(report.removed_files) >= 2
     seqs = []
     for mcap in mcap_files(out):                   # the mcap reader agrees, file by file
         with mcap.open('rb') as f:
