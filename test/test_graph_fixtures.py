@@ -48,9 +48,12 @@ def test_table1_fused_error_on_aluminum_slot(offline):
 def test_fused_covariance_is_honest_over_the_fixtures(offline):
     """NEES of every fused point against the truth (where the noise-free beam meets the
     surface), over all seven fixtures. Mean NEES of n consistent 3-D estimates lies in
-    [chi2_a/2(3n)/n, chi2_1-a/2(3n)/n]. Over-confidence (above the 95 % upper bound) fails;
-    so does gross pessimism (below the 99 % lower bound). Measured: 2.72 for n = 322, 95 %
-    interval [2.74, 3.27], 99 % [2.66, 3.36]: slightly conservative."""
+    [chi2_a/2(3n)/n, chi2_1-a/2(3n)/n]. Asymmetric by design: a grasp planner is hurt by an
+    over-confident covariance, so above the 95 % upper bound fails; a conservative one costs
+    it only margin, so only gross pessimism fails (below the 99 % lower bound). The measured
+    mean is below the 95 % lower bound (2.72 for n = 322, 95 % [2.74, 3.27], 99 % [2.66,
+    3.36]): the covariance is slightly conservative, a known property (docs/tof_fusion.md),
+    not a consistent one."""
     from dmdsm_common.pointcloud import unpack_covariance, xyz
     from dmdsm_fusion.mle import nees, nees_interval
 
@@ -77,7 +80,8 @@ KNOWN_ONE_POINT_BELOW = ('eraser',)
 
 @pytest.mark.parametrize('name', sorted(PAPER_LNF_MBS))
 def test_table2_lnf_mbs_never_below_boss_alone(name, offline):
-    """On every object the full pipeline keeps or improves what BOSS alone labels right."""
+    """On every object the full pipeline keeps or improves what BOSS alone labels right, but
+    for the eraser's known one-point shortfall (KNOWN_ONE_POINT_BELOW, above)."""
     metrics = offline[name].metrics
     tpr = metrics.get('tpr')
     assert tpr is not None, metrics.get('msm', 'no MSM stage ran')

@@ -46,4 +46,7 @@ def test_composed_msm_leaves_the_process_at_normal_priority(tmp_path):
                     params={'model': 'water_bottle', 'cpu_priority': 'idle'})
         g.wait_until(lambda: {'tof_node', 'fusion_node', 'msm_node'}
                      <= set(g.node.get_node_names()), 60.0, 'the three nodes', [p])
+        # msm_node has decided (and said why) before its threads are looked at
+        g.wait_until(lambda: "cpu_priority 'idle' not applied: this process hosts"
+                     in p.output(), 60.0, "msm_node's priority decision", [p])
         assert thread_policies(p.pid) == {os.SCHED_OTHER}

@@ -157,7 +157,9 @@ def test_periodic_trim_runs_on_the_executor_and_counts_what_released() -> None:
         finally:
             node.destroy_node()
     assert len(calls) >= 5
-    assert min(b - a for a, b in zip(calls, calls[1:])) > 0.02  # paced by the timer
+    # paced by the timer, not a loop: a timer never fires early, so n calls span at least
+    # n - 2 periods however late some of them were (the first may be up to one period late)
+    assert calls[-1] - calls[0] >= (len(calls) - 2) * 0.05
     # the first five trims: 3 released memory (the counter may have seen a sixth, False)
     assert node.diag.get('memory_trims') == 3
 

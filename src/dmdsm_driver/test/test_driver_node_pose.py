@@ -518,5 +518,11 @@ def test_bad_start_parameters_are_refused_with_a_clear_message(tmp_path):
             out = proc.output(20000)
             assert rc == 2, f'{name}: {out}'
             assert 'Traceback' not in out, out
-            assert len([s for s in out.splitlines() if s.strip()]) <= 2, out
-            assert name in out and 'driver_node' in out and 'refusing to start' in out, out
+            # ours: one line; rcl adds its own "[ERROR] ... [rcl]: Failed to parse global
+            # arguments" before it for a -p rule it cannot parse (a mixed-type list); Fast
+            # DDS's transport lines (RTPS_...) are not the node's
+            lines = [ln for ln in out.splitlines() if ln.strip() and 'RTPS_' not in ln
+                     and not ln.endswith('[rcl]: Failed to parse global arguments')]
+            assert len(lines) == 1, out
+            assert lines[0].startswith('[driver_node] refusing to start: '), out
+            assert name in lines[0], out

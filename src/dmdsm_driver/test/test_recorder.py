@@ -88,7 +88,7 @@ SPLIT, SPLIT_MB = ('sigterm', 'sigkill'), 1.0  # these two split their bags into
 
 @pytest.fixture(scope='module')
 def recorded(tmp_path_factory):
-    """One graph, three recorders on the same stream (300 RawScans of 4096 samples at 100 Hz
+    """One graph, three recorders on the same stream (N RawScans of 4096 samples at RATE_HZ
     plus a latched ClassSet): one SIGKILLed mid-stream, then SIGINT and SIGTERM for the
     others once they wrote everything."""
     tmp = tmp_path_factory.mktemp('rec')

@@ -4,6 +4,7 @@ import threading
 import time
 
 import numpy as np
+import pytest
 import serial
 
 from dmdsm_driver.protocol import Frame, encode_frame
@@ -80,6 +81,19 @@ def test_reads_frames_in_order_and_counts():
     assert not r.running and fac.opened[0].closed
 
 
+class _RecordingEvent(threading.Event):
+    """The reader's stop event, recording every timed wait (the backoff delays asked for)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.waits: list[float] = []
+
+    def wait(self, timeout: float | None = None) -> bool:
+        if timeout is not None:
+            self.waits.append(timeout)
+        return super().wait(timeout)
+
+
 def test_port_vanishing_mid_frame_reconnects_and_counts():
     e = [encode_frame(frame(k)) for k in range(6)]
     conn1 = [e[0], e[1], e[2][:50], serial.SerialException('device disconnected')]
@@ -87,6 +101,7 @@ def test_port_vanishing_mid_frame_reconnects_and_counts():
     fac = Factory([conn1, OSError(2, 'No such file'), serial.SerialException('busy'), conn2])
     r = SerialReader('fake', timeout=0.01, backoff_initial=0.02, backoff_max=0.05,
                      serial_factory=fac)
+    r._stop = stop = _RecordingEvent()
     r.start()
     try:
         assert wait_for(lambda: r.stats().frames == 4)
@@ -97,22 +112,21 @@ def test_port_vanishing_mid_frame_reconnects_and_counts():
     assert st.truncated == 1 and st.disconnects == 1 and st.reconnects == 1
     assert st.open_failures == 2 and st.gaps == 1 and st.lost == 2
     assert 'busy' in st.last_error or 'disconnected' in st.last_error
-    # backoff: 0.02 then 0.04 (then capped at 0.05) between attempts 2-3-4
-    d = np.diff(fac.calls[1:4])
-    assert d[0] >= 0.015 and d[1] >= 0.035
+    # backoff after the two failed opens: 0.02 then 0.04 s; reset once the port opened
+    assert stop.waits == pytest.approx([0.02, 0.04])
 
 
 def test_backoff_is_capped_and_stop_is_prompt():
     fac = Factory([serial.SerialException('no device')] * 1000)
     r = SerialReader('fake', timeout=0.01, backoff_initial=0.01, backoff_max=0.04,
                      serial_factory=fac)
+    r._stop = stop = _RecordingEvent()
     r.start()
-    assert wait_for(lambda: len(fac.calls) >= 6)
+    assert wait_for(lambda: len(stop.waits) >= 6)
     assert r.stop(2.0)  # joined within 2 s
-    d = np.diff(fac.calls)
-    # uncapped doubling from 0.01 s would exceed 1 s by the 8th attempt; capped stays 0.04 s
-    assert d.max() < 1.0
-    assert len(fac.calls) >= 6
+    # doubling from 0.01 s, capped at 0.04 s (uncapped: 0.08, 0.16, ...)
+    assert stop.waits[:6] == pytest.approx([0.01, 0.02, 0.04, 0.04, 0.04, 0.04])
+    assert max(stop.waits) == pytest.approx(0.04)
     assert r.stats().reconnects == 0 and r.stats().open_failures == len(fac.calls)
 
 

@@ -38,10 +38,11 @@ def test_noise_free_arrivals(name):
     m = sc.sensor
     fs = b.sample_rate
     d = b.distance
-    assert np.allclose(b.tof_us, 2 * b.tof_oa, equal_nan=True) or np.isnan(b.tof_oa).any()
+    has_oa = ~np.isnan(b.tof_oa)
+    assert np.isfinite(b.tof_us).all()  # every point of these scenes is hit
+    np.testing.assert_allclose(b.tof_us[has_oa], 2 * b.tof_oa[has_oa])
     us = matched_peak(b.voltage, fs, m.center_freq, m.us_bandwidth, (40e-6, 80e-6))
     assert np.all(np.abs(us - 2 * d / sc.sound_speed * fs) <= 1.0)
-    has_oa = ~np.isnan(b.tof_oa)
     assert has_oa.sum() >= 0.8 * len(b)
     oa = matched_peak(b.voltage, fs, m.center_freq, m.oa_bandwidth, (19e-6, 40e-6))
     # a deep (slow) OA source, tau = 1/(mu_a c) >= 20 ns (wood, ABS), arrives later by its

@@ -1,4 +1,4 @@
-"""Simulator: PulseBatch contract, determinism, chunking, truth, pose reporting, speed."""
+"""Simulator: PulseBatch contract, determinism, chunking, truth, pose reporting."""
 
 
 import numpy as np

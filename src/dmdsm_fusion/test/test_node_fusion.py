@@ -6,7 +6,8 @@ The probe replays the RawScans of the ``aluminum_slot`` fixture bag; the per-pul
 give offline, and the last /dmdsm/fusion/contour must equal :func:`contour_rows` of a
 ContourModel fed every fused row. Then: the reset service, bad input clouds published by the
 probe straight onto /dmdsm/tof/points, and run-time parameters. One pair of processes serves
-the whole module; the tests run in file order and each leaves the contour reset.
+the whole module; every test using it starts on a reset, empty contour (``_empty_contour``);
+the SIGTERM test ends the node and so runs last (file order).
 """
 
 from __future__ import annotations
@@ -232,6 +233,14 @@ def raws() -> list[RawScan]:
 def graph(raws: list[RawScan]) -> Iterator[FusionGraph]:
     with Graph() as g:
         yield FusionGraph(g, raws[0])
+
+
+@pytest.fixture(autouse=True)
+def _empty_contour(request: pytest.FixtureRequest) -> None:
+    """Every test that uses the module's node starts on an empty contour, whatever the
+    tests before it left (order-independent)."""
+    if 'graph' in request.fixturenames:
+        request.getfixturevalue('graph').do_reset()
 
 
 # -- replay -------------------------------------------------------------------------------------

@@ -42,6 +42,8 @@ def test_n_zero_is_identity_and_n_clipped():
     np.testing.assert_allclose(lnf(x, A, n=0, scale=0.001), A)
     out = lnf(x, A, n=50, scale=0.001)  # more neighbours than points: all of them
     assert out.shape == (5, 3)
+    np.testing.assert_allclose(out, lnf(x, A, n=4, scale=0.001))
+    assert not np.allclose(out, lnf(x, A, n=3, scale=0.001))
 
 
 def test_coincident_points_keep_self():

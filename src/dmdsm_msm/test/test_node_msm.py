@@ -80,6 +80,18 @@ def copy_raw(msg: RawScan, seq: int) -> RawScan:
 
 
 
+def rejected_of(values: dict[str, str]) -> dict[str, int]:
+    """The ``rejected`` counters among a status's key/values."""
+    return {k: int(v) for k, v in values.items()
+            if k.startswith('rejected') and not k.endswith('.rate_hz')}
+
+
+def rejection_counts(diag: Any, name: str) -> dict[str, int]:
+    """The ``rejected`` counters of the newest status of ``name`` (empty before one)."""
+    st = latest_status(diag, name)
+    return rejected_of(st[2]) if st else {}
+
+
 def latest_status(diag: Any, name: str) -> tuple[int, str, dict[str, str]] | None:
     """(level, message, key/values) of the newest /diagnostics status called ``name``."""
     for msg in reversed(diag.snapshot()):
@@ -258,6 +270,7 @@ def test_replay_map_equals_offline(graph: MSMGraph, offline: Offline,
     bad_len.voltage = array.array('f', [0.0] * 100)
     bad_nan = copy_raw(raws[1], 90_001)
     bad_nan.voltage[10] = math.nan
+    counts0 = rejection_counts(graph.diag, '/msm_node')  # cumulative over the module's node
     m0 = len(graph.map)
     graph.contour_pub.publish(from_array(offline.contour, 'base'))
     stream = [*raws[:5], bad_len, *raws[5:12], bad_nan, garbage, *raws[12:]]
@@ -272,11 +285,12 @@ def test_replay_map_equals_offline(graph: MSMGraph, offline: Offline,
     assert want.size > n_scan  # interpolated contour points are in it
     assert_same_map(live, want)
     _, _, values = graph.wait_status('/msm_node', lambda lvl, msg, v: int(
-        v.get('rejected', 0)) >= 3, 'the three rejections of msm_node')
-    assert values.get('rejected.wrong_length') == '1'
-    assert values.get('rejected.voltage_contains_nan') == '1'
-    assert values.get('rejected.unreadable_rawscan') == '1'
-    assert values['rejected'] == '3'
+        v.get('rejected', 0)) >= counts0.get('rejected', 0) + 3,
+        'the three rejections of msm_node')
+    grew = {k: n - counts0.get(k, 0) for k, n in rejected_of(values).items()}
+    assert {k: n for k, n in grew.items() if n} == {
+        'rejected': 3, 'rejected.wrong_length': 1, 'rejected.voltage_contains_nan': 1,
+        'rejected.unreadable_rawscan': 1}
     graph.msm.check_alive()
 
 
@@ -376,9 +390,7 @@ def test_bad_clouds_rejected_alone_map_goes_on(graph: MSMGraph, offline: Offline
     no_normals = offline.contour[[n for n in offline.contour.dtype.names if n != 'nx']]
     step0 = from_array(offline.contour, 'base', stamp)
     step0.fields, step0.point_step, step0.row_step = [], 0, 0
-    before = latest_status(graph.diag, '/msm_node')
-    counts0 = {k: int(v) for k, v in (before[2] if before else {}).items()
-               if k.startswith('rejected') and not k.endswith('.rate_hz')}
+    counts0 = rejection_counts(graph.diag, '/msm_node')
     m0 = len(graph.map)
     graph.send_raw(new)
     bad = [from_array(nan_x, 'base', stamp),

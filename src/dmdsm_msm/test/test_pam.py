@@ -49,7 +49,9 @@ def test_random_asymmetric_local_optimum_and_mostly_global():
         assert _no_improving_swap(D, r.medoids)
         assert r.cost == pytest.approx(total_cost(D, r.medoids))
         hits += abs(r.cost - best) < 1e-12
-    assert hits >= 34  # PAM is a local search: measured 57/60 on this generator
+    # PAM is a local search, not an exhaustive one: the optimum in at least 85 % of these
+    # cases (39 of 40 with this generator and seed)
+    assert hits >= 34
 
 
 def test_asymmetric_convention_point_to_medoid():

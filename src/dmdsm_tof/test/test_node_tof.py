@@ -233,6 +233,11 @@ def test_bad_rawscans_rejected_and_counted_good_ones_processed(tof: ToFGraph,
     """Each bad RawScan: no cloud, counted under rejected.<reason>; every good one: its cloud,
     in order, bit-identical to the offline stage; the node survives and keeps working."""
     start = len(tof.clouds())
+    # counters are cumulative over the module's node: what this test adds is compared
+    first = latest_status(tof.diag, NODE)
+    base = {k: int(v) for k, v in (first[1] if first else {}).items()
+            if k in ('rejected', 'received', 'published')
+            or (k.startswith('rejected.') and not k.endswith('.rate_hz'))}
     bad = bad_pulses(raws[0], seq0=50_000)
     good = [copy_raw(m, 1_000 + i) for i, m in enumerate(raws)]
     stream: list[RawScan | bytes] = []
@@ -259,18 +264,19 @@ def test_bad_rawscans_rejected_and_counted_good_ones_processed(tof: ToFGraph,
         assert np.all(got['seq'] == msg.seq)
         assert got.tobytes() == rows.astype(TOF_DTYPE).tobytes()
 
-    want: dict[str, int] = {}
+    want = {k: n for k, n in base.items() if k.startswith('rejected.')}
     for _, key in bad:
         want[f'rejected.{key}'] = want.get(f'rejected.{key}', 0) + 1
+    rejected0, received0 = base.get('rejected', 0), base.get('received', 0)
     values = wait_status(tof.g, tof.diag, NODE,
-                         lambda v: int(v.get('rejected', 0)) >= len(bad)
-                         and int(v.get('received', 0)) >= len(stream)
+                         lambda v: int(v.get('rejected', 0)) >= rejected0 + len(bad)
+                         and int(v.get('received', 0)) >= received0 + len(stream)
                          and int(v['received']) == int(v.get('published', 0)) + int(v['rejected']),
                          f'{len(bad)} rejections on /diagnostics of {NODE}')
     got = {k: int(v) for k, v in values.items()
            if k.startswith('rejected.') and not k.endswith('.rate_hz')}
     assert got == want
-    assert int(values['rejected']) == len(bad)
+    assert int(values['rejected']) == rejected0 + len(bad)
     assert int(values['published']) >= len(good_sent)  # warm-up pulses are published too
 
     # still alive, still working
