@@ -39,7 +39,8 @@ def _band_ends(contour: np.ndarray) -> np.ndarray:
     ok = np.all(np.isfinite(x), axis=1) & np.all(np.isfinite(n), axis=1) & \
         np.isfinite(band[:, 0])
     ends = np.empty((int(ok.sum()), 2, 3))  # segment i: ends[i, 0] -> ends[i, 1]
-    ends[:, 0], ends[:, 1] = (x - band * n)[ok], (x + band * n)[ok]
+    x, n, band = x[ok], n[ok], band[ok]  # the others never enter the products (no NaN warning)
+    ends[:, 0], ends[:, 1] = x - band * n, x + band * n
     return ends.reshape(-1, 3)
 
 
