@@ -60,7 +60,7 @@ COV_SYM_TOL = 1e-9
 #: default ``psd_tol`` of ``dmdsm_tof.estimator.validate_raw_batch``)
 COV_PSD_TOL = 1e-9
 #: largest absolute covariance entry tof accepts (``dmdsm_tof.estimator.COV_ENTRY_MAX``)
-COV_ENTRY_MAX = float(np.finfo(np.float64).max) / 8
+COV_ENTRY_MAX = float(np.finfo(np.float32).max) / 8
 #: largest absolute entry of an accepted pose covariance: ``[v]x cov_rot [v]x^T`` at most
 #: doubles an entry, so every covariance published from it stays within COV_ENTRY_MAX
 POSE_COV_ENTRY_MAX = COV_ENTRY_MAX / 2

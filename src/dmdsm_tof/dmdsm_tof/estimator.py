@@ -332,9 +332,11 @@ class ToFResult:
 # --------------------------------------------------------------------------------------------
 
 
-#: largest |entry| of a covariance :func:`validate_raw_batch` accepts: the symmetrised matrix
-#: (entries up to this) and its eigenvalues (up to 3x this) stay finite in float64
-COV_ENTRY_MAX = float(np.finfo(np.float64).max) / 8
+#: largest |entry| of a covariance :func:`validate_raw_batch` accepts: the point's covariance
+#: built from it (eq. 4: pose part + direction part + sigma_range^2 v v^T, each far smaller
+#: than this) stays finite in the FLOAT32 fields it is published in, and the symmetrised
+#: matrix and its eigenvalues stay finite in float64 (larger: inf in the cloud downstream)
+COV_ENTRY_MAX = float(np.finfo(np.float32).max) / 8
 
 
 def _not_psd(sym: np.ndarray, tol: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -283,7 +283,8 @@ def test_validate_raw_batch_reasons_per_row_and_first_failing():
 def test_validate_raw_batch_huge_finite_covariance_rejects_only_its_row():
     """A finite covariance too large to check (it overflowed the stacked eigenvalue check,
     which then raised for every row) is rejected alone as overflowing; the other rows get
-    the reasons they get without it, and a large one that does not overflow still passes."""
+    the reasons they get without it, and a large one the float32 cloud can carry still
+    passes (one beyond float32, 1e300, is rejected: it was published as inf)."""
     v, fs, d, pc, dc = _good()
     n = 6
     volt, dirs = np.tile(v, (n, 1)), np.tile(d, (n, 1))
@@ -291,14 +292,16 @@ def test_validate_raw_batch_huge_finite_covariance_rejects_only_its_row():
     pcs[1] = 1.7e308                                    # all nine entries
     dcs[2] = np.diag([-9e307, 1.0, 1.0]).ravel()
     dcs[3] = np.diag([1e-6, -1e-6, 1e-6]).ravel()       # not PSD, as before
-    pcs[4] = np.diag([1e300, 1e300, 1e300]).ravel()     # huge but checkable: valid
+    pcs[4] = np.diag([1e30, 1e30, 1e30]).ravel()        # huge, float32 holds it: valid
+    pcs[5] = np.diag([1e300, 1e300, 1e300]).ravel()     # beyond float32
     with np.errstate(all='raise'):  # no overflow anywhere in the check
         r = validate_raw_batch(volt, fs, dirs, pcs, dcs, M)
-    assert r[1] == 'position_covariance overflows (max |entry| 1.7e+308 > 2.25e+307)'
+    assert r[1] == 'position_covariance overflows (max |entry| 1.7e+308 > 4.25e+37)'
     assert r[2].startswith('direction_covariance overflows (max |entry| 9e+307')
     assert r[3] == 'direction_covariance not positive semi-definite'
-    assert r[0] is None and r[4] is None and r[5] is None
-    keep = [0, 3, 4, 5]
+    assert r[5] == 'position_covariance overflows (max |entry| 1e+300 > 4.25e+37)'
+    assert r[0] is None and r[4] is None
+    keep = [0, 3, 4]
     assert [r[i] for i in keep] == validate_raw_batch(volt[keep], fs, dirs[keep], pcs[keep],
                                                       dcs[keep], M)
 

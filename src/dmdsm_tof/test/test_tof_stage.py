@@ -80,7 +80,7 @@ def test_huge_finite_covariance_rejects_that_pulse_alone():
         batch = msgs[:k] + [bad] + msgs[k + 1:]
         got = stage.process_messages(batch)
         assert got[k][0] is None
-        assert got[k][1] == f'{field} overflows (max |entry| 1.7e+308 > 2.25e+307)'
+        assert got[k][1] == f'{field} overflows (max |entry| 1.7e+308 > 4.25e+37)'
         for i, ((rows, reason), (ref, _)) in enumerate(zip(got, want)):
             if i != k:
                 assert reason is None, (k, i, reason)
