@@ -3,10 +3,13 @@ the live graph into a recording that holds every stage topic and scores like the
 pipeline."""
 
 import json
+from pathlib import Path
 
 from dmdsm_bringup.cli import main
 from dmdsm_driver.bag import BagReader
 from dmdsm_driver.scene import load_scene, scene_path
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_run_sim_records_every_stage_and_matches_offline(tmp_path):
@@ -90,3 +93,18 @@ def test_ctrl_c_before_the_end_exits_130_with_the_bag_closed(tmp_path):
     with BagReader(bag) as r:
         raw = r.topics['/dmdsm/raw'].count
     assert 0 < raw < n, text
+
+
+def test_play_of_a_processed_bag_replays_its_inputs_only(tmp_path):
+    """A bag written by `dmdsm process` (or recorded from a live graph) holds every stage's
+    output besides the RawScans; `dmdsm run --play` plays the inputs only, so the nodes it
+    starts see each pulse once and the recording holds each stage's output once."""
+    processed, rec = tmp_path / 'processed', tmp_path / 'rec'
+    assert main(['process', str(ROOT / 'bags' / 'water_bottle'), '-o', str(processed)]) == 0
+    with BagReader(processed) as r:
+        assert r.topics['/dmdsm/fusion/points'].count == 20  # what would be played twice
+    assert main(['run', '--play', str(processed), '--record', str(rec), '--rate', '4']) == 0
+    with BagReader(rec) as r:
+        counts = {t: i.count for t, i in r.topics.items()}
+    assert counts['/dmdsm/raw'] == 20
+    assert counts['/dmdsm/tof/points'] == 20 and counts['/dmdsm/fusion/points'] == 20

@@ -21,6 +21,7 @@ Every process runs with ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST (loopback only).
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import time
@@ -115,7 +116,10 @@ def run(opts: RunOptions, say=print) -> RunReport:
     log_dir = opts.log_dir or (opts.record.parent / 'logs' if opts.record else None)
     expected: int | None = None
     msm_on = True
-    with Graph(name='dmdsm_run', log_dir=log_dir) as g:
+    # the user's domain (ROS_DOMAIN_ID, else ROS's default 0): `ros2 topic echo`, RViz or
+    # `dmdsm record` in another shell see the graph (the tests set a domain of their own)
+    domain = int(os.environ.get('ROS_DOMAIN_ID') or 0)
+    with Graph(name='dmdsm_run', log_dir=log_dir, domain_id=domain) as g:
         try:
             fused = g.collect(FUSED, _cloud_type())
             contour = g.collect(CONTOUR, _cloud_type(), qos=_throttled())
@@ -355,6 +359,20 @@ def _start_driver(g: Graph, opts: RunOptions, scene: Any, link: Path, n_raw: int
     return g.start('dmdsm_driver', 'driver_node', params=params, ros_args=_ros_args(opts))
 
 
+#: the topics of a bag `dmdsm run --play` plays: the graph's inputs (what the driver or the
+#: simulator would publish), never a stage's output
+PLAYED_INPUTS = (RAW, '/dmdsm/sim/truth', '/dmdsm/sim/scene', '/dmdsm/sim/classes')
+#: of them, the per-pulse streams, published RELIABLE + KEEP_ALL whatever the bag recorded
+PER_PULSE_INPUTS = (RAW, '/dmdsm/sim/truth')
+
+
+def _bag_inputs(bag: Path) -> list[str]:
+    from dmdsm_driver.bag import BagReader
+
+    with BagReader(bag) as reader:
+        return [t for t in PLAYED_INPUTS if t in reader.topics]
+
+
 def _start_source(g: Graph, opts: RunOptions, scene: Any, link: Path, n_raw: int) -> Any:
     """The process whose end means the input is complete (None for a serial port)."""
     if opts.source == 'sim':
@@ -367,7 +385,11 @@ def _start_source(g: Graph, opts: RunOptions, scene: Any, link: Path, n_raw: int
         return g.start_command(argv, 'virtual_device')
     if opts.source == 'port':
         return None
-    params = {'bag': str(opts.bag), 'wait_for_subscribers': n_raw, 'wait_topics': [RAW]}
+    # the graph's inputs only: a bag recorded from a live graph (or written by dmdsm
+    # process) also holds every stage's output, which the nodes started here publish anew
+    inputs = _bag_inputs(opts.bag)
+    params = {'bag': str(opts.bag), 'wait_for_subscribers': n_raw, 'wait_topics': [RAW],
+              'topics': inputs, 'reliable_topics': [t for t in inputs if t in PER_PULSE_INPUTS]}
     if opts.rate is not None:
         params['rate'] = float(opts.rate)
     return g.start('dmdsm_driver', 'player_node', params=params, ros_args=_ros_args(opts))

@@ -7,7 +7,8 @@
 * Each topic is published with the QoS recorded in the bag (the offered profiles):
   reliability and durability as recorded; history/depth as recorded when known, else
   KEEP_LAST 1 for transient-local (latched) topics, KEEP_ALL for reliable streams (zero loss)
-  and KEEP_LAST 100 for best-effort ones.
+  and KEEP_LAST 100 for best-effort ones; the topics of ``reliable_topics`` RELIABLE +
+  KEEP_ALL whatever was recorded (``dmdsm run --play`` names the per-pulse inputs so).
 * Before publishing it waits until every played topic (or those of ``wait_topics``) has
   ``wait_for_subscribers`` matched subscriptions, for at most ``wait_timeout_s``.
 * Timing: the recorded log-time gaps scaled by 1 / ``rate``; ``rate`` 0 plays as fast as
@@ -72,6 +73,11 @@ TABLE = {
                       '(flow-controlled)', 0.0, 1000.0, read_only=True),
     'loop': ParamSpec(False, 'repeat the bag until stopped', read_only=True),
     'topics': ParamSpec([], 'topics to play (default: all topics of the bag)', read_only=True),
+    'reliable_topics': ParamSpec([], 'topics published RELIABLE + KEEP_ALL whatever QoS the '
+                                 'bag recorded (e.g. /dmdsm/raw of a bag recorded from a '
+                                 'sensor_data stream, for the RELIABLE subscribers of the '
+                                 'graph: a reliable writer matches every reader)',
+                                 read_only=True),
     'wait_for_subscribers': ParamSpec(0, 'matched subscriptions every waited-on topic needs '
                                       'before playback starts', 0, 1000, read_only=True),
     'wait_topics': ParamSpec([], 'topics whose subscribers are waited for (default: all '
@@ -159,6 +165,7 @@ class PlayerNode(Node):
         topics = _ro(self, 'topics')
         self.wait_count = _ro(self, 'wait_for_subscribers')
         wait_topics = _ro(self, 'wait_topics')
+        reliable_topics = [t for t in (_ro(self, 'reliable_topics') or []) if t]
         self.wait_timeout_s = _ro(self, 'wait_timeout_s')
         self.flow_window_mb = _ro(self, 'flow_window_mb')
         self.ack_timeout_s = _ro(self, 'ack_timeout_s')
@@ -188,7 +195,10 @@ class PlayerNode(Node):
             except LookupError as exc:
                 raise PlayerError(f'cannot play {topic}: {exc}') from exc
             self._check_hash(topic, info.msgtype, info.rihs01)
-            qos = qos_to_rclpy(info.offered_qos)
+            qos = (QoSProfile(history=HistoryPolicy.KEEP_ALL,
+                              reliability=ReliabilityPolicy.RELIABLE,
+                              durability=DurabilityPolicy.VOLATILE)
+                   if topic in reliable_topics else qos_to_rclpy(info.offered_qos))
             self._pubs[topic] = pub = self.create_publisher(cls, topic, qos)
             if qos.reliability == ReliabilityPolicy.RELIABLE:
                 self._reliable.append(pub)

@@ -1,5 +1,6 @@
-"""player_node in its own process over real DDS: recorded timing at rate 1 (within 10 %),
-rate + loop, record -> play -> record gives the same messages."""
+"""player_node in its own process over real DDS: recorded timing at rate 1 and at another
+rate with loop (never faster than recorded, not a wrong rate), record -> play -> record gives
+the same messages, QoS as recorded or RELIABLE where asked."""
 
 from __future__ import annotations
 
@@ -185,3 +186,28 @@ def test_record_play_record_same_messages(tmp_path):
 @pytest.fixture(autouse=True)
 def _loopback():
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+
+
+def test_reliable_topics_reach_reliable_subscribers_of_a_best_effort_recording(tmp_path):
+    """A bag recorded from a BEST_EFFORT stream is played BEST_EFFORT (as recorded), which a
+    RELIABLE subscriber never matches (the player waits for it in vain, exit 1); named in
+    ``reliable_topics`` it is played RELIABLE + KEEP_ALL and every message arrives."""
+    from rclpy.qos import qos_profile_sensor_data
+
+    from dmdsm_driver.recorder_node import qos_from_rclpy
+
+    n = 30
+    bag = tmp_path / 'b'
+    with BagWriter(bag) as w:
+        w.add_topic('/chatter', STRING, [qos_from_rclpy(qos_profile_sensor_data)])
+        for i in range(n):
+            w.write('/chatter', 1_700_000_000_000_000_000 + i * 1_000_000,
+                    serialize_message(String(data=f'm{i}')))
+    with Graph() as g:
+        got = arrivals(g, '/chatter', String)
+        as_recorded = start_player(g, bag, rate=0.0, wait_timeout_s=3.0)
+        assert as_recorded.wait_exit(40) == 1, as_recorded.output()  # no subscriber matched
+        player = start_player(g, bag, rate=0.0, reliable_topics=['/chatter'])
+        assert player.wait_exit(40) == 0, player.output()
+        g.wait_until(lambda: len(got) >= n, 20, f'{n} messages', processes=[])
+    assert [m.data for _, m in got] == [f'm{i}' for i in range(n)]
