@@ -20,6 +20,8 @@ driver_node:
     pose_source: encoders
     # pose topic (pose_source: topic) (read-only)
     pose_topic: /dmdsm/sensor_pose
+    # QoS of the pose subscription: reliable (no pose lost; matches RELIABLE publishers only) or sensor_data (best effort: matches every publisher, e.g. a robot driver publishing with sensor-data QoS); an incompatible publisher is logged and counted (pose_qos_incompatible) (reliable | sensor_data) (read-only)
+    pose_qos: reliable
     # a pulse needs poses within this of its trigger [s] [0.0, 10.0]
     pose_tolerance_s: 0.05
     # a pose stamped more than this after the trigger clock (the newest pulse's, or the ROS clock with stamp_source: ros) is rejected: the largest clock skew between pose source and DAQ; before the first pulse a pose this much older than the newest kept restarts the buffer [s] [0.01, 3600.0]

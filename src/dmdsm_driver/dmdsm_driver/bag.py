@@ -64,6 +64,7 @@ from ruamel.yaml import YAML
 
 RAW_TOPIC = '/dmdsm/raw'
 TRUTH_TOPIC = '/dmdsm/sim/truth'
+CLASSES_TOPIC = '/dmdsm/sim/classes'
 MSG_PACKAGE = 'dmdsm_msgs'
 MSG_NAMES = ('RawScan', 'ClassSet', 'GroundTruth')
 

@@ -68,6 +68,7 @@ from typing import Any
 
 import numpy as np
 from geometry_msgs.msg import PoseWithCovarianceStamped
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 
 from dmdsm_common.diagnostics import ERROR, OK, WARN, Diagnostics
@@ -76,7 +77,7 @@ from dmdsm_common.node import publish_retrying, run_node
 from dmdsm_common.params import ParamSpec, apply_cpu_priority, cpu_priority, declare_table
 from dmdsm_common.qos import QOS_CHOICES, stream_profile
 from dmdsm_driver.pose_interp import Pose, PoseBuffer, TriggerClock
-from dmdsm_driver.protocol import MAX_SAMPLES, Frame
+from dmdsm_driver.protocol import FLAG_ENCODERS_VALID, MAX_SAMPLES, Frame
 from dmdsm_driver.rig import RigParams, forward
 from dmdsm_driver.serial_reader import SerialReader
 from dmdsm_msgs.msg import RawScan
@@ -103,6 +104,11 @@ TABLE: dict[str, ParamSpec] = {
                              read_only=True),
     'pose_topic': ParamSpec('/dmdsm/sensor_pose', 'pose topic (pose_source: topic)',
                             read_only=True),
+    'pose_qos': ParamSpec('reliable', 'QoS of the pose subscription: reliable (no pose lost; '
+                          'matches RELIABLE publishers only) or sensor_data (best effort: '
+                          'matches every publisher, e.g. a robot driver publishing with '
+                          'sensor-data QoS); an incompatible publisher is logged and counted '
+                          '(pose_qos_incompatible)', choices=QOS_CHOICES, read_only=True),
     'pose_tolerance_s': ParamSpec(0.05, 'a pulse needs poses within this of its trigger [s]',
                                   0.0, 10.0),
     'pose_max_ahead_s': ParamSpec(1.0, 'a pose stamped more than this after the trigger clock '
@@ -235,7 +241,9 @@ class DriverNode(Node):
                                                             * 1e9)))
             self._pose_sub = self.create_subscription(
                 PoseWithCovarianceStamped, self.values['pose_topic'], self._on_pose,
-                stream_profile('reliable'))
+                stream_profile(self.values['pose_qos']),
+                event_callbacks=SubscriptionEventCallbacks(
+                    incompatible_qos=self._on_pose_qos_incompatible))
             self._release_timer = self.create_timer(0.01, self._release)
         self._matched = self.values['wait_for_subscribers'] == 0
         # (stamp_ns, frame, pose or None) read, not yet published (publish_period_s)
@@ -255,6 +263,17 @@ class DriverNode(Node):
         self.reader.start()
         self.get_logger().info(f"reading {self.values['port']} "
                                f"(pose from {self.values['pose_source']})")
+
+    def _on_pose_qos_incompatible(self, event: Any) -> None:
+        """A pose publisher this subscription cannot match (e.g. BEST_EFFORT against
+        pose_qos reliable): no pose of it will arrive, so say how to fix it."""
+        self.diag.count('pose_qos_incompatible')
+        self.get_logger().error(
+            f"a publisher of {self.values['pose_topic']} offers a QoS the pose subscription "
+            f"(pose_qos {self.values['pose_qos']!r}) cannot match (policy "
+            f'{getattr(event, "last_policy_kind", "?")}); its poses never arrive: start the '
+            'driver with pose_qos:=sensor_data for a best-effort publisher',
+            throttle_duration_sec=5.0)
 
     def _on_params_set(self, params: list[Any]) -> None:
         """Apply run-time changes (rclpy has already checked types and ranges)."""
@@ -340,6 +359,11 @@ class DriverNode(Node):
             else:
                 stamp_ns = self.get_clock().now().nanoseconds
             if self._poses is None:
+                if not frame.flags & FLAG_ENCODERS_VALID:
+                    # the encoder fields mean nothing then (docs/protocol.md): no pose
+                    self.diag.reject('encoders_invalid', f'seq {frame.seq}: the frame says its '
+                                     'encoder readings are not valid (pose_source: encoders)')
+                    return
                 if self._flusher is not None:  # the flusher computes the poses of its batch
                     self._enqueue(stamp_ns, frame, None)
                     return

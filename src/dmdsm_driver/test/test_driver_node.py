@@ -230,3 +230,39 @@ def test_port_closed_and_reopened_driver_reconnects(tmp_path):
     rep, _ = read_run(tmp_path)
     assert rep['injected']['reopen'] == 2
     assert [m.seq for m in got] == list(range(n_frames))  # all frames, across both reopens
+
+
+def test_frames_without_valid_encoders_are_rejected_in_encoders_mode(tmp_path):
+    """pose_source: encoders turns the latched encoder readings into the pose; a frame whose
+    FLAG_ENCODERS_VALID bit is clear carries none (docs/protocol.md): rejected with its
+    reason and counted, the frames around it published. Written by the test onto a real
+    pseudo-terminal, the driver reading the other end."""
+    from dmdsm_driver.protocol import FLAG_ENCODERS_VALID, FLAG_SIMULATED, Frame, encode_frame
+
+    master, slave = os.openpty()
+    try:
+        link = tmp_path / 'dmdsm0'
+        link.symlink_to(os.ttyname(slave))
+        with Graph() as g:
+            driver, raw, diag, _ = setup_graph(g, tmp_path)
+            g.wait_until(lambda: (driver_values(diag) or {}).get('serial.connected') == 'True',
+                         20, 'the driver to open the pty', processes=[driver])
+            invalid = {3, 7}
+            for seq in range(10):
+                flags = FLAG_SIMULATED | (0 if seq in invalid else FLAG_ENCODERS_VALID)
+                f = Frame(seq=seq, stamp_ns=1_000_000 * (seq + 1), sample_rate=40e6,
+                          adc_scale=1e-4, samples=np.arange(256, dtype=np.int16),
+                          stage_x=0.1, stage_y=0.15, stage_z=0.05, flags=flags)
+                os.write(master, encode_frame(f))
+            got = g.wait_for_count(raw, 8, timeout=10, processes=[driver])
+            vals = wait_diag(g, diag, {'rejected.encoders_invalid': 2, 'published': 8},
+                             [driver])
+            assert vals['serial.frames'] == '10'
+            time.sleep(0.3)  # nothing more may come
+            assert [m.seq for m in raw.snapshot()] == [s for s in range(10) if s not in invalid]
+            assert len(got) == 8
+            assert 'encoder readings are not valid' in driver.output()
+            stop_cleanly(driver)
+    finally:
+        os.close(master)
+        os.close(slave)

@@ -526,3 +526,34 @@ def test_bad_start_parameters_are_refused_with_a_clear_message(tmp_path):
             assert len(lines) == 1, out
             assert lines[0].startswith('[driver_node] refusing to start: '), out
             assert name in lines[0], out
+
+
+def test_best_effort_pose_publisher_is_named_and_pose_qos_sensor_data_takes_it(tmp_path):
+    """A RELIABLE pose subscription never matches a BEST_EFFORT publisher (many robot drivers
+    publish poses with sensor-data QoS): the driver says so (log, pose_qos_incompatible) instead
+    of silently dropping every pulse for want of a pose; with pose_qos:=sensor_data it takes
+    that publisher's poses."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import PoseWithCovarianceStamped
+    from rclpy.qos import qos_profile_sensor_data
+
+    cov = np.diag([1e-6, 1e-6, 1e-6, 1e-4, 1e-4, 1e-4])
+    with Graph() as g:
+        diag = g.collect('/diagnostics', DiagnosticArray)
+        pub = g.publisher(POSE_TOPIC, PoseWithCovarianceStamped, qos=qos_profile_sensor_data)
+        strict = start_driver(g, tmp_path / 'a')
+        g.wait_until(lambda: int((driver_values(diag) or {}).get('pose_qos_incompatible', 0))
+                     >= 1, 30, 'the incompatible pose publisher counted', processes=[strict])
+        g.wait_until(lambda: 'pose_qos:=sensor_data' in strict.output(), 10,
+                     'the advice in the log', processes=[strict])
+        assert int(driver_values(diag).get('poses', 0)) == 0
+        strict.stop()
+        taker = start_driver(g, tmp_path / 'b', pose_qos='sensor_data')
+        g.wait_for_subscribers(pub, 1, timeout=30, processes=[taker])
+
+        def received() -> bool:
+            pub.publish(pose_msg(time.time_ns(), cov))
+            return int((driver_values(diag) or {}).get('poses', 0)) > 0
+
+        g.wait_until(received, 30, 'poses taken with pose_qos sensor_data', processes=[taker])
+        assert int(driver_values(diag).get('pose_qos_incompatible', 0)) == 0
