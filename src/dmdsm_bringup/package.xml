@@ -11,6 +11,16 @@
   <exec_depend>dmdsm_tof</exec_depend>
   <exec_depend>dmdsm_fusion</exec_depend>
   <exec_depend>dmdsm_msm</exec_depend>
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>dmdsm_msgs</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>std_srvs</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
   <test_depend>python3-pytest</test_depend>
   <export>
     <build_type>ament_python</build_type>

@@ -16,8 +16,10 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-sklearn</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>dmdsm_driver</exec_depend>
   <test_depend>python3-pytest</test_depend>
-  <test_depend>dmdsm_driver</test_depend>
   <export>
     <build_type>ament_python</build_type>
   </export>

@@ -12,8 +12,9 @@
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>dmdsm_driver</exec_depend>
   <test_depend>python3-pytest</test_depend>
-  <test_depend>dmdsm_driver</test_depend>
   <export>
     <build_type>ament_python</build_type>
   </export>

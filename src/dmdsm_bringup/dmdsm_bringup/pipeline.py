@@ -49,7 +49,7 @@ CONTOUR_THREADS = 2
 #: a pulse's a_i does not depend on its chunk)
 BOSS_THREADS = 2
 SCENE_TOPIC = '/dmdsm/sim/scene'
-CLASSES_TOPIC = '/dmdsm/sim/classes'
+CLASSES_TOPIC = bagmod.CLASSES_TOPIC
 TOF_TOPIC = '/dmdsm/tof/points'
 FUSED_TOPIC = '/dmdsm/fusion/points'
 CONTOUR_TOPIC = '/dmdsm/fusion/contour'
@@ -410,6 +410,9 @@ def metrics(result: PipelineResult, scores: bool = True) -> dict[str, Any]:
             'us': _err_stats(dist(xyz(tof[tof['modality'] == 2]))),
             'fused': _err_stats(dist(xyz(fused))),
         }
+    else:  # the errors are distances to the scene's true surface, not to truth points
+        out['contour_error'] = (f'needs the scene ({SCENE_TOPIC}, written by dmdsm simulate '
+                                'and recorded by dmdsm run --sim); this bag has none')
     if result.msm is not None and result.truth is not None and result.probs is not None \
             and len(result.probs):
         out['tpr'] = tpr_ablation(result)

@@ -10,7 +10,7 @@ from dmdsm_driver import bag as bagmod
 from dmdsm_driver.scene import Scene, scene_path
 from dmdsm_driver.simulator import Simulator
 
-CLASSES_TOPIC = '/dmdsm/sim/classes'
+CLASSES_TOPIC = bagmod.CLASSES_TOPIC
 SCENE_TOPIC = '/dmdsm/sim/scene'
 
 

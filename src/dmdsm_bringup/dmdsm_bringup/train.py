@@ -11,8 +11,10 @@ from dmdsm_common.messages import raw_to_arrays
 from dmdsm_driver import bag as bagmod
 
 
-def labelled_pulses(bags: list[Path], progress: Any = None) -> tuple[np.ndarray, list[str]]:
-    """Voltages (n, M) and true class names of every RawScan with a hit in its GroundTruth.
+def labelled_pulses(bags: list[Path], progress: Any = None,
+                    class_sets: list[list[str]] | None = None) -> tuple[np.ndarray, list[str]]:
+    """Voltages (n, M) and true class names of every RawScan with a hit in its GroundTruth;
+    each bag's ClassSet (/dmdsm/sim/classes, if it has one) is appended to ``class_sets``.
 
     Raises:
         ValueError: a bag without GroundTruth, or no labelled pulse at all.
@@ -22,6 +24,8 @@ def labelled_pulses(bags: list[Path], progress: Any = None) -> tuple[np.ndarray,
         with bagmod.BagReader(path) as reader:
             if bagmod.TRUTH_TOPIC not in reader.topics:
                 raise ValueError(f'{path} has no {bagmod.TRUTH_TOPIC}: cannot label its pulses')
+            if class_sets is not None and bagmod.CLASSES_TOPIC in reader.topics:
+                class_sets += [list(m.names) for m in reader.decoded(bagmod.CLASSES_TOPIC)][:1]
             truth = {int(m.seq): m for m in reader.decoded(bagmod.TRUTH_TOPIC)}
             raws = [m for m in reader.decoded(bagmod.RAW_TOPIC)
                     if int(m.seq) in truth and truth[int(m.seq)].hit]
@@ -44,15 +48,21 @@ def train_from_bags(bags: list[Path], out: Path, params: dict[str, Any] | None =
 
     ``params``: overrides of ``dmdsm_msm.train.DEFAULT_PARAMS``; ``window_sizes``: the BOSS
     ensemble's windows (None: ``ENSEMBLE_WINDOWS``, as the shipped models; empty: one model).
-    Class order: sorted class names (documented in docs/msm.md); returns (model, pulses).
+    Class order: the bags' ClassSet when they all carry the same one holding every label (as
+    the shipped models, trained on scenes: a model found for a bag's classes by
+    ``model_for_classes`` must list them in that order), else the sorted class names;
+    returns (model, pulses).
     """
     from dmdsm_bringup.progress import Progress
     from dmdsm_msm.model_io import save_model
     from dmdsm_msm.train import ENSEMBLE_WINDOWS, fit_classifier
 
+    class_sets: list[list[str]] = []
     with Progress(len(bags), 'read bags') as prog:
-        voltage, names = labelled_pulses(bags, prog.advance)
-    classes = sorted(set(names))
+        voltage, names = labelled_pulses(bags, prog.advance, class_sets)
+    same = len(class_sets) == len(bags) and all(c == class_sets[0] for c in class_sets)
+    classes = (list(class_sets[0]) if same and set(names) <= set(class_sets[0])
+               else sorted(set(names)))
     index = {n: i for i, n in enumerate(classes)}
     y = np.array([index[n] for n in names], dtype=np.int64)
     windows = ENSEMBLE_WINDOWS if window_sizes is None else tuple(window_sizes)

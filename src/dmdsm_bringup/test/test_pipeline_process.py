@@ -171,3 +171,24 @@ def test_pulses_in_another_frame_are_rejected_as_fusion_node_rejects_them(tmp_pa
         else:
             assert pb.reason == pa.reason
             assert pb.fused.tobytes() == pa.fused.tobytes()
+
+
+def test_a_bag_without_the_scene_says_why_it_has_no_contour_errors(tmp_path):
+    """Contour errors are distances to the true surface, which only the scene gives: a bag
+    with truth but no /dmdsm/sim/scene (e.g. `dmdsm record OUT /dmdsm/raw /dmdsm/sim/truth`)
+    says so in the metrics instead of leaving the key out silently."""
+    from dmdsm_driver.bag import BagReader, BagWriter
+
+    src, bare = BAGS / 'water_bottle', tmp_path / 'bare'
+    with BagReader(src) as reader, BagWriter(bare) as writer:
+        for topic, info in reader.topics.items():
+            if topic != pipeline.SCENE_TOPIC:
+                writer.add_topic(topic, info.msgtype, info.offered_qos or None,
+                                 msgdef=info.msgdef, rihs01=info.rihs01)
+        for r in reader.records():
+            if r.topic != pipeline.SCENE_TOPIC:
+                writer.write(r.topic, r.t_ns, r.data)
+    with_scene, without = pipeline.run(src).metrics, pipeline.run(bare).metrics
+    assert 'contour_error_mm' in with_scene and 'contour_error' not in with_scene
+    assert 'contour_error_mm' not in without and pipeline.SCENE_TOPIC in without['contour_error']
+    assert without['tpr'] == with_scene['tpr']  # the labels need the truth only

@@ -45,3 +45,18 @@ def test_train_refuses_a_bag_without_truth(tmp_path, capsys):
         w.add_topic('/dmdsm/raw', 'dmdsm_msgs/msg/RawScan')
     assert main(['train', str(bag), '-o', str(tmp_path / 'm.npz')]) == EXIT_USAGE
     assert '/dmdsm/sim/truth' in capsys.readouterr().err
+
+
+def test_train_keeps_the_bags_class_order(tmp_path):
+    """The eraser's ClassSet is not in sorted order; a model trained on its bag lists the
+    classes as the bag does (as the shipped models do, so that the model found for a bag's
+    classes matches it), not sorted."""
+    from dmdsm_driver import bag as bagmod
+    from dmdsm_driver.bag import BagReader
+
+    with BagReader(BAGS / 'eraser') as reader:
+        names = [list(m.names) for m in reader.decoded(bagmod.CLASSES_TOPIC)][0]
+    assert names != sorted(names)
+    out = tmp_path / 'eraser.model.npz'
+    assert main(['train', str(BAGS / 'eraser'), '-o', str(out), '--windows', '']) == 0
+    assert list(load_model(out).class_names_) == names
