@@ -87,6 +87,36 @@ def _same_topics(reader, writer) -> None:
                          msgdef=info.msgdef, rihs01=info.rihs01)
 
 
+def _rewrite(src, dst, edit, drop_topics: tuple[str, ...] = ()) -> None:
+    """Copy bag ``src`` to ``dst``, each record as the list of payloads ``edit(record)``
+    returns (``[record.data]``: unchanged), without the topics of ``drop_topics``."""
+    from dmdsm_driver.bag import BagReader, BagWriter
+
+    with BagReader(src) as reader, BagWriter(dst) as writer:
+        for topic, info in reader.topics.items():
+            if topic not in drop_topics:
+                writer.add_topic(topic, info.msgtype, info.offered_qos or None,
+                                 msgdef=info.msgdef, rihs01=info.rihs01)
+        for r in reader.records():
+            if r.topic not in drop_topics:
+                for data in edit(r):
+                    writer.write(r.topic, r.t_ns, data)
+
+
+def _at_raws(which: tuple[int, ...], change):
+    """An ``edit`` for :func:`_rewrite`: the k-th RawScan records (1-based, k in ``which``)
+    become ``change(data)`` (a list of payloads), every other record stays."""
+    seen = [0]
+
+    def edit(r) -> list[bytes]:
+        if r.topic != pipeline.bagmod.RAW_TOPIC:
+            return [r.data]
+        seen[0] += 1
+        return change(r.data) if seen[0] in which else [r.data]
+
+    return edit
+
+
 def test_a_classset_after_the_pulses_gives_the_same_results(tmp_path):
     """The bag is read in chunks and classification starts once the model is known; when the
     ClassSet that names it comes after every RawScan, the pulses wait and are classified at
@@ -118,19 +148,9 @@ def test_a_classset_after_the_pulses_gives_the_same_results(tmp_path):
 def test_an_unreadable_rawscan_record_is_skipped_and_counted(tmp_path):
     """A /dmdsm/raw record that is no RawScan (truncated CDR) is skipped and counted, as
     tof_node and msm_node reject it; every other result is that of the bag without it."""
-    from dmdsm_driver.bag import BagReader, BagWriter
-
     src = BAGS / 'water_bottle'
     bad = tmp_path / 'bad'
-    with BagReader(src) as reader, BagWriter(bad) as writer:
-        _same_topics(reader, writer)
-        raws = 0
-        for r in reader.records():
-            writer.write(r.topic, r.t_ns, r.data)
-            if r.topic == pipeline.bagmod.RAW_TOPIC:
-                raws += 1
-                if raws == 10:
-                    writer.write(r.topic, r.t_ns, r.data[:100])
+    _rewrite(src, bad, _at_raws((10,), lambda data: [data, data[:100]]))  # + a truncated copy
     a, b = pipeline.run(src), pipeline.run(bad)
     assert (a.metrics['n_unreadable'], b.metrics['n_unreadable']) == (0, 1)
     assert {k: v for k, v in a.metrics.items() if k != 'n_unreadable'} \
@@ -145,23 +165,17 @@ def test_pulses_in_another_frame_are_rejected_as_fusion_node_rejects_them(tmp_pa
     agree on a bag whose frames change: those pulses are left out, the others unchanged."""
     from rclpy.serialization import deserialize_message, serialize_message
 
-    from dmdsm_driver.bag import BagReader, BagWriter
     from dmdsm_msgs.msg import RawScan
 
     src = BAGS / 'water_bottle'
     moved = tmp_path / 'moved'
-    with BagReader(src) as reader, BagWriter(moved) as writer:
-        _same_topics(reader, writer)
-        raws = 0
-        for r in reader.records():
-            data = r.data
-            if r.topic == pipeline.bagmod.RAW_TOPIC:
-                raws += 1
-                if raws in (5, 12):
-                    msg = deserialize_message(data, RawScan)
-                    msg.header.frame_id = 'elsewhere'
-                    data = serialize_message(msg)
-            writer.write(r.topic, r.t_ns, data)
+
+    def elsewhere(data: bytes) -> list[bytes]:
+        msg = deserialize_message(data, RawScan)
+        msg.header.frame_id = 'elsewhere'
+        return [serialize_message(msg)]
+
+    _rewrite(src, moved, _at_raws((5, 12), elsewhere))
     a, b = pipeline.run(src), pipeline.run(moved)
     assert len(a.pulses) == len(b.pulses)
     for i, (pa, pb) in enumerate(zip(a.pulses, b.pulses)):
@@ -177,17 +191,8 @@ def test_a_bag_without_the_scene_says_why_it_has_no_contour_errors(tmp_path):
     """Contour errors are distances to the true surface, which only the scene gives: a bag
     with truth but no /dmdsm/sim/scene (e.g. `dmdsm record OUT /dmdsm/raw /dmdsm/sim/truth`)
     says so in the metrics instead of leaving the key out silently."""
-    from dmdsm_driver.bag import BagReader, BagWriter
-
     src, bare = BAGS / 'water_bottle', tmp_path / 'bare'
-    with BagReader(src) as reader, BagWriter(bare) as writer:
-        for topic, info in reader.topics.items():
-            if topic != pipeline.SCENE_TOPIC:
-                writer.add_topic(topic, info.msgtype, info.offered_qos or None,
-                                 msgdef=info.msgdef, rihs01=info.rihs01)
-        for r in reader.records():
-            if r.topic != pipeline.SCENE_TOPIC:
-                writer.write(r.topic, r.t_ns, r.data)
+    _rewrite(src, bare, lambda r: [r.data], drop_topics=(pipeline.SCENE_TOPIC,))
     with_scene, without = pipeline.run(src).metrics, pipeline.run(bare).metrics
     assert 'contour_error_mm' in with_scene and 'contour_error' not in with_scene
     assert 'contour_error_mm' not in without and pipeline.SCENE_TOPIC in without['contour_error']

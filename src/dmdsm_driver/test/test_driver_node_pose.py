@@ -273,17 +273,8 @@ def test_pose_topic_interpolated_at_trigger_and_gap_dropped(tmp_path):
     assert kinds.count('interpolated') >= 50
     assert [m.seq for m in got] == [s for s, e in expected.items() if e[1] != 'dropped']
     assert vals.get('pending') == '0'
-    for m in got:
-        t, kind, (p, cov_p, v, cov_v) = expected[m.seq]
-        assert stamp_ns(m) == t and m.header.frame_id == 'world'
-        np.testing.assert_allclose([m.position.x, m.position.y, m.position.z], p,
-                                   rtol=0, atol=1e-12, err_msg=f'seq {m.seq} ({kind})')
-        np.testing.assert_allclose([m.direction.x, m.direction.y, m.direction.z], v,
-                                   rtol=0, atol=1e-12, err_msg=f'seq {m.seq} ({kind})')
-        np.testing.assert_allclose(np.asarray(m.position_covariance).reshape(3, 3), cov_p,
-                                   rtol=0, atol=1e-18)
-        np.testing.assert_allclose(np.asarray(m.direction_covariance).reshape(3, 3), cov_v,
-                                   rtol=0, atol=1e-17)
+    assert all(m.header.frame_id == 'world' for m in got)
+    check_published(got, expected)
 
 
 def test_run_time_parameters_checked_and_applied(tmp_path):
