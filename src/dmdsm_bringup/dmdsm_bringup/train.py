@@ -48,7 +48,8 @@ def train_from_bags(bags: list[Path], out: Path, params: dict[str, Any] | None =
 
     ``params``: overrides of ``dmdsm_msm.train.DEFAULT_PARAMS``; ``window_sizes``: the BOSS
     ensemble's windows (None: ``ENSEMBLE_WINDOWS``, as the shipped models; empty: one model).
-    Class order: the bags' ClassSet when they all carry the same one holding every label (as
+    Class order: the bags' ClassSet (less the classes no pulse shows) when they all carry the
+    same one holding every label (as
     the shipped models, trained on scenes: a model found for a bag's classes by
     ``model_for_classes`` must list them in that order), else the sorted class names;
     returns (model, pulses).
@@ -61,8 +62,9 @@ def train_from_bags(bags: list[Path], out: Path, params: dict[str, Any] | None =
     with Progress(len(bags), 'read bags') as prog:
         voltage, names = labelled_pulses(bags, prog.advance, class_sets)
     same = len(class_sets) == len(bags) and all(c == class_sets[0] for c in class_sets)
-    classes = (list(class_sets[0]) if same and set(names) <= set(class_sets[0])
-               else sorted(set(names)))
+    seen = set(names)  # a class no pulse of the bags shows cannot be trained: left out
+    classes = ([c for c in class_sets[0] if c in seen] if same and seen <= set(class_sets[0])
+               else sorted(seen))
     index = {n: i for i, n in enumerate(classes)}
     y = np.array([index[n] for n in names], dtype=np.int64)
     windows = ENSEMBLE_WINDOWS if window_sizes is None else tuple(window_sizes)
