@@ -248,11 +248,11 @@ class MSMNode(Node):
                 return
             if generation == self._generation:
                 try:
-                    self._add_fused(data)
+                    self._add_fused(data, generation)
                 except Exception as exc:  # noqa: BLE001 - never end the classify thread
                     self.diag.reject('bad_cloud', f'fused cloud: {exc!r}')
 
-    def _add_fused(self, data: bytes) -> None:
+    def _add_fused(self, data: bytes, generation: int) -> None:
         try:
             msg = from_cdr(data)
             rows = to_array(msg)
@@ -263,9 +263,11 @@ class MSMNode(Node):
         if problem is not None:
             self.diag.reject('bad_fused_cloud', f'fused cloud: {problem}')
             return
-        if not self._same_frame(msg.header.frame_id, 'fused cloud'):
-            return
         with self._lock:  # a reset clears the layout and the frame with the map
+            if generation != self._generation:  # a reset came after it was queued
+                return
+            if not self._same_frame(msg.header.frame_id, 'fused cloud', learn=rows.size > 0):
+                return
             if self._fused_dtype is None:
                 self._fused_dtype = rows.dtype
             elif rows.dtype != self._fused_dtype:
@@ -300,24 +302,25 @@ class MSMNode(Node):
         if problem is not None:
             self.diag.reject('bad_contour', f'contour: {problem}')
             return
-        if not self._same_frame(msg.header.frame_id, 'contour'):
-            return
         with self._lock:
+            if not self._same_frame(msg.header.frame_id, 'contour', learn=rows.size > 0):
+                return
             self._contour = rows
             self._dirty = True
 
-    def _same_frame(self, frame_id: str, what: str) -> bool:
-        """Whether a cloud in ``frame_id`` may join the map: the map is in one frame, the
-        first cloud's after start-up or a reset; another frame is rejected."""
-        with self._lock:
-            frame = self._map_frame
-            if frame is None:
+    def _same_frame(self, frame_id: str, what: str, learn: bool) -> bool:
+        """Whether a cloud in ``frame_id`` may join the map (call with the lock held, in the
+        same block that adds it): the map is in one frame, that of its first point after
+        start-up or a reset (``learn``: the cloud has points); another frame is rejected."""
+        if self._map_frame is None:
+            if learn:
                 self._map_frame = frame_id
-                return True
-        if frame_id == frame:
+            return True
+        if frame_id == self._map_frame:
             return True
         self.diag.reject('frame_changed', f'{what} in frame {frame_id!r}, the map is in '
-                         f'{frame!r} (call /dmdsm/msm/reset to start a map in another frame)')
+                         f'{self._map_frame!r} (call /dmdsm/msm/reset to start a map in '
+                         'another frame)')
         return False
 
     def _remember(self, buf: collections.OrderedDict, seq: int, value: Any, what: str) -> None:
