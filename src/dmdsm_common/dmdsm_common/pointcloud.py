@@ -490,6 +490,19 @@ def concat_rows(parts: Sequence[np.ndarray], dtype: np.dtype) -> np.ndarray:
 
 
 COV_FIELDS = ('cov_xx', 'cov_xy', 'cov_xz', 'cov_yy', 'cov_yz', 'cov_zz')
+
+# What a covariance must satisfy to enter the graph (tof's RawScan check, the driver's pose
+# check): one definition, so that what one stage accepts the next never refuses.
+#: asymmetry allowed, relative to the largest absolute entry
+COV_SYM_TOL = 1e-9
+#: most negative eigenvalue allowed, relative to the largest absolute entry
+COV_PSD_TOL = 1e-9
+#: largest absolute entry: a point's covariance built from it (eq. 4: pose part + direction
+#: part + sigma_range^2 v v^T, each far smaller) stays finite in the FLOAT32 cloud fields, and
+#: the symmetrised matrix and its eigenvalues in float64 (larger: inf in the cloud downstream)
+COV_ENTRY_MAX = float(np.finfo(np.float32).max) / 8
+#: largest | |v| - 1 | of a unit beam direction
+UNIT_TOL = 1e-3
 _COV_INDEX = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 
 

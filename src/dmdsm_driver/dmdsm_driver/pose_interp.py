@@ -49,18 +49,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dmdsm_common.pointcloud import COV_ENTRY_MAX, COV_PSD_TOL, COV_SYM_TOL
+
 __all__ = ['Pose', 'InterpolatedPose', 'PoseBuffer', 'Offer', 'TriggerClock', 'slerp',
            'quat_to_matrix', 'skew', 'covariance_problem', 'psd_projected', 'COV_SYM_TOL',
            'COV_PSD_TOL', 'COV_ENTRY_MAX']
 
-#: symmetry tolerance of a covariance, relative to its largest absolute entry (the default
-#: ``sym_tol`` of ``dmdsm_tof.estimator.validate_raw_batch``)
-COV_SYM_TOL = 1e-9
-#: most negative eigenvalue a covariance may have, relative to its largest absolute entry (the
-#: default ``psd_tol`` of ``dmdsm_tof.estimator.validate_raw_batch``)
-COV_PSD_TOL = 1e-9
-#: largest absolute covariance entry tof accepts (``dmdsm_tof.estimator.COV_ENTRY_MAX``)
-COV_ENTRY_MAX = float(np.finfo(np.float32).max) / 8
+# COV_SYM_TOL, COV_PSD_TOL, COV_ENTRY_MAX: tof's RawScan check uses the same definitions
+# (dmdsm_common.pointcloud), so a pose accepted here never makes it reject a pulse for its
+# covariance
+
 #: largest absolute entry of an accepted pose covariance: ``[v]x cov_rot [v]x^T`` at most
 #: doubles an entry, so every covariance published from it stays within COV_ENTRY_MAX
 POSE_COV_ENTRY_MAX = COV_ENTRY_MAX / 2

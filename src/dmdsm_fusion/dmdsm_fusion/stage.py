@@ -20,6 +20,7 @@ from dmdsm_common.pointcloud import (
     unpack_covariance,
     xyz,
 )
+from dmdsm_common.pointcloud import UNIT_TOL as _RAW_UNIT_TOL
 from dmdsm_fusion.contour import ContourModel
 from dmdsm_fusion.mle import fuse, shared_pose_cross_cov
 
@@ -51,8 +52,8 @@ _FLOATS = ('x', 'y', 'z', *COV_FIELDS, 'vx', 'vy', 'vz', 'sigma_range')
 #: with the scale (one point at 1e30 m among good ones gives NaN contours until a reset).
 MAX_COORD = 1.0e4
 #: Largest | |v| - 1 | of a beam direction: the tof node's check of RawScan.direction
-#: (``validate_raw_batch``, unit_tol 1e-3) plus the float32 rounding of the ToF cloud.
-UNIT_TOL = 1.0e-3 + 1.0e-6
+#: (``dmdsm_common.pointcloud.UNIT_TOL``) plus the float32 rounding of the ToF cloud.
+UNIT_TOL = _RAW_UNIT_TOL + 1.0e-6
 _UINT32_MAX = 2 ** 32 - 1
 
 

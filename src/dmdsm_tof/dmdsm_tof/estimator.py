@@ -41,6 +41,9 @@ from typing import Any
 
 import numpy as np
 
+from dmdsm_common.pointcloud import COV_ENTRY_MAX as _COV_ENTRY_MAX
+from dmdsm_common.pointcloud import COV_PSD_TOL, COV_SYM_TOL, UNIT_TOL
+
 __all__ = [
     'BandEnvelope',
     'COV_ENTRY_MAX',
@@ -332,11 +335,9 @@ class ToFResult:
 # --------------------------------------------------------------------------------------------
 
 
-#: largest |entry| of a covariance :func:`validate_raw_batch` accepts: the point's covariance
-#: built from it (eq. 4: pose part + direction part + sigma_range^2 v v^T, each far smaller
-#: than this) stays finite in the FLOAT32 fields it is published in, and the symmetrised
-#: matrix and its eigenvalues stay finite in float64 (larger: inf in the cloud downstream)
-COV_ENTRY_MAX = float(np.finfo(np.float32).max) / 8
+#: largest |entry| of a covariance :func:`validate_raw_batch` accepts (see
+#: :data:`dmdsm_common.pointcloud.COV_ENTRY_MAX`)
+COV_ENTRY_MAX = _COV_ENTRY_MAX
 
 
 def _not_psd(sym: np.ndarray, tol: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -361,9 +362,9 @@ def _not_psd(sym: np.ndarray, tol: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def validate_raw_batch(voltage: np.ndarray, sample_rate: np.ndarray | float,
                        direction: np.ndarray, position_cov: np.ndarray,
                        direction_cov: np.ndarray, expected_length: int | None = None,
-                       unit_tol: float = 1e-3, sym_tol: float = 1e-9,
+                       unit_tol: float = UNIT_TOL, sym_tol: float = COV_SYM_TOL,
                        position: np.ndarray | None = None,
-                       psd_tol: float = 1e-9) -> list[str | None]:
+                       psd_tol: float = COV_PSD_TOL) -> list[str | None]:
     """Vectorised check of N raw pulses; returns one reason string (or None if valid) each.
 
     ``voltage`` (N, M) or a list of N 1-D arrays (ragged lengths allowed), ``sample_rate``

@@ -21,19 +21,6 @@ def _tof_reasons(r) -> str | None:
                               r.position_cov.reshape(1, 9), r.direction_cov.reshape(1, 9))[0]
 
 
-def test_same_tolerances_as_tof():
-    """The driver checks pose covariances with tof's tolerances (its defaults)."""
-    import inspect
-
-    from dmdsm_driver import pose_interp
-    from dmdsm_tof import estimator
-
-    params = inspect.signature(estimator.validate_raw_batch).parameters
-    assert params['sym_tol'].default == pose_interp.COV_SYM_TOL
-    assert params['psd_tol'].default == pose_interp.COV_PSD_TOL
-    assert estimator.COV_ENTRY_MAX == pose_interp.COV_ENTRY_MAX
-
-
 def test_blend_of_accepted_covariances_is_accepted_by_tof():
     """Two covariances each PSD within the tolerance (smallest eigenvalue -0.9e-9 x scale) on
     different axes blend to one at -1.8e-9 x its scale, which tof rejects: the interpolated
