@@ -99,18 +99,58 @@ def _interrupt(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt
 
 
+def bad_parameter_errors() -> tuple[type[BaseException], ...]:
+    """What a node's constructor raises for a bad start-up parameter: rclpy's
+    ParameterException family (out of range: InvalidParameterValueException, wrong type:
+    InvalidParameterTypeException, ...) and ValueError / TypeError from the node's own
+    checks (rclpy imported here, as everywhere in this module, only when a node runs)."""
+    from rclpy.exceptions import ParameterException
+
+    return (ValueError, TypeError, ParameterException)
+
+
+def refuse_to_start(name: str, what: Any) -> int:
+    """Say in one line why node ``name`` does not start; returns the exit code, 2."""
+    print(f'[{name}] refusing to start: {what}', file=sys.stderr, flush=True)
+    return 2
+
+
+def start_node(factory: Callable[[], Any], name: str) -> Any:
+    """Build a node (:func:`_construct`), or refuse to start: returns the node, or exit code
+    2 after one line on stderr for a bad start-up parameter (:func:`bad_parameter_errors`).
+    Any other exception propagates (the caller reports its own configuration errors)."""
+    try:
+        return _construct(factory)
+    except bad_parameter_errors() as exc:
+        return refuse_to_start(name, f'bad parameter: {exc}')
+
+
+def init_context(args: list[str] | None, name: str) -> Any:
+    """``rclpy.init(args=args)``, or exit code 2 after one line if rcl cannot parse the
+    arguments (e.g. a malformed ``-p`` rule)."""
+    import rclpy
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+    try:
+        return rclpy.init(args=args)
+    except _rclpy.RCLError as exc:
+        return refuse_to_start(name, exc)
+
+
 def _construct(factory: Callable[[], Any]) -> Any:
-    """``factory()``; for a node class, a node whose constructor raises is destroyed before
-    the exception propagates. Left to the garbage collector, its handles outlived the rclpy
-    context and the process sometimes ended with SIGSEGV instead of exit code 2 (seen in a
-    loaded test run of a refused driver_node)."""
-    if not isinstance(factory, type):
+    """``factory()``; for a node class (or a ``functools.partial`` of one), a node whose
+    constructor raises is destroyed before the exception propagates. Left to the garbage
+    collector, its handles outlived the rclpy context and the process sometimes ended with
+    SIGSEGV instead of exit code 2 (seen in a loaded test run of a refused driver_node)."""
+    cls = getattr(factory, 'func', factory)
+    if not isinstance(cls, type):
         return factory()
     from rclpy.node import Node
 
-    node = factory.__new__(factory)
+    args, kwargs = getattr(factory, 'args', ()), getattr(factory, 'keywords', None) or {}
+    node = cls.__new__(cls)
     try:
-        node.__init__()
+        node.__init__(*args, **kwargs)
     except BaseException:
         try:
             node.destroy_node()
@@ -173,7 +213,6 @@ def run_nodes(factories: Sequence[Callable[[], Any]], name: str,
     thread's stack to the log (:func:`arm_shutdown_watchdog`).
     """
     import rclpy
-    from rclpy.exceptions import ParameterException
     from rclpy.executors import (
         ExternalShutdownException,
         MultiThreadedExecutor,
@@ -192,12 +231,10 @@ def run_nodes(factories: Sequence[Callable[[], Any]], name: str,
             try:
                 for factory in factories:
                     nodes.append(_construct(factory))
-            except (ValueError, TypeError, ParameterException) as exc:
-                print(f'[{name}] refusing to start: bad parameter: {exc}', file=sys.stderr,
-                      flush=True)
+            except bad_parameter_errors() as exc:
                 for node in reversed(nodes):
                     node.destroy_node()
-                return 2
+                return refuse_to_start(name, f'bad parameter: {exc}')
             process_housekeeping(nodes[0])
             executor = (MultiThreadedExecutor(num_threads=threads) if threads > 1
                         else SingleThreadedExecutor())
@@ -211,8 +248,7 @@ def run_nodes(factories: Sequence[Callable[[], Any]], name: str,
                     for node in reversed(nodes):
                         node.destroy_node()
     except _rclpy.RCLError as exc:
-        print(f'[{name}] refusing to start: {exc}', file=sys.stderr, flush=True)
-        return 2
+        return refuse_to_start(name, exc)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     return 0

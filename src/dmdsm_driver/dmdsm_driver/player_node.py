@@ -54,14 +54,17 @@ from dmdsm_common.diagnostics import ERROR, OK, Diagnostics
 from dmdsm_common.memory import use_dynamic_dds_history
 from dmdsm_common.node import (
     enable_stack_dumps,
+    init_context,
     process_housekeeping,
     publish_retrying,
+    refuse_to_start,
     shutting_down,
+    start_node,
     until_shutdown,
 )
 from dmdsm_common.params import ParamSpec, declare
 from dmdsm_driver.bag import BagError, BagReader, typestore
-from dmdsm_driver.recorder_node import init_context, message_class, refuse_to_start, start_node
+from dmdsm_driver.recorder_node import message_class
 
 EXIT_OK, EXIT_NO_SUBSCRIBERS, EXIT_BAD_INPUT = 0, 1, 2
 

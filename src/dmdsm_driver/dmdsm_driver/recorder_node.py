@@ -31,27 +31,22 @@
   output that exists. A bad start-up parameter (out of range, wrong type, not one of its
   choices, a malformed ``-p`` rule) is refused as :func:`dmdsm_common.node.run_node` refuses
   it for the other nodes: one line ``[recorder_node] refusing to start: bad parameter: ...``
-  naming it, no traceback, no bag created (:func:`start_node`).
+  naming it, no traceback, no bag created (:func:`dmdsm_common.node.start_node`).
 """
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import importlib
 import queue
 import signal
-import sys
 import threading
 import time
-from collections.abc import Callable
 from typing import Any
 
 import rclpy
 from rclpy.duration import Duration
-from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -69,8 +64,11 @@ from dmdsm_common.memory import BacklogTrim, use_dynamic_dds_history
 from dmdsm_common.node import (
     PolledIntake,
     enable_stack_dumps,
+    init_context,
     process_housekeeping,
+    refuse_to_start,
     shutting_down,
+    start_node,
     until_shutdown,
 )
 from dmdsm_common.params import (
@@ -353,59 +351,6 @@ class RecorderNode(Node):
     def destroy_node(self) -> None:
         self.close()
         super().destroy_node()
-
-
-#: what a node's constructor raises for a bad start-up parameter: rclpy's
-#: ParameterException family (out of range: InvalidParameterValueException, wrong type:
-#: InvalidParameterTypeException, ...) and ValueError / TypeError from the node's own checks
-#: (the set :func:`dmdsm_common.node.run_nodes` refuses)
-BAD_PARAMETER_ERRORS = (ParameterException, ValueError, TypeError)
-
-
-def refuse_to_start(name: str, what: Any) -> int:
-    """Say in one line why node ``name`` does not start (as ``run_node`` does); returns 2."""
-    print(f'[{name}] refusing to start: {what}', file=sys.stderr, flush=True)
-    return 2
-
-
-def start_node(factory: Callable[[], Node], name: str) -> Node | int:
-    """Build a node, or refuse to start: returns the node, or exit code 2 after one line on
-    stderr for a bad start-up parameter (:data:`BAD_PARAMETER_ERRORS`). Any other exception
-    propagates (the caller reports its own configuration errors). The node of a constructor
-    that raises has already declared parameters and entities: it is destroyed here, before
-    the context shuts down (left to the garbage collector, a refused driver_node once ended
-    with SIGSEGV instead of exit code 2; see ``dmdsm_common.node._construct``).
-
-    Args:
-        factory: the node class, or a ``functools.partial`` of it with keyword arguments.
-        name: the node's name for the message.
-    """
-    cls = getattr(factory, 'func', factory)
-    kwargs = getattr(factory, 'keywords', None) or {}
-    if not isinstance(cls, type):
-        raise TypeError('start_node needs a node class or a functools.partial of one')
-    node = cls.__new__(cls)
-    try:
-        node.__init__(**kwargs)
-    except BaseException as exc:
-        try:
-            node.destroy_node()
-        except Exception:  # noqa: BLE001 - the subclass's cleanup met a half-built node
-            with contextlib.suppress(Exception):  # rclpy's own init may not have completed
-                Node.destroy_node(node)
-        if isinstance(exc, BAD_PARAMETER_ERRORS):
-            return refuse_to_start(name, f'bad parameter: {exc}')
-        raise
-    return node
-
-
-def init_context(args: list[str] | None, name: str) -> Any:
-    """``rclpy.init(args=args)``, or exit code 2 after one line if rcl cannot parse the
-    arguments (e.g. a malformed ``-p`` rule), as ``run_node`` does."""
-    try:
-        return rclpy.init(args=args)
-    except _rclpy.RCLError as exc:
-        return refuse_to_start(name, exc)
 
 
 def _ignore_signals() -> None:
