@@ -44,20 +44,23 @@ def _note_msm(result) -> None:
         print(f'note: no material/structure map: {result.msm_note}', file=sys.stderr)
 
 
-def _unknown_scene(arg: str) -> str:
+def _scene_file(arg: str) -> Path:
+    """The scene file of a --sim / SCENE argument (a YAML path or a shipped scene name)."""
+    from dmdsm_bringup.simulate import resolve_scene
     from dmdsm_driver.scene import SCENE_NAMES
 
-    return (f'no scene {arg}: give a scene YAML file or a shipped scene name '
-            f"({', '.join(SCENE_NAMES)})")
+    path = resolve_scene(arg)
+    if not path.is_file():
+        raise UsageError(f'no scene {arg}: give a scene YAML file or a shipped scene name '
+                         f"({', '.join(SCENE_NAMES)})")
+    return path
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from dmdsm_bringup.simulate import resolve_scene, simulate_to_bag
+    from dmdsm_bringup.simulate import simulate_to_bag
     from dmdsm_driver.scene import SceneError, load_scene
 
-    path = resolve_scene(args.scene)
-    if not path.is_file():
-        raise UsageError(_unknown_scene(args.scene))
+    path = _scene_file(args.scene)
     try:
         scene = load_scene(path)
         text = path.read_text()
@@ -111,7 +114,6 @@ def _cmd_process(args: argparse.Namespace) -> int:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from dmdsm_bringup import graph
-    from dmdsm_bringup.simulate import resolve_scene
     from dmdsm_common.testing import HarnessError
 
     sources = [s for s in ('sim', 'port', 'play') if getattr(args, s) is not None]
@@ -127,9 +129,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if opts.params_file is not None and not opts.params_file.is_file():
         raise UsageError(f'no parameter file {opts.params_file}')
     if args.sim is not None:
-        opts.scene = resolve_scene(args.sim)
-        if not opts.scene.is_file():
-            raise UsageError(_unknown_scene(args.sim))
+        opts.scene = _scene_file(args.sim)
     elif args.play is not None:
         opts.bag = Path(args.play)
         if not opts.bag.is_dir():

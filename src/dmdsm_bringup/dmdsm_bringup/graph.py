@@ -326,10 +326,7 @@ def _bag_classes(bag: Path) -> list[str] | None:
     from dmdsm_driver.bag import BagReader
 
     with BagReader(bag) as reader:
-        if '/dmdsm/sim/classes' not in reader.topics:
-            return None
-        msgs = reader.decoded('/dmdsm/sim/classes')
-    return list(msgs[-1].names) if msgs else None
+        return reader.class_names()
 
 
 def _cloud_type() -> Any:
@@ -359,18 +356,16 @@ def _start_driver(g: Graph, opts: RunOptions, scene: Any, link: Path, n_raw: int
     return g.start('dmdsm_driver', 'driver_node', params=params, ros_args=_ros_args(opts))
 
 
-#: the topics of a bag `dmdsm run --play` plays: the graph's inputs (what the driver or the
-#: simulator would publish), never a stage's output
-PLAYED_INPUTS = (RAW, '/dmdsm/sim/truth', '/dmdsm/sim/scene', '/dmdsm/sim/classes')
-#: of them, the per-pulse streams, published RELIABLE + KEEP_ALL whatever the bag recorded
-PER_PULSE_INPUTS = (RAW, '/dmdsm/sim/truth')
+def _bag_inputs(bag: Path) -> tuple[list[str], list[str]]:
+    """The topics of a bag `dmdsm run --play` plays: the graph's inputs (what the driver or
+    the simulator would publish), never a stage's output; and of them the per-pulse streams,
+    published RELIABLE + KEEP_ALL whatever the bag recorded."""
+    from dmdsm_driver import bag as bagmod
 
-
-def _bag_inputs(bag: Path) -> list[str]:
-    from dmdsm_driver.bag import BagReader
-
-    with BagReader(bag) as reader:
-        return [t for t in PLAYED_INPUTS if t in reader.topics]
+    with bagmod.BagReader(bag) as reader:
+        played = [t for t in (RAW, bagmod.TRUTH_TOPIC, bagmod.SCENE_TOPIC, bagmod.CLASSES_TOPIC)
+                  if t in reader.topics]
+    return played, [t for t in played if t in (RAW, bagmod.TRUTH_TOPIC)]
 
 
 def _start_source(g: Graph, opts: RunOptions, scene: Any, link: Path, n_raw: int) -> Any:
@@ -387,9 +382,9 @@ def _start_source(g: Graph, opts: RunOptions, scene: Any, link: Path, n_raw: int
         return None
     # the graph's inputs only: a bag recorded from a live graph (or written by dmdsm
     # process) also holds every stage's output, which the nodes started here publish anew
-    inputs = _bag_inputs(opts.bag)
+    inputs, per_pulse = _bag_inputs(opts.bag)
     params = {'bag': str(opts.bag), 'wait_for_subscribers': n_raw, 'wait_topics': [RAW],
-              'topics': inputs, 'reliable_topics': [t for t in inputs if t in PER_PULSE_INPUTS]}
+              'topics': inputs, 'reliable_topics': per_pulse}
     if opts.rate is not None:
         params['rate'] = float(opts.rate)
     return g.start('dmdsm_driver', 'player_node', params=params, ros_args=_ros_args(opts))

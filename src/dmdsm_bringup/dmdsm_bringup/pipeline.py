@@ -48,7 +48,7 @@ CONTOUR_THREADS = 2
 #: threads classifying chunks offline (scipy's sparse products and numpy's FFTs drop the GIL;
 #: a pulse's a_i does not depend on its chunk)
 BOSS_THREADS = 2
-SCENE_TOPIC = '/dmdsm/sim/scene'
+SCENE_TOPIC = bagmod.SCENE_TOPIC
 CLASSES_TOPIC = bagmod.CLASSES_TOPIC
 TOF_TOPIC = '/dmdsm/tof/points'
 FUSED_TOPIC = '/dmdsm/fusion/points'

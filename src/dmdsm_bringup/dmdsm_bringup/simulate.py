@@ -11,7 +11,7 @@ from dmdsm_driver.scene import Scene, scene_path
 from dmdsm_driver.simulator import Simulator
 
 CLASSES_TOPIC = bagmod.CLASSES_TOPIC
-SCENE_TOPIC = '/dmdsm/sim/scene'
+SCENE_TOPIC = bagmod.SCENE_TOPIC
 
 
 def resolve_scene(arg: str) -> Path:

@@ -24,8 +24,8 @@ def labelled_pulses(bags: list[Path], progress: Any = None,
         with bagmod.BagReader(path) as reader:
             if bagmod.TRUTH_TOPIC not in reader.topics:
                 raise ValueError(f'{path} has no {bagmod.TRUTH_TOPIC}: cannot label its pulses')
-            if class_sets is not None and bagmod.CLASSES_TOPIC in reader.topics:
-                class_sets += [list(m.names) for m in reader.decoded(bagmod.CLASSES_TOPIC)][:1]
+            if class_sets is not None and (names_of_bag := reader.class_names()) is not None:
+                class_sets.append(names_of_bag)
             truth = {int(m.seq): m for m in reader.decoded(bagmod.TRUTH_TOPIC)}
             raws = [m for m in reader.decoded(bagmod.RAW_TOPIC)
                     if int(m.seq) in truth and truth[int(m.seq)].hit]

@@ -60,7 +60,8 @@ def test_figure_format_refused_before_any_work(verb, tmp_path, capsys):
     assert main(argv) == EXIT_USAGE
     err = capsys.readouterr().err
     assert "unknown image format 'xyz'" in err and 'png' in err and 'Traceback' not in err
-    assert not out.exists()  # nothing was processed, so a re-run does not meet "output exists"
+    # nothing was processed or drawn: no OUT (a re-run would meet "output exists"), no figure
+    assert not out.exists() and not (tmp_path / 'fig.xyz').exists()
 
 
 def test_output_files_that_are_directories_refused(tmp_path, capsys):

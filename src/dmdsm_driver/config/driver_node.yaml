@@ -24,7 +24,7 @@ driver_node:
     pose_qos: reliable
     # a pulse needs poses within this of its trigger [s] [0.0, 10.0]
     pose_tolerance_s: 0.05
-    # a pose stamped more than this after the trigger clock (the newest pulse's, or the ROS clock with stamp_source: ros) is rejected: the largest clock skew between pose source and DAQ; before the first pulse a pose this much older than the newest kept restarts the buffer [s] [0.01, 3600.0]
+    # a pose stamped more than this after the trigger clock (its "now" estimated from the pulses read, or the ROS clock with stamp_source: ros) is rejected: the largest clock skew between pose source and DAQ; before the first pulse a pose this much older than the newest kept restarts the buffer [s] [0.01, 3600.0]
     pose_max_ahead_s: 1.0
     # poses kept for interpolation [2, 1000000] (read-only)
     pose_buffer: 2000

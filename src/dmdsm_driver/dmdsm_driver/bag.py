@@ -65,6 +65,7 @@ from ruamel.yaml import YAML
 RAW_TOPIC = '/dmdsm/raw'
 TRUTH_TOPIC = '/dmdsm/sim/truth'
 CLASSES_TOPIC = '/dmdsm/sim/classes'
+SCENE_TOPIC = '/dmdsm/sim/scene'
 MSG_PACKAGE = 'dmdsm_msgs'
 MSG_NAMES = ('RawScan', 'ClassSet', 'GroundTruth')
 
@@ -990,6 +991,14 @@ class BagReader:
         conns = [c for c in self._reader.connections if c.topic == topic]
         return [self._reader.deserialize(data, conn.msgtype)
                 for conn, _, data in self._reader.messages(connections=conns)]
+
+    def class_names(self) -> list[str] | None:
+        """The class names of the bag's ClassSet (/dmdsm/sim/classes; the last one, as a
+        reader taking the bag in order keeps it), or None if it has none."""
+        if CLASSES_TOPIC not in self.topics:
+            return None
+        msgs = self.decoded(CLASSES_TOPIC)
+        return list(msgs[-1].names) if msgs else None
 
     def close(self) -> None:
         self._reader.close()

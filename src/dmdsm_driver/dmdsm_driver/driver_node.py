@@ -112,10 +112,11 @@ TABLE: dict[str, ParamSpec] = {
     'pose_tolerance_s': ParamSpec(0.05, 'a pulse needs poses within this of its trigger [s]',
                                   0.0, 10.0),
     'pose_max_ahead_s': ParamSpec(1.0, 'a pose stamped more than this after the trigger clock '
-                                  '(the newest pulse\'s, or the ROS clock with stamp_source: '
-                                  'ros) is rejected: the largest clock skew between pose source '
-                                  'and DAQ; before the first pulse a pose this much older than '
-                                  'the newest kept restarts the buffer [s]', 0.01, 3600.0),
+                                  '(its "now" estimated from the pulses read, or the ROS clock '
+                                  'with stamp_source: ros) is rejected: the largest clock '
+                                  'skew between pose source and DAQ; before the first pulse '
+                                  'a pose this much older than the newest kept restarts the '
+                                  'buffer [s]', 0.01, 3600.0),
     'pose_buffer': ParamSpec(2000, 'poses kept for interpolation', 2, 1_000_000,
                              read_only=True),
     'beam_axis': ParamSpec([0.0, 0.0, 1.0], 'beam direction in the sensor frame (topic mode)',

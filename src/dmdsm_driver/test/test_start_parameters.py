@@ -59,7 +59,8 @@ def test_bad_start_parameters_exit_2_with_one_line(tmp_path):
             assert len(lines) == 1, f'{what}: {out}'
             assert lines[0].startswith(f'[{node}] refusing to start: bad parameter:'), out
             assert name in lines[0] and text in lines[0], f'{what}: {out}'
-            assert not (tmp_path / f'rec{i}').exists(), f'{what}: a bag was created'
+            if node == 'recorder_node':
+                assert not (tmp_path / f'rec{i}').exists(), f'{what}: a bag was created'
 
 
 def test_bad_overrides_in_process_return_2(tmp_path, capfd, monkeypatch):

@@ -110,8 +110,6 @@ def _seqs(rows: np.ndarray) -> str:
     return ','.join(str(int(q)) for q in np.unique(rows['seq'])[:5])
 
 
-#: Counter key of a :func:`validate_tof_rows` reason (``stage.reason_key``).
-reject_key = reason_key
 
 
 class FusionNode(Node):
@@ -256,7 +254,7 @@ class FusionNode(Node):
         for i, (obj, msg) in enumerate(queued):
             try:
                 decoded.append((i, obj, msg, to_array(msg)))
-            except ValueError as exc:  # PointCloudError (to_array may raise plain ValueError)
+            except ValueError as exc:  # PointCloudError (a ValueError) for a bad layout
                 self._reject(settled, i, 'bad_cloud', str(exc))
             except Exception as exc:  # noqa: BLE001 - this message only
                 self._reject(settled, i, 'internal_error', f'decoding: {exc!r}')
@@ -264,7 +262,7 @@ class FusionNode(Node):
         # the same check as dmdsm process (never raises: a cloud it cannot check is a reason)
         for item, why in zip(decoded, validate_tof_batch([d[3] for d in decoded])):
             if why is not None:
-                self._reject(settled, item[0], reject_key(why), why)
+                self._reject(settled, item[0], reason_key(why), why)
             else:
                 good.append(item)
         if not good:
