@@ -1,7 +1,7 @@
 """Rules that would keep the eraser bag's edge point, scored on the training scenes.
 
-    PYTHONPATH=src/dmdsm_msm:src/dmdsm_driver .venv/bin/python bench/eraser_rules.py [--seeds 8]
-        [--fixtures]
+    source scripts/env.sh && python bench/eraser_rules.py [--seeds 8] [--fixtures]
+        [--protocol cross|copies] [--only 'shipped,lnf gated: less sure -> own a_i']
 
 Not in ``make bench``; the table of docs/msm.md ("Twelfth session"). The eraser bag's one
 LNF + MBS miss is a scan point whose own a_i is right and which LNF moves across a medium
@@ -58,12 +58,13 @@ def bilateral_lnf(x: np.ndarray, A: np.ndarray, n: int, tau: float) -> np.ndarra
 
 def labels(x: np.ndarray, A: np.ndarray, use_lnf: bool, use_mbs: bool, *, n: int | None = None,
            scale: float = 1.0, tau: float | None = None, restore_flipped: float | None = None,
-           raw_bccs: bool = False) -> np.ndarray:
+           raw_bccs: bool = False, gate: str | None = None) -> np.ndarray:
     """``msm_labels`` (scan points only, N <= pam_max_n) with one step changed: LNF's
     neighbours ``n`` and scale (x the median spacing), bilateral LNF (``tau``), BCCs from
     the raw and the filtered labels (``raw_bccs``), and restoring the members of an
     *initial* BCC that LNF flipped whose own top a_i >= ``restore_flipped`` instead of the
-    shipped gated restore."""
+    shipped gated restore; ``gate``: keep a point's own a_i where LNF made it less sure (its
+    top probability fell: 'any'), or only where it also changed the label ('flipped')."""
     cfg = MBSConfig() if n is None else MBSConfig(lnf_n=n)
     if not use_lnf:
         A_hat = A.copy()
@@ -71,6 +72,11 @@ def labels(x: np.ndarray, A: np.ndarray, use_lnf: bool, use_mbs: bool, *, n: int
         A_hat = bilateral_lnf(x, A, cfg.lnf_n, tau)
     else:
         A_hat = lnf_mod.lnf(x, A, cfg.lnf_n, scale * (lnf_mod.median_spacing(x) or 1e-3))
+    if use_lnf and gate is not None:
+        keep = A_hat.max(axis=1) < A.max(axis=1)
+        if gate == 'flipped':
+            keep &= np.argmax(A_hat, axis=1) != np.argmax(A, axis=1)
+        A_hat[keep] = A[keep]
     if use_mbs:
         top = np.argmax(A_hat, axis=1)
         code = top * A.shape[1] + np.argmax(A, axis=1) if raw_bccs else top
@@ -97,6 +103,8 @@ RULES: dict[str, dict] = {
     **{f'raw+filtered bccs, restore flipped >= {g}': {'raw_bccs': True, 'restore_flipped': g}
        for g in (0.0, 0.4, 0.5)},
     **{f'filtered bccs, restore flipped >= {g}': {'restore_flipped': g} for g in (0.0, 0.4)},
+    'lnf gated: less sure -> own a_i': {'gate': 'any'},
+    'lnf gated: less sure and flipped -> own a_i': {'gate': 'flipped'},
 }
 
 
@@ -125,13 +133,17 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--seeds', type=int, default=8)
     ap.add_argument('--fixtures', action='store_true', help='also score the fixture bags')
+    ap.add_argument('--protocol', choices=('cross', 'copies'), default='cross',
+                    help="tune_mbs.py's cases: the other scene's model, or copies")
+    ap.add_argument('--only', default='', help='comma-separated rule names (default: all)')
     a = ap.parse_args(argv)
     warnings.filterwarnings('ignore', module='sklearn')
-    data = tune_mbs.cases(a.seeds, 'cross')
+    data = tune_mbs.cases(a.seeds, a.protocol)
+    rules = ({n: RULES[n] for n in a.only.split(',') if n} if a.only else RULES)
     fixtures = fixture_cases() if a.fixtures else []
-    print(f'{len(data)} cross-scene cases; columns: initial lnf mbs lnf_mbs below'
+    print(f'{len(data)} {a.protocol} cases; columns: initial lnf mbs lnf_mbs below'
           + ('; fixtures LNF + MBS: ' + ' / '.join(FIXTURES) if fixtures else ''))
-    for name, rule in RULES.items():
+    for name, rule in rules.items():
         rows = np.asarray([score(A, y, x, rule) for _, A, y, x in data])
         line = (f'{name:42s} ' + ' '.join(f'{v:6.2f}' for v in 100 * rows.mean(axis=0))
                 + f' {tune_mbs._below(rows):3d}')
