@@ -80,11 +80,13 @@ def test_scores_only_when_asked():
     assert counts.map.rows.tobytes() == full.map.rows.tobytes()  # the map is still built
 
 
-def _same_topics(reader, writer) -> None:
-    """Add every topic of ``reader``'s bag to ``writer``'s, with its type, QoS and hash."""
+def _same_topics(reader, writer, drop: tuple[str, ...] = ()) -> None:
+    """Add every topic of ``reader``'s bag but those of ``drop`` to ``writer``'s, with its
+    type, QoS and hash."""
     for topic, info in reader.topics.items():
-        writer.add_topic(topic, info.msgtype, info.offered_qos or None,
-                         msgdef=info.msgdef, rihs01=info.rihs01)
+        if topic not in drop:
+            writer.add_topic(topic, info.msgtype, info.offered_qos or None,
+                             msgdef=info.msgdef, rihs01=info.rihs01)
 
 
 def _rewrite(src, dst, edit, drop_topics: tuple[str, ...] = ()) -> None:
@@ -93,10 +95,7 @@ def _rewrite(src, dst, edit, drop_topics: tuple[str, ...] = ()) -> None:
     from dmdsm_driver.bag import BagReader, BagWriter
 
     with BagReader(src) as reader, BagWriter(dst) as writer:
-        for topic, info in reader.topics.items():
-            if topic not in drop_topics:
-                writer.add_topic(topic, info.msgtype, info.offered_qos or None,
-                                 msgdef=info.msgdef, rihs01=info.rihs01)
+        _same_topics(reader, writer, drop_topics)
         for r in reader.records():
             if r.topic not in drop_topics:
                 for data in edit(r):

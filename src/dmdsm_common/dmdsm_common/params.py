@@ -26,7 +26,8 @@ def declare(node: Any, name: str, default: Any, description: str, *,
     Args:
         node: the rclpy node.
         name: parameter name.
-        default: default value; its Python type fixes the parameter type.
+        default: default value; its Python type fixes the parameter type (an empty list,
+            which has no element type for rclpy: a string array left unset, value None).
         description: what it is, with units.
         lo, hi, step: inclusive numeric range (both or neither).
         choices: allowed string values (enforced by :func:`enforce_choices`).
@@ -50,6 +51,10 @@ def declare(node: Any, name: str, default: Any, description: str, *,
         desc.additional_constraints = 'one of: ' + ', '.join(choices)
         node._dmdsm_choices = getattr(node, '_dmdsm_choices', {})
         node._dmdsm_choices[name] = tuple(choices)
+    if isinstance(default, list) and not default:
+        from rclpy.parameter import Parameter
+
+        default = Parameter.Type.STRING_ARRAY
     value = node.declare_parameter(name, default, desc).value
     if choices and value not in choices:
         raise ValueError(f'parameter {name!r} must be one of {choices}, got {value!r}')

@@ -38,6 +38,21 @@ class ProcessDied(HarnessError):
     """A process started by the harness exited while it was expected to run."""
 
 
+def relayout(rows: Any, name: str, typ: Any, count: int = 1) -> Any:
+    """Structured ``rows`` in a layout where field ``name`` has type ``typ`` and PointField
+    count ``count`` (the other fields as they are; the values converted, a count-``count``
+    field repeating the value): a cloud some other publisher might send."""
+    import numpy as np
+
+    from dmdsm_common.pointcloud import make_dtype
+
+    spec = [(n, rows.dtype[n]) if n != name else (n, typ, count) for n in rows.dtype.names]
+    out = np.zeros(rows.size, make_dtype(spec))
+    for n in rows.dtype.names:
+        out[n] = rows[n][:, None] if (n == name and count > 1) else rows[n]
+    return out
+
+
 def loopback_env(domain_id: int | None = None) -> dict[str, str]:
     """Environment for a ROS process: this one's, loopback-only discovery, a domain id."""
     env = dict(os.environ)

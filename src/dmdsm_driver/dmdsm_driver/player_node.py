@@ -102,9 +102,7 @@ TABLE = {
 def _ro(node: Node, name: str) -> Any:
     """Declare parameter ``name`` of :data:`TABLE` (None for an unset string array)."""
     spec = TABLE[name]
-    # an empty list has no element type for rclpy: declared as a string array left unset
-    default = Parameter.Type.STRING_ARRAY if spec.default == [] else spec.default
-    return declare(node, name, default, spec.description, lo=spec.lo, hi=spec.hi,
+    return declare(node, name, spec.default, spec.description, lo=spec.lo, hi=spec.hi,
                    read_only=spec.read_only)
 
 

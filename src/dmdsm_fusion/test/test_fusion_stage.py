@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from dmdsm_common.pointcloud import pack_covariance
+from dmdsm_common.testing import relayout
 from dmdsm_fusion.stage import (
     FUSED_DTYPE,
     fuse_batch,
@@ -220,27 +221,16 @@ def test_batch_validation_equals_one_by_one():
 
 
 # -- robustness: a bad cloud is rejected with a reason and costs only itself -------------------
-def _with_field(rows: np.ndarray, name: str, typ, count: int = 1) -> np.ndarray:
-    """``rows`` in a layout where field ``name`` has type ``typ`` and PointField count
-    ``count`` (the other fields as they are; a count-``count`` field repeats the value)."""
-    from dmdsm_common.pointcloud import make_dtype
-    spec = [(n, rows.dtype[n]) if n != name else (n, typ, count) for n in rows.dtype.names]
-    out = np.zeros(rows.size, make_dtype(spec))
-    for n in rows.dtype.names:
-        out[n] = rows[n][:, None] if (n == name and count > 1) else rows[n]
-    return out
-
-
 def test_a_field_of_count_2_rejects_that_cloud_only():
     good = [_rows([(1, 1, 0.01), (1, 2, 0.0101)]), _rows([(2, 2, 0.02)])]
-    bad = _with_field(_rows([(3, 1, 0.03)]), 'sigma_range', np.float32, 2)
+    bad = relayout(_rows([(3, 1, 0.03)]), 'sigma_range', np.float32, 2)
     assert validate_tof_rows(bad) == 'field sigma_range has count 2, expected 1'
     # first in the batch (its layout is the one the vectorised pass would use) and in between
     for batch in ([bad, *good], [good[0], bad, good[1]]):
         whys = validate_tof_batch(batch)
         assert [w is None for w in whys] == [b is not bad for b in batch]
-    assert 'count 2' in validate_tof_rows(_with_field(good[0], 'seq', np.uint32, 2))
-    assert 'expected 1' in validate_tof_rows(_with_field(good[0], 'x', np.float32, 3))
+    assert 'count 2' in validate_tof_rows(relayout(good[0], 'seq', np.uint32, 2))
+    assert 'expected 1' in validate_tof_rows(relayout(good[0], 'x', np.float32, 3))
 
 
 def test_a_seq_or_scan_id_that_is_no_uint32_is_rejected():
@@ -249,21 +239,21 @@ def test_a_seq_or_scan_id_that_is_no_uint32_is_rejected():
                               ('seq', np.float64, np.nan), ('seq', np.float64, np.inf),
                               ('seq', np.float64, 2.0 ** 32), ('seq', np.int32, -7),
                               ('scan_id', np.float64, -1.0), ('scan_id', np.int16, -1)]:
-        rows = _with_field(base, field, typ)
+        rows = relayout(base, field, typ)
         assert validate_tof_rows(rows) is None  # the same values in another field type: fine
         rows[field][1] = value
         why = validate_tof_rows(rows)
         assert why is not None and why.startswith(f'{field} must be an integer'), (field, why)
-        good = _with_field(_rows([(5, 1, 0.01)]), field, typ)
+        good = relayout(_rows([(5, 1, 0.01)]), field, typ)
         assert validate_tof_batch([good, rows, good]) == [None, why, None]
 
 
 def test_valid_float64_seq_fuses_exactly_as_uint32():
     rows = _rows([(1, 1, 0.010), (1, 2, 0.0101), (4_000_000_000, 2, 0.02)])
-    as_f64 = _with_field(rows, 'seq', np.float64)
+    as_f64 = relayout(rows, 'seq', np.float64)
     assert validate_tof_rows(as_f64) is None
     assert fuse_rows(as_f64).tobytes() == fuse_rows(rows).tobytes()
-    other = _with_field(_rows([(9, 1, 0.03)]), 'seq', np.float64)
+    other = relayout(_rows([(9, 1, 0.03)]), 'seq', np.float64)
     got = fuse_batch([as_f64, other])
     assert got[0].tobytes() == fuse_rows(rows).tobytes()
     assert got[1].tobytes() == fuse_rows(_rows([(9, 1, 0.03)])).tobytes()
@@ -271,8 +261,8 @@ def test_valid_float64_seq_fuses_exactly_as_uint32():
 
 def test_fuse_batch_never_raises_a_bad_cloud_costs_only_itself():
     # a FLOAT64 seq of -1 (unvalidated) in a batch of two used to raise IndexError
-    a = _with_field(_rows([(1, 1, 0.01)]), 'seq', np.float64)
-    b = _with_field(_rows([(2, 1, 0.02)]), 'seq', np.float64)
+    a = relayout(_rows([(1, 1, 0.01)]), 'seq', np.float64)
+    b = relayout(_rows([(2, 1, 0.02)]), 'seq', np.float64)
     b['seq'] = -1.0
     got = fuse_batch([a, b])
     assert got[0].tobytes() == fuse_rows(a).tobytes()

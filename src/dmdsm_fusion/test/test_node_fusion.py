@@ -30,7 +30,7 @@ from std_srvs.srv import Trigger
 from dmdsm_common.diagnostics import status_values
 from dmdsm_common.messages import stamp_to_ns
 from dmdsm_common.params import resolve_table
-from dmdsm_common.pointcloud import FLOAT32, from_array, make_dtype, to_array
+from dmdsm_common.pointcloud import FLOAT32, from_array, to_array
 from dmdsm_common.qos import throttled
 from dmdsm_common.testing import (
     Graph,
@@ -39,6 +39,7 @@ from dmdsm_common.testing import (
     assert_refuses_parameter,
     assert_sigterm_exits_0,
     child_pids,
+    relayout,
     spawned_children,
     thread_policies,
 )
@@ -392,15 +393,6 @@ def wait_counts(graph: FusionGraph, before: dict[str, int], added: dict[str, int
 
     graph.g.wait_until(counted, TIMEOUT, f'{total} rejections on {NODE}', graph.procs)
     return got['v']
-
-
-def relayout(rows: np.ndarray, name: str, typ: Any, count: int = 1) -> np.ndarray:
-    """``rows`` with field ``name`` of type ``typ`` and PointField count ``count``."""
-    spec = [(n, rows.dtype[n]) if n != name else (n, typ, count) for n in rows.dtype.names]
-    out = np.zeros(rows.size, make_dtype(spec))
-    for n in rows.dtype.names:
-        out[n] = rows[n][:, None] if (n == name and count > 1) else rows[n]
-    return out
 
 
 def degenerate_clouds(good: np.ndarray) -> list[tuple[PointCloud2, str]]:

@@ -39,6 +39,7 @@ from dmdsm_common.testing import (
     assert_intake_realtime,
     assert_refuses_parameter,
     assert_sigterm_exits_0,
+    relayout,
     spawned_children,
 )
 from dmdsm_driver.bag import RAW_TOPIC, BagReader
@@ -359,16 +360,6 @@ def test_reset_clears_map(graph: MSMGraph, offline: Offline, raws: list[RawScan]
     assert_same_map(live, offline.stage.build_map(fused, probs, None).rows)
 
 
-def _with_float_seq(rows: np.ndarray, seq: float) -> np.ndarray:
-    """``rows`` in a layout whose seq is FLOAT64, set to ``seq``."""
-    dt = np.dtype([(n, np.float64 if n == 'seq' else rows.dtype[n]) for n in rows.dtype.names])
-    out = np.zeros(rows.shape, dt)
-    for n in rows.dtype.names:
-        out[n] = rows[n]
-    out['seq'] = seq
-    return out
-
-
 def test_bad_clouds_rejected_alone_map_goes_on(graph: MSMGraph, offline: Offline,
                                               raws: list[RawScan]) -> None:
     """Fused clouds and contours that cannot enter the map (NaN position, a NaN float seq,
@@ -382,6 +373,8 @@ def test_bad_clouds_rejected_alone_map_goes_on(graph: MSMGraph, offline: Offline
     fused = np.concatenate([offline.fused[i] for i in idx])
     fused['seq'] = [m.seq for m in new]
     stamp = new[0].header.stamp
+    float_nan_seq = relayout(fused[:1], 'seq', np.float64)
+    float_nan_seq['seq'] = math.nan
     nan_x = fused[:1].copy()
     nan_x['x'] = math.nan
     no_cov = fused[:1][[n for n in fused.dtype.names if n != 'cov_yy']]
@@ -394,7 +387,7 @@ def test_bad_clouds_rejected_alone_map_goes_on(graph: MSMGraph, offline: Offline
     m0 = len(graph.map)
     graph.send_raw(new)
     bad = [from_array(nan_x, 'base', stamp),
-           from_array(_with_float_seq(fused[:1], math.nan), 'base', stamp),
+           from_array(float_nan_seq, 'base', stamp),
            from_array(no_cov, 'base', stamp), huge,
            from_array(fused[1:2], 'elsewhere', stamp)]
     for k, (rows, msg) in enumerate(zip(fused, new)):
