@@ -6,7 +6,7 @@ import signal
 import subprocess
 import time
 
-from dmdsm_common.testing import Graph, executable, loopback_env, thread_policies
+from dmdsm_common.testing import Graph, assert_intake_realtime, executable, loopback_env
 
 
 def _run(argv, timeout=60):
@@ -40,13 +40,15 @@ def test_all_nodes_appear_and_sigterm_ends_cleanly(tmp_path):
 
 def test_composed_msm_leaves_the_process_at_normal_priority(tmp_path):
     """msm_node's cpu_priority:=idle is not applied when it shares the process with tof_node
-    and fusion_node: every thread of ``stages`` stays SCHED_OTHER."""
+    and fusion_node: every thread of ``stages`` stays SCHED_OTHER but msm's intake thread,
+    whose own intake_priority (realtime by default) is a thread's, not the process's."""
     with Graph(name='stages_prio', log_dir=tmp_path) as g:
         p = g.start('dmdsm_bringup', 'stages',
                     params={'model': 'water_bottle', 'cpu_priority': 'idle'})
         g.wait_until(lambda: {'tof_node', 'fusion_node', 'msm_node'}
                      <= set(g.node.get_node_names()), 60.0, 'the three nodes', [p])
-        # msm_node has decided (and said why) before its threads are looked at
         g.wait_until(lambda: "cpu_priority 'idle' not applied: this process hosts"
                      in p.output(), 60.0, "msm_node's priority decision", [p])
-        assert thread_policies(p.pid) == {os.SCHED_OTHER}
+        # (checking every thread at SCHED_OTHER raced msm's intake thread being made
+        # real-time and lost in a CI rehearsal: {SCHED_OTHER, SCHED_RR})
+        assert_intake_realtime(g, p, os.SCHED_OTHER)
