@@ -2,6 +2,7 @@
 
     source scripts/env.sh && python bench/eraser_rules.py [--seeds 8] [--fixtures]
         [--protocol cross|copies] [--only 'shipped,lnf gated: less sure -> own a_i']
+        [--paired 'shipped,product lnf n 2 beta 1.0']
 
 Not in ``make bench``; the table of docs/msm.md ("Twelfth session"). The eraser bag's one
 LNF + MBS miss is a scan point whose own a_i is right and which LNF moves across a medium
@@ -149,6 +150,49 @@ def fixture_cases() -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:
     return out
 
 
+def paired(data: list, rule_a: dict, rule_b: dict, title: str, protocol: str,
+           seeds: int) -> None:
+    """Print B - A on LNF + MBS TPR, paired by case, with three units of independence.
+
+    ``tune_mbs.cases`` yields, per label set, scene and seed, one simulation scored at two
+    spacings (every point, every 5th): consecutive pairs of cases, ``seeds`` simulations per
+    scene. Simulations of one scene share its model and geometry, so the scene is the honest
+    unit for "does B generalise": its sign count is printed beside the per-simulation
+    Wilcoxon test and a bootstrap over simulations.
+    """
+    from scipy.stats import wilcoxon
+
+    sa = np.asarray([score(A, y, x, rule_a) for _, A, y, x in data])
+    sb = np.asarray([score(A, y, x, rule_b) for _, A, y, x in data])
+    d = 100 * (sb[:, 3] - sa[:, 3])
+    sims = d.reshape(-1, 2).mean(axis=1)
+    sets = [c[0] for c in data][::2]
+    print(f'{title}, {protocol}: {len(d)} cases, {len(sims)} simulations')
+    print(f'  LNF + MBS mean difference {d.mean():+.3f} points; cases B better / worse / same: '
+          f'{int((d > 0).sum())} / {int((d < 0).sum())} / {int((d == 0).sum())}')
+    below_a = sa[:, 3] < sa[:, 1:3].max(axis=1) - 1e-12
+    below_b = sb[:, 3] < sb[:, 1:3].max(axis=1) - 1e-12
+    print(f'  below an ablation: A {int(below_a.sum())}, B {int(below_b.sum())} '
+          f'(only A {int((below_a & ~below_b).sum())}, only B {int((below_b & ~below_a).sum())})')
+    rng = np.random.default_rng(0)
+    boot = sims[rng.integers(0, len(sims), (10_000, len(sims)))].mean(axis=1)
+    lo, hi = np.percentile(boot, [2.5, 97.5])
+    nz = sims[sims != 0]
+    p = wilcoxon(nz).pvalue if len(nz) else 1.0
+    print(f'  per simulation: 95 % bootstrap interval [{lo:+.3f}, {hi:+.3f}] points, '
+          f'Wilcoxon signed-rank p = {p:.3g} ({len(nz)} of {len(sims)} differ)')
+    per_scene: dict[str, list[float]] = {}
+    first = {}
+    for i, (lab, v) in enumerate(zip(sets, sims)):
+        first.setdefault(lab, i)
+        per_scene.setdefault(f'{lab}#{(i - first[lab]) // seeds}', []).append(float(v))
+    means = {k: float(np.mean(v)) for k, v in per_scene.items()}
+    print(f'  per scene ({len(means)}): B better / worse / same '
+          f'{sum(v > 0 for v in means.values())} / {sum(v < 0 for v in means.values())} / '
+          f'{sum(v == 0 for v in means.values())}:  '
+          + ', '.join(f'{k} {v:+.2f}' for k, v in means.items()))
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--seeds', type=int, default=8)
@@ -156,9 +200,17 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument('--protocol', choices=('cross', 'copies'), default='cross',
                     help="tune_mbs.py's cases: the other scene's model, or copies")
     ap.add_argument('--only', default='', help='comma-separated rule names (default: all)')
+    ap.add_argument('--first-seed', type=int, default=0,
+                    help='first simulator seed offset (fresh seeds confirm a choice)')
+    ap.add_argument('--paired', default='', metavar='A,B',
+                    help='compare rule B with rule A case by case (paired statistics)')
     a = ap.parse_args(argv)
     warnings.filterwarnings('ignore', module='sklearn')
-    data = tune_mbs.cases(a.seeds, a.protocol)
+    data = tune_mbs.cases(a.seeds, a.protocol, a.first_seed)
+    if a.paired:
+        ra, rb = a.paired.split(',')
+        paired(data, RULES[ra], RULES[rb], f'{rb} - {ra}', a.protocol, a.seeds)
+        return
     rules = ({n: RULES[n] for n in a.only.split(',') if n} if a.only else RULES)
     fixtures = fixture_cases() if a.fixtures else []
     print(f'{len(data)} {a.protocol} cases; columns: initial lnf mbs lnf_mbs below'

@@ -57,9 +57,13 @@ CANDIDATES: dict[str, dict] = {  # overrides of MBSConfig(); 'default' = as ship
 VARIANTS = {'lnf': (True, False), 'mbs': (False, True), 'lnf_mbs': (True, True)}
 
 
-def cases(seeds: int, protocol: str = 'cross'
+def cases(seeds: int, protocol: str = 'cross', first_seed: int = 0
           ) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:
     """(label set, A, truth, positions) for every held-out scene, seed and spacing.
+
+    Simulator seeds ``scene.seed + 555 + k`` for ``k`` in ``first_seed .. first_seed +
+    seeds - 1``: a later ``first_seed`` gives fresh simulations to confirm a choice made on
+    the first ones.
 
     ``cross``: model fitted on the other training scene; ``copies``: the shipped model (fitted
     on all training scenes, seed offsets 0 and 1000) on fresh simulations of each of them.
@@ -79,7 +83,7 @@ def cases(seeds: int, protocol: str = 'cross'
             else:
                 train = ts.source != scene.name
                 clf = clone(shipped).fit(ts.voltage[train], ts.y[train])
-            for k in range(seeds):
+            for k in range(first_seed, first_seed + seeds):
                 b = Simulator(scene, scene.seed + 555 + k).run()
                 keep = np.asarray(b.hit, bool)
                 A = clf.predict_proba(b.voltage[keep])
