@@ -100,7 +100,7 @@ def msm_breakdown(x: np.ndarray, A: np.ndarray, extra: np.ndarray, cfg) -> dict[
 
     out = {}
     t = time.perf_counter()
-    A_hat = lnf(x, A, cfg.lnf_n, cfg.lnf_scale)
+    A_hat = lnf(x, A, cfg.lnf_n, cfg.lnf_scale, cfg.lnf_rule, cfg.lnf_beta)
     out['lnf'] = time.perf_counter() - t
     t = time.perf_counter()
     if cfg.pam_max_n < len(x):
@@ -134,7 +134,8 @@ def pam_peers(sizes: list[int], cfg) -> list[dict]:
     rows = []
     for n in sizes:
         x, _, _, _ = bottle_points(n)
-        A_hat = lnf(x, distributions(x), cfg.lnf_n, cfg.lnf_scale)
+        A_hat = lnf(x, distributions(x), cfg.lnf_n, cfg.lnf_scale, cfg.lnf_rule,
+                    cfg.lnf_beta)
         f = cost_block(x, A_hat, cfg.lam, cfg.dist_scale)
         allp = np.arange(n)
         t = time.perf_counter()

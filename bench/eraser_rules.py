@@ -57,40 +57,27 @@ def bilateral_lnf(x: np.ndarray, A: np.ndarray, n: int, tau: float) -> np.ndarra
     return out / out.sum(axis=1, keepdims=True)
 
 
-def product_lnf(x: np.ndarray, A: np.ndarray, n: int, beta: float) -> np.ndarray:
-    """The neighbours as a prior, the point's own a_i as its likelihood: a_i times the
-    eq.-(7)-weighted mean of its n nearest neighbours' a (itself left out) to the power beta,
-    normalised (one step of a Markov-random-field update; LNF proper averages instead)."""
-    from scipy.spatial import cKDTree
-
-    k = int(min(n, x.shape[0] - 1)) + 1
-    d, idx = cKDTree(x).query(x, k=k)
-    d, idx = d.reshape(len(x), k)[:, 1:], idx.reshape(len(x), k)[:, 1:]
-    w = lnf_mod.lnf_weights(d, lnf_mod.median_spacing(x) or 1e-3)
-    prior = np.einsum('nk,nkh->nh', w, A[idx]) / np.maximum(w.sum(axis=1, keepdims=True), 1e-300)
-    out = A * np.maximum(prior, 1e-6) ** beta
-    return out / out.sum(axis=1, keepdims=True)
-
-
 def labels(x: np.ndarray, A: np.ndarray, use_lnf: bool, use_mbs: bool, *, n: int | None = None,
            scale: float = 1.0, tau: float | None = None, restore_flipped: float | None = None,
-           raw_bccs: bool = False, gate: str | None = None,
+           raw_bccs: bool = False, gate: str | None = None, rule: str | None = None,
            beta: float | None = None) -> np.ndarray:
     """``msm_labels`` (scan points only, N <= pam_max_n) with one step changed: LNF's
     neighbours ``n`` and scale (x the median spacing), bilateral LNF (``tau``), BCCs from
     the raw and the filtered labels (``raw_bccs``), and restoring the members of an
     *initial* BCC that LNF flipped whose own top a_i >= ``restore_flipped`` instead of the
     shipped gated restore; ``gate``: keep a point's own a_i where LNF made it less sure (its
-    top probability fell: 'any'), or only where it also changed the label ('flipped')."""
+    top probability fell: 'any'), or only where it also changed the label ('flipped');
+    ``rule`` / ``beta``: LNF's combination rule and prior exponent (default: the shipped)."""
     cfg = MBSConfig() if n is None else MBSConfig(lnf_n=n)
+    rule = cfg.lnf_rule if rule is None else rule
+    beta = cfg.lnf_beta if beta is None else beta
     if not use_lnf:
         A_hat = A.copy()
     elif tau is not None:
         A_hat = bilateral_lnf(x, A, cfg.lnf_n, tau)
-    elif beta is not None:
-        A_hat = product_lnf(x, A, cfg.lnf_n, beta)
     else:
-        A_hat = lnf_mod.lnf(x, A, cfg.lnf_n, scale * (lnf_mod.median_spacing(x) or 1e-3))
+        A_hat = lnf_mod.lnf(x, A, cfg.lnf_n, scale * (lnf_mod.median_spacing(x) or 1e-3),
+                            rule, beta)
     if use_lnf and gate is not None:
         keep = A_hat.max(axis=1) < A.max(axis=1)
         if gate == 'flipped':
@@ -113,19 +100,25 @@ def labels(x: np.ndarray, A: np.ndarray, use_lnf: bool, use_mbs: bool, *, n: int
     return assign_labels(x, x, l11, planes)
 
 
+# Rules before 'product lnf' are changes of eq. 8's average LNF (the shipped rule until the
+# fifteenth session, now 'eq. 8 average'); 'shipped' is MBSConfig() as it is.
+_AVG = {'rule': 'average'}
 RULES: dict[str, dict] = {
     'shipped': {},
-    **{f'lnf scale {f}x': {'scale': f} for f in (0.5, 0.6, 0.7, 0.8)},
-    **{f'lnf n {n} scale {f}x': {'n': n, 'scale': f} for n in (3, 4)
+    'eq. 8 average': _AVG,
+    **{f'lnf scale {f}x': {'scale': f, **_AVG} for f in (0.5, 0.6, 0.7, 0.8)},
+    **{f'lnf n {n} scale {f}x': {'n': n, 'scale': f, **_AVG} for n in (3, 4)
        for f in (0.5, 0.6, 0.7, 0.8, 1.0)},
     **{f'bilateral tau {t}': {'tau': t} for t in (0.25, 0.5, 1.0, 2.0)},
-    **{f'raw+filtered bccs, restore flipped >= {g}': {'raw_bccs': True, 'restore_flipped': g}
+    **{f'raw+filtered bccs, restore flipped >= {g}': {'raw_bccs': True, 'restore_flipped': g,
+                                                      **_AVG}
        for g in (0.0, 0.4, 0.5)},
-    **{f'filtered bccs, restore flipped >= {g}': {'restore_flipped': g} for g in (0.0, 0.4)},
-    **{f'product lnf n {n} beta {b}': {'n': n, 'beta': b} for n in (2, 3, 4)
+    **{f'filtered bccs, restore flipped >= {g}': {'restore_flipped': g, **_AVG}
+       for g in (0.0, 0.4)},
+    **{f'product lnf n {n} beta {b}': {'n': n, 'beta': b, 'rule': 'product'} for n in (2, 3, 4)
        for b in (0.5, 1.0, 2.0)},
-    'lnf gated: less sure -> own a_i': {'gate': 'any'},
-    'lnf gated: less sure and flipped -> own a_i': {'gate': 'flipped'},
+    'lnf gated: less sure -> own a_i': {'gate': 'any', **_AVG},
+    'lnf gated: less sure and flipped -> own a_i': {'gate': 'flipped', **_AVG},
 }
 
 

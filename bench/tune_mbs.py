@@ -34,8 +34,12 @@ from dmdsm_msm.mbs import MBSConfig, msm_labels  # noqa: E402
 from dmdsm_msm.model_io import load_model  # noqa: E402
 from dmdsm_msm.train import LABEL_SETS, simulate_training_set, training_scenes  # noqa: E402
 
-CANDIDATES: dict[str, dict] = {  # overrides of MBSConfig(); 'default' = as shipped
+# Overrides of MBSConfig(); 'default' = as shipped. Since the fifteenth session the shipped
+# LNF is the product rule, so each candidate runs on it unless it sets lnf_rule; the tables
+# of earlier sessions in docs/msm.md were measured on eq. 8's average.
+CANDIDATES: dict[str, dict] = {
     'default': {},
+    'lnf average (eq. 8)': dict(lnf_rule='average'),
     'paper restore, unweighted': dict(restore_min=0.0, svm_weight='none'),
     'trim0 C10 paper': dict(restore_min=0.0, svm_weight='none', svm_trim=0, svm_c=10.0),
     'trim3 C100 paper': dict(restore_min=0.0, svm_weight='none', svm_c=100.0),

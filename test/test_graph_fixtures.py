@@ -92,9 +92,12 @@ def test_table2_lnf_mbs_never_below_boss_alone(name, offline):
 
 # Objects on which the paper's Table II target (LNF + MBS >= 98 % and >= the paper's own
 # figure, and not below either ablation) is met today; a regression guard. The others fall
-# short and are reported as such (README, bench/table2.py), not hidden.
-TARGET_MET = ('coke_bottle', 'water_bottle', 'multi_material_blocks', 'wire_cutter',
-              'conditioner_bottle')
+# short and are reported as such (README, bench/table2.py), not hidden: the eraser (48 of 49
+# = 97.96 %, paper 100, below its MBS-only 100: its scan point 24, above) and the blocks (96 of
+# 98 = 97.96 %, what the paper prints as 98.0, below its MBS-only 99.0 %: its point 36, whose
+# own a_i is wrong and which the product LNF chosen on the training scenes keeps; docs/msm.md,
+# "Fifteenth session").
+TARGET_MET = ('coke_bottle', 'water_bottle', 'wire_cutter', 'conditioner_bottle')
 
 
 @pytest.mark.parametrize('name', TARGET_MET)

@@ -12,6 +12,10 @@ msm_node:
     lnf.n: 2
     # LNF distance scale s of the sigmoid weight 1/(1+exp(d/s)) [m]; 0 = the median nearest-neighbour spacing of the scan points [0.0, 1.0]
     lnf.scale: 0.0
+    # how a point's distribution is combined with its neighbours': product = its own a_i times the neighbours' weighted mean to the power lnf.beta (chosen on the training scenes), average = the weighted mean with itself (eq. 8 as printed) (product | average)
+    lnf.rule: product
+    # exponent of the neighbours' prior in the product rule (0 = no filtering) [0.0, 10.0]
+    lnf.beta: 1.0
     # medium boundary search (PAM clustering, BCC split, LNF undo)
     mbs.enable: true
     # initial PAM clusters k_c [1, 1000]

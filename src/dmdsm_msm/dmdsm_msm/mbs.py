@@ -6,7 +6,8 @@ Inputs: scan-point positions x (N, 3) in {B} [m], the initial BOSS distributions
 
 Steps (``msm_labels``):
 
-1. LNF (eq. 7-8) gives A_hat (switch ``use_lnf``; off: A_hat = A).
+1. LNF (eq. 7 weights; eq. 8's average or, by default, the product rule of ``lnf.py``)
+   gives A_hat (switch ``use_lnf``; off: A_hat = A).
 2. Cost (eq. 9-10): ``C[p, q] = ||x_p - x_q|| / dist_scale + lam * KL(a_hat_p || a_hat_q)``
    (``dist_scale`` [m], default 5 mm; None = median scan spacing).
    PAM convention ``C[point, medoid]``: the point's distribution is the first (reference)
@@ -69,7 +70,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .lnf import DEFAULT_N, DEFAULT_SCALE, lnf, median_spacing
+from .lnf import DEFAULT_BETA, DEFAULT_N, DEFAULT_RULE, DEFAULT_SCALE, lnf, median_spacing
 from .pam import PAMResult, clara, pam
 
 __all__ = ['KL_FLOOR', 'MBSConfig', 'Hyperplane', 'MBSResult', 'kl_matrix', 'cost_matrix',
@@ -87,6 +88,9 @@ class MBSConfig:
     use_mbs: bool = True
     lnf_n: int = DEFAULT_N
     lnf_scale: float | None = DEFAULT_SCALE  # [m]; None = median scan spacing
+    lnf_rule: str = DEFAULT_RULE          # 'product' (own a_i x neighbours' prior) or
+                                          # 'average' (eq. 8 as printed), see lnf.py
+    lnf_beta: float = DEFAULT_BETA        # exponent of the neighbours' prior ('product')
     k_c: int = 6                          # initial PAM clusters
     k_s: int = 2                          # bisecting stages per BCC
     lam: float = 1.0                      # weight of the KL term [1 / nat]
@@ -355,7 +359,8 @@ def msm_labels(x: np.ndarray, A: np.ndarray, x_extra: np.ndarray | None = None,
         z = np.zeros(0, dtype=np.int64)
         return MBSResult(z, z, np.zeros(extra.shape[0], np.int64), A.copy(), [],
                          np.zeros(0, bool), np.zeros(0, bool), z, np.zeros(0, bool))
-    A_hat = lnf(x, A, cfg.lnf_n, cfg.lnf_scale) if cfg.use_lnf else A.copy()
+    A_hat = (lnf(x, A, cfg.lnf_n, cfg.lnf_scale, cfg.lnf_rule, cfg.lnf_beta) if cfg.use_lnf
+             else A.copy())
     clusters = np.full(N, -1, dtype=np.int64)
     bcc_initial = np.zeros(N, dtype=bool)
     bcc_final = np.zeros(N, dtype=bool)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dmdsm_common.params import ParamSpec
-from dmdsm_msm.lnf import DEFAULT_N, DEFAULT_SCALE
+from dmdsm_msm.lnf import DEFAULT_BETA, DEFAULT_N, DEFAULT_RULE, DEFAULT_SCALE, RULES
 from dmdsm_msm.mbs import MBSConfig
 
 _D = MBSConfig()
@@ -19,6 +19,13 @@ TABLE: dict[str, ParamSpec] = {
     'lnf.scale': ParamSpec(float(DEFAULT_SCALE or 0.0), 'LNF distance scale s of the sigmoid '
                            'weight 1/(1+exp(d/s)) [m]; 0 = the median nearest-neighbour '
                            'spacing of the scan points', 0.0, 1.0),
+    'lnf.rule': ParamSpec(DEFAULT_RULE, "how a point's distribution is combined with its "
+                          "neighbours': product = its own a_i times the neighbours' weighted "
+                          'mean to the power lnf.beta (chosen on the training scenes), '
+                          'average = the weighted mean with itself (eq. 8 as printed)',
+                          choices=RULES),
+    'lnf.beta': ParamSpec(DEFAULT_BETA, "exponent of the neighbours' prior in the product rule "
+                          '(0 = no filtering)', 0.0, 10.0),
     'mbs.enable': ParamSpec(True, 'medium boundary search (PAM clustering, BCC split, LNF undo)'),
     'mbs.k_c': ParamSpec(_D.k_c, 'initial PAM clusters k_c', 1, 1000),
     'mbs.k_s': ParamSpec(_D.k_s, 'bisecting PAM stages per boundary-crossing cluster k_s', 0,

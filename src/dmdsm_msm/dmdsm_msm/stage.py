@@ -205,6 +205,7 @@ def mbs_config(values: dict[str, Any]) -> MBSConfig:
     scale = values['lnf.scale']
     return MBSConfig(use_lnf=values['lnf.enable'], use_mbs=values['mbs.enable'],
                      lnf_n=values['lnf.n'], lnf_scale=scale if scale > 0 else None,
+                     lnf_rule=values['lnf.rule'], lnf_beta=values['lnf.beta'],
                      k_c=values['mbs.k_c'], k_s=values['mbs.k_s'], lam=values['mbs.lambda'],
                      dist_scale=values['mbs.dist_scale'],
                      restore_min=values['mbs.restore_min'], svm_c=values['svm.C'],

@@ -165,6 +165,24 @@ def test_full_pipeline_fixes_noise_and_ablations():
     assert r.bcc_member.shape == (60,) and r.clusters.max() < MBSConfig().k_c
 
 
+def test_lnf_rule_and_beta_reach_the_filter():
+    """MBSConfig's LNF rule and beta are the ones applied (MBS off: A_hat is LNF's output)."""
+    from dmdsm_msm.lnf import lnf
+
+    x, A, _ = _line(n=30, flip=(7, 20), conf=0.7)
+    A = A + np.random.default_rng(3).uniform(0, 0.05, A.shape)
+    A /= A.sum(axis=1, keepdims=True)
+    got = {}
+    for rule, beta in (('average', 1.0), ('product', 1.0), ('product', 2.5)):
+        r = msm_labels(x, A, config=MBSConfig(use_mbs=False, lnf_rule=rule, lnf_beta=beta))
+        np.testing.assert_array_equal(r.probabilities, lnf(x, A, MBSConfig().lnf_n, None, rule,
+                                                           beta))
+        got[rule, beta] = r.probabilities
+    assert not np.allclose(got['average', 1.0], got['product', 1.0])
+    assert not np.allclose(got['product', 1.0], got['product', 2.5])
+    assert MBSConfig().lnf_rule == 'product'
+
+
 def test_bcc_restore_uses_unfiltered():
     x, A, _ = _line(n=30, flip=(14, 15))
     cfg = MBSConfig(k_s=0)

@@ -77,3 +77,22 @@ def test_validate_cloud_rows_names_each_problem() -> None:
     sub = np.zeros(2, [*[(n, dt[n]) for n in dt.names if n != 'x'], ('x', np.float32, (2,))])
     assert 'x have count > 1' in validate_cloud_rows(sub, FUSED_FIELDS)
     assert validate_cloud_rows(rows[['x', 'y']], FUSED_FIELDS).startswith('cloud lacks fields z')
+
+
+def test_every_lnf_mbs_svm_parameter_reaches_the_config() -> None:
+    """mbs_config maps each lnf.* / mbs.* / svm.* parameter of the table: changing one
+    changes the MBSConfig the stage runs with (a parameter it dropped would do nothing)."""
+    from dmdsm_common.params import resolve_table
+    from dmdsm_msm.params import TABLE
+    from dmdsm_msm.stage import mbs_config
+
+    values = resolve_table(TABLE)
+    base = mbs_config(values)
+    other = {bool: lambda v: not v, int: lambda v: v + 1, float: lambda v: v / 2 + 0.25}
+    for name, spec in TABLE.items():
+        if not name.startswith(('lnf.', 'mbs.', 'svm.')):
+            continue
+        v = values[name]
+        changed = ([c for c in spec.choices if c != v][0] if spec.choices
+                   else other[type(v)](v))
+        assert mbs_config({**values, name: changed}) != base, name
