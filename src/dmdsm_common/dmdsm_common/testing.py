@@ -382,11 +382,13 @@ class Graph:
                                    f'{timeout:.0f} s of publishing')
         return collector.snapshot()
 
-    def call(self, client: Any, request: Any, timeout: float = 30.0) -> Any:
-        """Call a service from the probe node and wait for the response."""
-        self._wait(client.service_is_ready, timeout, f'service {client.srv_name}', None)
+    def call(self, client: Any, request: Any, timeout: float = 30.0,
+             processes: Sequence[NodeProcess] | None = None) -> Any:
+        """Call a service from the probe node and wait for the response, failing early if a
+        watched process dies (default: every process of the graph)."""
+        self._wait(client.service_is_ready, timeout, f'service {client.srv_name}', processes)
         future = client.call_async(request)
-        self._wait(future.done, timeout, f'response of {client.srv_name}', None)
+        self._wait(future.done, timeout, f'response of {client.srv_name}', processes)
         return future.result()
 
     def set_parameter(self, client: Any, name: str, value: Any,

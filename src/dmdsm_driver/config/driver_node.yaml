@@ -54,3 +54,5 @@ driver_node:
     outbox_limit: 100000
     # CPU scheduling of this node's threads: 'realtime' (Linux SCHED_RR priority 10: wakes up ahead of all normal work; for the per-pulse path when the machine has headroom: on slow stretches of a loaded 2-core machine its device -> driver hop stalled for seconds (docs/performance.md); needs root or an rtprio limit, else the node warns and runs at normal priority), 'idle' (Linux SCHED_IDLE: runs only on a core normal work leaves free; falls behind under a sustained load near the machine's capacity) or 'normal' (as started) (normal | idle | realtime) (read-only)
     cpu_priority: normal
+    # configure and activate at start-up; false: start unconfigured and wait for a lifecycle manager (change_state) (read-only)
+    autostart: true

@@ -52,6 +52,17 @@ Stamps: ``header.stamp`` is the trigger time from the frame (device clock, ns) w
 ``stamp_source: device`` (default), or the ROS clock at reception with ``ros``. In topic mode
 the pose stamps must be on the same clock as the trigger stamps.
 
+Lifecycle: a managed node (``rclpy.lifecycle``; the ``~/change_state``, ``~/get_state``, ...
+services of ROS 2 managed nodes). ``configure`` builds the serial reader (the port is not
+opened yet), ``activate`` opens the port and starts reading, ``deactivate`` stops reading and
+closes the port after publishing every pulse it had read (what waited for a pose too: with
+the poses held, or dropped and counted as ``dropped.no_pose``), so another program may use
+the port, ``cleanup`` drops the reader, ``shutdown`` does both. The publisher, the pose
+subscription (the pose buffer keeps following the robot while inactive) and /diagnostics
+(``lifecycle``: the state) stay up in every state. With ``autostart`` (default true) the
+node configures and activates itself at start-up, i.e. behaves as an unmanaged node; with
+``autostart:=false`` it waits unconfigured for a lifecycle manager.
+
 Parameters: read-only ones are checked at start-up; a bad value (wrong type, out of range, a
 vector without 3 finite entries, a zero beam) makes the node refuse to start with one error
 line and exit code 2. ``pose_tolerance_s`` can be changed at run time (it applies at once);
@@ -69,7 +80,7 @@ from typing import Any
 import numpy as np
 from geometry_msgs.msg import PoseWithCovarianceStamped
 from rclpy.event_handler import SubscriptionEventCallbacks
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 
 from dmdsm_common.diagnostics import ERROR, OK, WARN, Diagnostics
 from dmdsm_common.messages import raw_cdr
@@ -150,6 +161,9 @@ TABLE: dict[str, ParamSpec] = {
                               '(dropped.outbox_full), never silently', 10, 10_000_000,
                               read_only=True),
     'cpu_priority': cpu_priority('normal'),
+    'autostart': ParamSpec(True, 'configure and activate at start-up; false: start '
+                           'unconfigured and wait for a lifecycle manager (change_state)',
+                           read_only=True),
 }
 
 
@@ -209,8 +223,9 @@ class _DriverDiagnostics(Diagnostics):
         super().publish()
 
 
-class DriverNode(Node):
-    """Publishes one RawScan per good frame read from the sensor's serial port.
+class DriverNode(LifecycleNode):
+    """Publishes one RawScan per good frame read from the sensor's serial port (a managed
+    node: the port is open while it is active, see the module docstring).
 
     Raises (from the constructor):
         ValueError, rclpy ParameterException: a bad parameter value (see :func:`main`).
@@ -252,18 +267,113 @@ class DriverNode(Node):
         self._outbox_since = 0.0
         self._out_cv = threading.Condition(self._lock)
         self._closing = False
+        self._in_flight = 0  # pulses the flusher took from the outbox and is publishing
         self._flusher: threading.Thread | None = None
         if self.values['publish_period_s'] > 0:
             self._flusher = threading.Thread(target=self._flush_loop, name='raw_flusher',
                                              daemon=True)
             self._flusher.start()
+        self._lifecycle = 'unconfigured'
+        self.diag.set('lifecycle', self._lifecycle)
+        if self.values['autostart']:
+            for step in (self.trigger_configure, self.trigger_activate):
+                if step() != TransitionCallbackReturn.SUCCESS:
+                    raise RuntimeError(f'autostart: {step.__name__} failed (logged above)')
+
+    # -- lifecycle ---------------------------------------------------------------------------
+    def _set_lifecycle(self, state: str) -> None:
+        self._lifecycle = state
+        self.diag.set('lifecycle', state)
+
+    def _transition(self, name: str, step: Any, state: LifecycleState
+                    ) -> TransitionCallbackReturn:
+        """Run a transition's work; an exception is logged and counted (rclpy would turn it
+        into a silent ERROR) and handled by :meth:`on_error`."""
+        try:
+            return step(state)
+        except Exception as exc:  # noqa: BLE001 - reported, then the state machine's error path
+            self.diag.count('lifecycle_errors')
+            self.get_logger().error(f'{name} failed from {state.label}: {exc!r}')
+            return TransitionCallbackReturn.ERROR
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        return self._transition('configure', self._configure, state)
+
+    def _configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Build the serial reader; the port is opened on activate."""
         self.reader = SerialReader(self.values['port'], self.values['baudrate'],
                                    self.values['timeout_s'], on_frame=self._on_frame,
                                    use_queue=False, max_samples=self.values['max_samples'],
                                    backoff_max=self.values['reconnect_max_s'])
+        self._set_lifecycle('inactive')
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        return self._transition('activate', self._activate, state)
+
+    def _activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Open the port (retried with backoff while it is missing) and start reading."""
         self.reader.start()
+        self._set_lifecycle('active')
         self.get_logger().info(f"reading {self.values['port']} "
                                f"(pose from {self.values['pose_source']})")
+        return super().on_activate(state)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        return self._transition('deactivate', self._deactivate, state)
+
+    def _deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Stop reading and close the port once every pulse read is published."""
+        self._stop_reading()
+        self._set_lifecycle('inactive')
+        self.get_logger().info(f"stopped reading {self.values['port']} (port closed)")
+        return super().on_deactivate(state)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        return self._transition('cleanup', self._cleanup, state)
+
+    def _cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """Drop the reader (its counters stay on /diagnostics until the next configure)."""
+        self.reader = None
+        self._set_lifecycle('unconfigured')
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        return self._transition('shutdown', self._shutdown, state)
+
+    def _shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """From any state: stop reading (publishing what was read) and drop the reader."""
+        if self.reader is not None:
+            self._stop_reading()
+        self.reader = None
+        self._set_lifecycle('finalized')
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """After a failed transition: stop reading and drop the reader (-> unconfigured)."""
+        try:
+            if self.reader is not None:
+                self._stop_reading()
+        except Exception as exc:  # noqa: BLE001 - the node stays up, unconfigured
+            self.get_logger().error(f'error processing: {exc!r}')
+        self.reader = None
+        self._set_lifecycle('unconfigured')
+        return TransitionCallbackReturn.SUCCESS
+
+    def _stop_reading(self, timeout: float = 5.0) -> None:
+        """Stop the reader (it delivers the frames its parser still holds), release the
+        pulses waiting for a pose, and wait until the flusher has published the outbox."""
+        if self.reader is not None:
+            self.reader.stop()
+        if self._poses is not None:
+            self._release(force=True)
+        if self._flusher is not None:
+            deadline = time.monotonic() + timeout
+            with self._out_cv:
+                while ((self._outbox or self._in_flight)
+                       and (left := deadline - time.monotonic()) > 0):
+                    self._out_cv.notify_all()
+                    self._out_cv.wait(min(left, 0.05))
 
     def _on_pose_qos_incompatible(self, event: Any) -> None:
         """A pose publisher this subscription cannot match (e.g. BEST_EFFORT against
@@ -470,6 +580,17 @@ class DriverNode(Node):
         order is the outbox's without holding the lock (the reader keeps reading)."""
         with self._lock:
             items, self._outbox = self._outbox, []
+            self._in_flight = len(items)
+        try:
+            self._publish_items(items)
+        finally:
+            with self._out_cv:
+                self._in_flight = 0
+                self._out_cv.notify_all()
+
+    def _publish_items(self, items: list[tuple[int, Frame, tuple[np.ndarray, ...] | None]]
+                       ) -> None:
+        """Publish the flusher's batch in order, computing the encoder poses it lacks."""
         need = [i for i, (_, _, pose) in enumerate(items) if pose is None]
         poses: dict[int, tuple[np.ndarray, ...]] = {}
         forward_error: Exception | None = None
@@ -496,6 +617,7 @@ class DriverNode(Node):
 
     def _update_diagnostics(self) -> None:
         if self.reader is None:
+            self.diag.status(OK, f'{self._lifecycle}: not reading (lifecycle)')
             return
         st = self.reader.stats()
         for key in ('frames', 'crc_errors', 'truncated', 'bad_length', 'bad_header', 'resyncs',
@@ -507,7 +629,10 @@ class DriverNode(Node):
         if self._poses is not None:
             with self._lock:
                 self.diag.set('pending', len(self._pending))
-        if not st.connected:
+        if self._lifecycle != 'active':
+            self.diag.status(OK, f'{self._lifecycle}: port {self.values["port"]} closed '
+                             '(lifecycle)')
+        elif not st.connected:
             self.diag.status(ERROR, f'port {self.values["port"]} not open: {st.last_error}')
         elif st.gaps or st.crc_errors:
             self.diag.status(WARN, f'{st.lost} pulses lost in {st.gaps} gaps, '
