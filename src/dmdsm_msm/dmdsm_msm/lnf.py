@@ -1,7 +1,7 @@
 """Local noise filtering (LNF), paper eq. (7)-(8), and the product rule (the default).
 
 For every scan point q, its n nearest neighbours (scipy ``cKDTree``, Euclidean, positions in
-{B} [m]) *and the point itself* (d = 0) are combined with the sigmoid weights of eq. (7)::
+{B} [m]) are combined with the sigmoid weights of eq. (7)::
 
     w_{p,q} = 1 / (1 + exp(d_{p,q} / s))                       (eq. 7 with a length scale s)
 
@@ -25,11 +25,12 @@ decide where a_i is unsure.  Chosen on the training scenes (``python bench/erase
 difference on fresh copies of the training scenes.  ``beta = 0`` leaves A unchanged.
 
 Eq. (7) as printed uses the raw distance; in metres at millimetre spacing every weight would
-be ~1/2 (a plain average), so the distance is divided by an explicit scale ``s`` [m].  The
-point itself always has weight 1/2.  ``scale=None`` (the default) sets s to the median
-nearest-neighbour spacing of the scan points (so the first neighbour weighs ~1/(1+e) = 0.27,
-the second ~0.12): the measured spacing of the shipped scenes spans 0.5-8.4 mm
-(docs/msm.md), so no fixed length suits them all.  A fixed ``scale`` [m] may be given.
+be ~1/2 (a plain average), so the distance is divided by an explicit scale ``s`` [m].  In
+eq. (8) the point itself has weight 1/2; the product rule leaves it out of the prior.
+``scale=None`` (the default) sets s to the median nearest-neighbour spacing of the scan
+points (so the first neighbour weighs ~1/(1+e) = 0.27, the second ~0.12): the measured
+spacing of the shipped scenes spans 0.5-8.4 mm (docs/msm.md), so no fixed length suits them
+all.  A fixed ``scale`` [m] may be given.
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ from scipy.spatial import cKDTree
 from scipy.special import expit
 
 __all__ = ['DEFAULT_N', 'DEFAULT_SCALE', 'DEFAULT_RULE', 'DEFAULT_BETA', 'RULES', 'PRIOR_FLOOR',
+           'MAX_BETA',
            'lnf_weights', 'median_spacing', 'lnf']
 
 DEFAULT_N = 2  # chosen on the training scenes with the BOSS ensemble (docs/msm.md)
@@ -47,6 +49,7 @@ RULES = ('product', 'average')  # 'average' = eq. (8) as printed
 DEFAULT_RULE = 'product'  # chosen on the training scenes (docs/msm.md)
 DEFAULT_BETA = 1.0  # exponent of the neighbours' prior (rule 'product')
 PRIOR_FLOOR = 1e-6  # a class no neighbour supports keeps this much of the point's own a_i
+MAX_BETA = 10.0  # PRIOR_FLOOR ** beta stays a normal float64 (1e-60); beyond ~50 it underflows
 
 
 def lnf_weights(d: np.ndarray, scale: float) -> np.ndarray:
@@ -76,8 +79,8 @@ def lnf(x: np.ndarray, A: np.ndarray, n: int = DEFAULT_N,
     """
     if rule not in RULES:
         raise ValueError(f'rule must be one of {RULES}, got {rule!r}')
-    if not 0.0 <= beta < float('inf'):
-        raise ValueError(f'beta must be finite and >= 0, got {beta}')
+    if not 0.0 <= beta <= MAX_BETA:
+        raise ValueError(f'beta must be in [0, {MAX_BETA}], got {beta}')
     x = np.asarray(x, dtype=np.float64)
     A = np.asarray(A, dtype=np.float64)
     if x.ndim != 2 or A.ndim != 2 or x.shape[0] != A.shape[0]:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dmdsm_common.params import ParamSpec
-from dmdsm_msm.lnf import DEFAULT_BETA, DEFAULT_N, DEFAULT_RULE, DEFAULT_SCALE, RULES
+from dmdsm_msm.lnf import DEFAULT_BETA, DEFAULT_N, DEFAULT_RULE, DEFAULT_SCALE, MAX_BETA, RULES
 from dmdsm_msm.mbs import MBSConfig
 
 _D = MBSConfig()
@@ -25,7 +25,7 @@ TABLE: dict[str, ParamSpec] = {
                           'average = the weighted mean with itself (eq. 8 as printed)',
                           choices=RULES),
     'lnf.beta': ParamSpec(DEFAULT_BETA, "exponent of the neighbours' prior in the product rule "
-                          '(0 = no filtering)', 0.0, 10.0),
+                          '(0 = no filtering)', 0.0, MAX_BETA),
     'mbs.enable': ParamSpec(True, 'medium boundary search (PAM clustering, BCC split, LNF undo)'),
     'mbs.k_c': ParamSpec(_D.k_c, 'initial PAM clusters k_c', 1, 1000),
     'mbs.k_s': ParamSpec(_D.k_s, 'bisecting PAM stages per boundary-crossing cluster k_s', 0,

@@ -106,7 +106,7 @@ def test_bad_rule_or_beta_refused():
     x, A = np.zeros((2, 3)), np.full((2, 2), 0.5)
     with pytest.raises(ValueError, match='rule'):
         lnf(x, A, rule='median')
-    for beta in (-1.0, float('inf'), float('nan')):
+    for beta in (-1.0, 10.5, float('inf'), float('nan')):
         with pytest.raises(ValueError, match='beta'):
             lnf(x, A, rule='product', beta=beta)
 
@@ -117,10 +117,13 @@ def test_coincident_points_keep_self():
     out = lnf(x, A, n=1, scale=0.001, rule='average')
     # each point sees itself + one other coincident point, equal weights
     assert out[0, 0] == pytest.approx(0.5)
-    # the product's prior is that other point alone, whichever order the tree returned
+    # the product's prior is that other point alone, whichever order the tree returned:
+    # point 0: (0.6, 0.4) x (0.2, 0.8) whichever other point it got; with itself in the
+    # prior it would be 0.5 / 0.5
+    A = np.array([[0.6, 0.4], [0.2, 0.8], [0.2, 0.8], [0.2, 0.8]])
     out = lnf(x, A, n=1, scale=0.001, rule='product')
-    np.testing.assert_allclose(out[0], [1.0, 0.0])
-    np.testing.assert_allclose(out[1:], A[1:])
+    v = A[0] * A[1]
+    np.testing.assert_allclose(out[0], v / v.sum())
 
 
 def test_auto_scale_is_median_spacing():
