@@ -55,9 +55,14 @@ the pose stamps must be on the same clock as the trigger stamps.
 Lifecycle: a managed node (``rclpy.lifecycle``; the ``~/change_state``, ``~/get_state``, ...
 services of ROS 2 managed nodes). ``configure`` builds the serial reader (the port is not
 opened yet), ``activate`` opens the port and starts reading, ``deactivate`` stops reading and
-closes the port after publishing every pulse it had read (what waited for a pose too: with
-the poses held, or dropped and counted as ``dropped.no_pose``), so another program may use
-the port, ``cleanup`` drops the reader, ``shutdown`` does both. The publisher, the pose
+closes the port, then publishes every whole pulse it had read (what waited for a pose too:
+with the poses held, or dropped and counted as ``dropped.no_pose``; a frame cut off by the
+stop counts as ``serial.truncated``), so another program may use the port; the pulses the
+sensor fires while the port is closed are counted as ``serial.missed_stopped`` on the next
+activation (not as a gap). ``cleanup`` drops the reader, ``shutdown`` does both. A
+transition that cannot be made (a reader still blocked publishing: a subscriber holds the
+RELIABLE writer back) is refused with the reason, logged and counted
+(``lifecycle_errors``); /diagnostics then says WARN with it. The publisher, the pose
 subscription (the pose buffer keeps following the robot while inactive) and /diagnostics
 (``lifecycle``: the state) stay up in every state. With ``autostart`` (default true) the
 node configures and activates itself at start-up, i.e. behaves as an unmanaged node; with
@@ -268,6 +273,10 @@ class DriverNode(LifecycleNode):
         self._out_cv = threading.Condition(self._lock)
         self._closing = False
         self._in_flight = 0  # pulses the flusher took from the outbox and is publishing
+        self._stopping = threading.Event()  # set while a transition stops the reader
+        self._drain = False  # _stop_reading waits: the flusher publishes without its period
+        self._old_reader: SerialReader | None = None  # told to stop, not yet finished
+        self._transition_error = ''  # why the last transition failed ('' if it did not)
         self._flusher: threading.Thread | None = None
         if self.values['publish_period_s'] > 0:
             self._flusher = threading.Thread(target=self._flush_loop, name='raw_flusher',
@@ -278,7 +287,8 @@ class DriverNode(LifecycleNode):
         if self.values['autostart']:
             for step in (self.trigger_configure, self.trigger_activate):
                 if step() != TransitionCallbackReturn.SUCCESS:
-                    raise RuntimeError(f'autostart: {step.__name__} failed (logged above)')
+                    raise ValueError(f'autostart: {step.__name__} failed: '
+                                     f'{self._transition_error or "see the log"}')
 
     # -- lifecycle ---------------------------------------------------------------------------
     def _set_lifecycle(self, state: str) -> None:
@@ -290,17 +300,38 @@ class DriverNode(LifecycleNode):
         """Run a transition's work; an exception is logged and counted (rclpy would turn it
         into a silent ERROR) and handled by :meth:`on_error`."""
         try:
-            return step(state)
+            result = step(state)
         except Exception as exc:  # noqa: BLE001 - reported, then the state machine's error path
-            self.diag.count('lifecycle_errors')
-            self.get_logger().error(f'{name} failed from {state.label}: {exc!r}')
+            self._refused(f'{name} failed from {state.label}: {exc!r}')
             return TransitionCallbackReturn.ERROR
+        if result == TransitionCallbackReturn.SUCCESS:
+            self._transition_error = ''
+        return result
+
+    def _refused(self, why: str) -> TransitionCallbackReturn:
+        """Log and count a transition that cannot be made; it fails, the node goes on."""
+        self._transition_error = why
+        self.diag.count('lifecycle_errors')
+        self.get_logger().error(why)
+        return TransitionCallbackReturn.FAILURE
+
+    def _reader_running(self, wait: float = 2.0) -> bool:
+        """A reader thread of an earlier activation is still alive after ``wait`` [s] (it was
+        told to stop while blocked publishing): no second reader may open the port."""
+        for reader in (self.reader, self._old_reader):
+            if reader is not None and reader.running and not reader.stop(wait):
+                return True
+        self._old_reader = None
+        return False
 
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         return self._transition('configure', self._configure, state)
 
     def _configure(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Build the serial reader; the port is opened on activate."""
+        if self._reader_running():
+            return self._refused('configure refused: the reader of the last activation has '
+                                 'not stopped yet (blocked publishing?); try again')
         self.reader = SerialReader(self.values['port'], self.values['baudrate'],
                                    self.values['timeout_s'], on_frame=self._on_frame,
                                    use_queue=False, max_samples=self.values['max_samples'],
@@ -313,6 +344,10 @@ class DriverNode(LifecycleNode):
 
     def _activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Open the port (retried with backoff while it is missing) and start reading."""
+        if self._reader_running():
+            return self._refused('activate refused: the reader of the last activation has '
+                                 'not stopped yet (blocked publishing?); try again')
+        self._stopping.clear()
         self.reader.start()
         self._set_lifecycle('active')
         self.get_logger().info(f"reading {self.values['port']} "
@@ -323,10 +358,11 @@ class DriverNode(LifecycleNode):
         return self._transition('deactivate', self._deactivate, state)
 
     def _deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
-        """Stop reading and close the port once every pulse read is published."""
-        self._stop_reading()
+        """Stop reading (the port is closed), then publish every pulse read."""
+        if self._stop_reading():
+            self.get_logger().info(f"stopped reading {self.values['port']} (port closed, "
+                                   'every pulse read published)')
         self._set_lifecycle('inactive')
-        self.get_logger().info(f"stopped reading {self.values['port']} (port closed)")
         return super().on_deactivate(state)
 
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
@@ -334,7 +370,10 @@ class DriverNode(LifecycleNode):
 
     def _cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
         """Drop the reader (its counters stay on /diagnostics until the next configure)."""
-        self.reader = None
+        if self._reader_running():
+            return self._refused('cleanup refused: the reader has not stopped yet (blocked '
+                                 'publishing?); try again')
+        self._drop_reader()
         self._set_lifecycle('unconfigured')
         return TransitionCallbackReturn.SUCCESS
 
@@ -345,7 +384,7 @@ class DriverNode(LifecycleNode):
         """From any state: stop reading (publishing what was read) and drop the reader."""
         if self.reader is not None:
             self._stop_reading()
-        self.reader = None
+        self._drop_reader()
         self._set_lifecycle('finalized')
         return TransitionCallbackReturn.SUCCESS
 
@@ -356,24 +395,49 @@ class DriverNode(LifecycleNode):
                 self._stop_reading()
         except Exception as exc:  # noqa: BLE001 - the node stays up, unconfigured
             self.get_logger().error(f'error processing: {exc!r}')
-        self.reader = None
+        self._drop_reader()
         self._set_lifecycle('unconfigured')
         return TransitionCallbackReturn.SUCCESS
 
-    def _stop_reading(self, timeout: float = 5.0) -> None:
-        """Stop the reader (it delivers the frames its parser still holds), release the
-        pulses waiting for a pose, and wait until the flusher has published the outbox."""
-        if self.reader is not None:
-            self.reader.stop()
+    def _drop_reader(self) -> None:
+        """Forget the reader; one still finishing is kept to be waited for."""
+        if self.reader is not None and self.reader.running:
+            self._old_reader = self.reader
+        self.reader = None
+        self.diag.set('serial.connected', False)
+
+    def _stop_reading(self, timeout: float = 10.0) -> bool:
+        """Stop the reader (it closes the port and delivers the whole frames its parser still
+        holds; a frame cut off by the stop counts as truncated), release the pulses waiting
+        for a pose, and wait until the flusher has published the outbox. Returns whether all
+        of it happened within ``timeout`` [s]; what did not is logged and counted
+        (``lifecycle_errors``) and finishes by itself (a subscriber that holds the RELIABLE
+        writer back delays it)."""
+        deadline = time.monotonic() + timeout
+        self._stopping.set()  # ends a hold for wait_for_subscribers
+        if self.reader is not None and not self.reader.stop(timeout):
+            self._refused(f'the serial reader did not stop within {timeout} s (blocked '
+                          'publishing: a subscriber of /dmdsm/raw holds the writer back?); it '
+                          'stops once that publication is done')
+            return False
         if self._poses is not None:
             self._release(force=True)
-        if self._flusher is not None:
-            deadline = time.monotonic() + timeout
-            with self._out_cv:
-                while ((self._outbox or self._in_flight)
-                       and (left := deadline - time.monotonic()) > 0):
-                    self._out_cv.notify_all()
-                    self._out_cv.wait(min(left, 0.05))
+        if self._flusher is None:
+            return True
+        with self._out_cv:
+            while self._outbox or self._in_flight:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    n = len(self._outbox) + self._in_flight
+                    self._refused(f'{n} pulses read were not yet published {timeout} s after '
+                                  'the reader stopped (a subscriber of /dmdsm/raw holds the '
+                                  'writer back?); they are published when it lets them')
+                    return False
+                self._drain = True  # the flusher publishes at once, without its period
+                self._out_cv.notify_all()
+                self._out_cv.wait(left)
+        self._drain = False
+        return True
 
     def _on_pose_qos_incompatible(self, event: Any) -> None:
         """A pose publisher this subscription cannot match (e.g. BEST_EFFORT against
@@ -449,7 +513,8 @@ class DriverNode(LifecycleNode):
         match is never delivered to it."""
         want = self.values['wait_for_subscribers']
         deadline = time.monotonic() + self.values['wait_timeout_s']
-        while self._pub.get_subscription_count() < want and time.monotonic() < deadline:
+        while (self._pub.get_subscription_count() < want and time.monotonic() < deadline
+               and not self._stopping.is_set()):
             time.sleep(0.01)
         if self._pub.get_subscription_count() < want:
             self.get_logger().warning(f'only {self._pub.get_subscription_count()} of {want} '
@@ -571,8 +636,8 @@ class DriverNode(LifecycleNode):
                 if self._closing and not self._outbox:
                     return
                 delay = self._outbox_since + period - time.monotonic()
-                if delay > 0 and not self._closing:
-                    self._out_cv.wait(delay)  # woken early only by close
+                if delay > 0 and not self._closing and not self._drain:
+                    self._out_cv.wait(delay)  # woken early by close or a deactivation
             self._flush_outbox()
 
     def _flush_outbox(self) -> None:
@@ -617,12 +682,16 @@ class DriverNode(LifecycleNode):
 
     def _update_diagnostics(self) -> None:
         if self.reader is None:
-            self.diag.status(OK, f'{self._lifecycle}: not reading (lifecycle)')
+            if self._transition_error:
+                self.diag.status(WARN, f'{self._lifecycle}: {self._transition_error}')
+            else:
+                self.diag.status(OK, f'{self._lifecycle}: not reading (lifecycle)')
             return
         st = self.reader.stats()
         for key in ('frames', 'crc_errors', 'truncated', 'bad_length', 'bad_header', 'resyncs',
                     'garbage_bytes', 'gaps', 'lost', 'restarts', 'duplicates', 'reconnects',
-                    'disconnects', 'open_failures', 'callback_errors', 'bytes'):
+                    'disconnects', 'open_failures', 'callback_errors', 'bytes',
+                    'missed_stopped'):
             self.diag.set('serial.' + key, getattr(st, key))
         self.diag.set('serial.rate_hz', f'{st.rate_hz:.1f}')
         self.diag.set('serial.connected', st.connected)
@@ -630,8 +699,10 @@ class DriverNode(LifecycleNode):
             with self._lock:
                 self.diag.set('pending', len(self._pending))
         if self._lifecycle != 'active':
-            self.diag.status(OK, f'{self._lifecycle}: port {self.values["port"]} closed '
-                             '(lifecycle)')
+            self.diag.status(WARN if self._transition_error else OK,
+                             f'{self._lifecycle}: port {self.values["port"]} closed (lifecycle)'
+                             + (f'; {self._transition_error}' if self._transition_error
+                                else ''))
         elif not st.connected:
             self.diag.status(ERROR, f'port {self.values["port"]} not open: {st.last_error}')
         elif st.gaps or st.crc_errors:

@@ -46,6 +46,9 @@ class ReaderStats:
             counters (see :class:`~dmdsm_driver.protocol.ParserStats`).
         gaps: forward jumps of the pulse counter (lost-pulse events).
         lost: pulses missing in those jumps.
+        missed_stopped: pulses the device fired while the reader was stopped (the jump of the
+            counter from the last frame before a ``stop()`` to the first after the next
+            ``start()``; not a gap: nobody was reading).
         restarts: the pulse counter went backwards (device restarted).
         duplicates: a pulse counter repeated.
         reconnects: successful re-opens of the port after it was lost or failed to open.
@@ -68,6 +71,7 @@ class ReaderStats:
     garbage_bytes: int = 0
     gaps: int = 0
     lost: int = 0
+    missed_stopped: int = 0
     restarts: int = 0
     duplicates: int = 0
     reconnects: int = 0
@@ -132,6 +136,7 @@ class SerialReader:
         self._arrivals: collections.deque[float] = collections.deque()
         self._connected = False
         self._last_error = ''
+        self._resumed = False
 
     # ------------------------------------------------------------------ public API
     def start(self) -> None:
@@ -139,6 +144,8 @@ class SerialReader:
         if self._thread is not None and self._thread.is_alive():
             raise RuntimeError('SerialReader already running')
         self._stop.clear()
+        with self._lock:
+            self._resumed = self._seq.last is not None  # started again after a stop()
         self._thread = threading.Thread(target=self._run, name=f'SerialReader({self.port})',
                                         daemon=True)
         self._thread.start()
@@ -175,6 +182,7 @@ class SerialReader:
                 frames=p.frames_ok, crc_errors=p.crc_errors, truncated=p.truncated,
                 bad_length=p.bad_length, bad_header=p.bad_header, resyncs=p.resyncs,
                 garbage_bytes=p.garbage_bytes, gaps=self._seq.gaps, lost=self._seq.lost,
+                missed_stopped=self._counts['missed_stopped'],
                 restarts=self._seq.restarts, duplicates=self._seq.duplicates,
                 reconnects=self._counts['reconnects'], disconnects=self._counts['disconnects'],
                 open_failures=self._counts['open_failures'], dropped=self._counts['dropped'],
@@ -300,6 +308,11 @@ class SerialReader:
         now = time.monotonic()
         with self._lock:
             for f in frames:
+                if self._resumed:  # the first frame after a restart of the reader
+                    self._resumed = False
+                    if self._seq.last is not None and f.seq > self._seq.last + 1:
+                        self._counts['missed_stopped'] += f.seq - self._seq.last - 1
+                        self._seq.last = f.seq - 1
                 self._seq.update(f.seq)
                 self._arrivals.append(now)
             self._trim_arrivals(now)

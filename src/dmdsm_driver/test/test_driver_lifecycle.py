@@ -3,9 +3,10 @@ REAL pty, driven through its ``~/change_state`` / ``~/get_state`` services as a 
 manager would.
 
 ``autostart:=false``: unconfigured, nothing read; configure: still not reading; activate:
-pulses flow; deactivate: every pulse read is published, then nothing more and the port is
-closed; activate again: pulses flow again (those fired while the port was closed are
-counted as a gap); cleanup, shutdown. The default (``autostart`` true) is active at once.
+pulses flow; deactivate: the port is closed and every pulse read is published, then nothing
+more; activate again: pulses flow again (those fired while the port was closed are
+counted as missed while stopped, not as a gap); cleanup, shutdown. The default
+(``autostart`` true) is active at once.
 """
 
 from __future__ import annotations
@@ -95,12 +96,15 @@ def test_managed_driver_reads_only_while_active_and_publishes_what_it_read(tmp_p
         seqs = [m.seq for m in raw.snapshot()]
         assert total > n1 + 10  # reading again
         assert all(b > a for a, b in zip(seqs, seqs[1:]))  # in order, no duplicates
-        assert seqs[n1] > n1  # what fired while the port was closed is a gap...
+        assert seqs[n1] > n1  # what fired while the port was closed is missing...
         g.wait_until(lambda: (driver_values(diag) or {}).get('published') == str(total), 10,
                      'diagnostics: published', processes=[driver])
         vals = driver_values(diag)
-        assert int(vals['serial.gaps']) >= 1  # ...and counted as one
-        assert total + int(vals['serial.lost']) == seqs[-1] + 1
+        # ...and counted as missed while stopped, not as a gap (nobody was reading)
+        assert int(vals['serial.missed_stopped']) == seqs[n1] - n1
+        assert vals['serial.gaps'] == '0' and vals['serial.lost'] == '0'
+        assert total + int(vals['serial.missed_stopped']) == seqs[-1] + 1
+        assert vals.get('lifecycle_errors', '0') == '0'
 
         assert _change(g, change, Transition.TRANSITION_DEACTIVATE)
         assert _change(g, change, Transition.TRANSITION_CLEANUP)

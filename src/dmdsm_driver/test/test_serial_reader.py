@@ -195,3 +195,22 @@ def test_stats_snapshot_is_thread_safe():
         r.stop()
     frames = [s.frames for s in snaps]
     assert frames == sorted(frames) and all(s.garbage_bytes == 0 for s in snaps)
+
+
+def test_pulses_fired_while_stopped_are_counted_apart_from_gaps():
+    """stop() then start() (a lifecycle deactivate / activate): the counter's jump across the
+    pause is ``missed_stopped``, not a gap; a real gap after that still is one."""
+    first = b''.join(encode_frame(frame(k)) for k in range(5))
+    second = b''.join(encode_frame(frame(k)) for k in (12, 13, 15))
+    fac = Factory([[first], [second]])
+    r = SerialReader('fake', timeout=0.01, serial_factory=fac)
+    r.start()
+    assert wait_for(lambda: r.frames.qsize() == 5)
+    assert r.stop()
+    r.start()
+    assert wait_for(lambda: r.frames.qsize() == 8)
+    assert r.stop()
+    st = r.stats()
+    assert st.frames == 8 and st.missed_stopped == 7  # seqs 5..11 fired while stopped
+    assert st.gaps == 1 and st.lost == 1  # 13 -> 15 while reading
+    assert [r.frames.get_nowait().seq for _ in range(8)] == [0, 1, 2, 3, 4, 12, 13, 15]
