@@ -298,15 +298,14 @@ class DriverNode(LifecycleNode):
     def _transition(self, name: str, step: Any, state: LifecycleState
                     ) -> TransitionCallbackReturn:
         """Run a transition's work; an exception is logged and counted (rclpy would turn it
-        into a silent ERROR) and handled by :meth:`on_error`."""
+        into a silent ERROR) and handled by :meth:`on_error`. What went wrong in it stays on
+        /diagnostics until the next transition."""
+        self._transition_error = ''
         try:
-            result = step(state)
+            return step(state)
         except Exception as exc:  # noqa: BLE001 - reported, then the state machine's error path
             self._refused(f'{name} failed from {state.label}: {exc!r}')
             return TransitionCallbackReturn.ERROR
-        if result == TransitionCallbackReturn.SUCCESS:
-            self._transition_error = ''
-        return result
 
     def _refused(self, why: str) -> TransitionCallbackReturn:
         """Log and count a transition that cannot be made; it fails, the node goes on."""
@@ -425,18 +424,21 @@ class DriverNode(LifecycleNode):
         if self._flusher is None:
             return True
         with self._out_cv:
-            while self._outbox or self._in_flight:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    n = len(self._outbox) + self._in_flight
-                    self._refused(f'{n} pulses read were not yet published {timeout} s after '
-                                  'the reader stopped (a subscriber of /dmdsm/raw holds the '
-                                  'writer back?); they are published when it lets them')
-                    return False
-                self._drain = True  # the flusher publishes at once, without its period
-                self._out_cv.notify_all()
-                self._out_cv.wait(left)
-        self._drain = False
+            try:
+                while self._outbox or self._in_flight:
+                    left = deadline - time.monotonic()
+                    if left <= 0:
+                        n = len(self._outbox) + self._in_flight
+                        self._refused(f'{n} pulses read were not yet published {timeout} s '
+                                      'after the reader stopped (a subscriber of /dmdsm/raw '
+                                      'holds the writer back?); they are published when it '
+                                      'lets them')
+                        return False
+                    self._drain = True  # the flusher publishes at once, without its period
+                    self._out_cv.notify_all()
+                    self._out_cv.wait(left)
+            finally:
+                self._drain = False
         return True
 
     def _on_pose_qos_incompatible(self, event: Any) -> None:

@@ -16,6 +16,7 @@ import numpy as np
 import rclpy
 from rclpy.lifecycle import TransitionCallbackReturn
 
+from dmdsm_common.diagnostics import WARN
 from dmdsm_common.testing import ISOLATED_DOMAINS, LOCALHOST_ENV
 from dmdsm_driver import driver_node as dn
 from dmdsm_driver.protocol import Frame
@@ -76,6 +77,29 @@ def test_deactivate_waits_until_every_pulse_read_is_published(monkeypatch):
         _close(node, fds)
 
 
+def test_a_deactivation_that_could_not_drain_stays_on_the_diagnostics(monkeypatch):
+    """deactivate succeeds (the port is closed) but what it could not publish in time is a
+    WARN on /diagnostics until the next transition, not cleared by its own success."""
+    node, writer, fds = _node(monkeypatch)
+    try:
+        for f in _frames(3):
+            node._enqueue(f.stamp_ns, f, POSE)
+        monkeypatch.setattr(node, '_stop_reading',
+                            lambda timeout=0.3, _f=node._stop_reading: _f(timeout))
+        assert node.trigger_deactivate() == TransitionCallbackReturn.SUCCESS
+        assert node._lifecycle == 'inactive'
+        assert 'not yet published' in node._transition_error
+        node._update_diagnostics()
+        assert node.diag._level == WARN and 'not yet published' in node.diag._message
+        assert node.diag.get('lifecycle_errors') == 1
+        writer.set()
+        assert node.trigger_activate() == TransitionCallbackReturn.SUCCESS
+        assert node._transition_error == ''
+    finally:
+        writer.set()
+        _close(node, fds)
+
+
 def test_a_writer_held_past_the_timeout_is_reported_and_the_pulses_still_go_out(monkeypatch):
     node, writer, fds = _node(monkeypatch)
     try:
@@ -86,6 +110,7 @@ def test_a_writer_held_past_the_timeout_is_reported_and_the_pulses_still_go_out(
         assert 0.4 < time.monotonic() - t0 < 5.0
         assert node.diag.get('lifecycle_errors') == 1
         assert 'not yet published' in node._transition_error
+        assert node._drain is False  # the flusher goes back to its period
         writer.set()  # the subscriber acknowledges again: nothing was lost
         deadline = time.monotonic() + 10.0
         while node.diag.get('published') < 5 and time.monotonic() < deadline:
