@@ -518,6 +518,8 @@ class DriverNode(LifecycleNode):
         while (self._pub.get_subscription_count() < want and time.monotonic() < deadline
                and not self._stopping.is_set()):
             time.sleep(0.01)
+        if self._stopping.is_set():
+            return  # cut short by a deactivation: the next activation holds again
         if self._pub.get_subscription_count() < want:
             self.get_logger().warning(f'only {self._pub.get_subscription_count()} of {want} '
                                       'subscriptions matched; publishing anyway')
@@ -715,10 +717,14 @@ class DriverNode(LifecycleNode):
 
     def destroy_node(self) -> None:
         """Stop the reader (safe on a node whose constructor failed), publish what waits."""
-        if self.reader is not None:
-            self.reader.stop()
-            if self._poses is not None:
-                self._release(force=True)
+        if getattr(self, '_stopping', None) is not None:
+            self._stopping.set()  # ends a hold for wait_for_subscribers
+        readers = [r for r in (getattr(self, 'reader', None), getattr(self, '_old_reader', None))
+                   if r is not None]
+        for reader in readers:
+            reader.stop(5.0)
+        if readers and self._poses is not None:
+            self._release(force=True)
         if getattr(self, '_flusher', None) is not None:
             with self._out_cv:
                 self._closing = True

@@ -60,6 +60,9 @@ def test_deactivate_waits_until_every_pulse_read_is_published(monkeypatch):
         assert node._lifecycle == 'active'
         for f in _frames(12):
             node._enqueue(f.stamp_ns, f, POSE)
+        with node._out_cv:  # only the deactivation's drain may start this batch's flush
+            node._outbox_since = time.monotonic() + 60.0
+            node._out_cv.notify_all()
         result = []
         t = threading.Thread(target=lambda: result.append(node.trigger_deactivate()))
         t.start()
@@ -69,7 +72,7 @@ def test_deactivate_waits_until_every_pulse_read_is_published(monkeypatch):
         writer.set()
         t.join(10.0)
         assert result == [TransitionCallbackReturn.SUCCESS]
-        # returned only once all were published, within the flusher's period, not after it
+        # returned once all were published: the drain started the flush, not the period
         assert node.diag.get('published') == 12 and not node._outbox and not node._in_flight
         assert node._lifecycle == 'inactive' and node.diag.get('lifecycle_errors') == 0
     finally:
@@ -85,7 +88,7 @@ def test_a_deactivation_that_could_not_drain_stays_on_the_diagnostics(monkeypatc
         for f in _frames(3):
             node._enqueue(f.stamp_ns, f, POSE)
         monkeypatch.setattr(node, '_stop_reading',
-                            lambda timeout=0.3, _f=node._stop_reading: _f(timeout))
+                            lambda timeout=2.0, _f=node._stop_reading: _f(timeout))
         assert node.trigger_deactivate() == TransitionCallbackReturn.SUCCESS
         assert node._lifecycle == 'inactive'
         assert 'not yet published' in node._transition_error
@@ -106,8 +109,8 @@ def test_a_writer_held_past_the_timeout_is_reported_and_the_pulses_still_go_out(
         for f in _frames(5):
             node._enqueue(f.stamp_ns, f, POSE)
         t0 = time.monotonic()
-        assert node._stop_reading(timeout=0.5) is False
-        assert 0.4 < time.monotonic() - t0 < 5.0
+        assert node._stop_reading(timeout=2.0) is False
+        assert 1.9 < time.monotonic() - t0 < 10.0
         assert node.diag.get('lifecycle_errors') == 1
         assert 'not yet published' in node._transition_error
         assert node._drain is False  # the flusher goes back to its period

@@ -42,23 +42,29 @@ def _change(g: Graph, change_state, transition: int) -> bool:
                   processes=[g.processes[0]]).success
 
 
-def _settled(raw, quiet: float = 0.5, timeout: float = 10.0) -> int:
-    """The number collected once nothing new arrived for ``quiet`` seconds."""
+def _all_arrived(diag, raw, driver, hold: float = 1.5,
+                 timeout: float = 30.0) -> int:
+    """The number collected once it equals the driver's ``published`` counter and both stay
+    so for ``hold`` seconds (longer than a /diagnostics period)."""
     end = time.monotonic() + timeout
-    n, since = len(raw), time.monotonic()
+    since = None
     while time.monotonic() < end:
+        driver.check_alive()
+        pub = (driver_values(diag) or {}).get('published')
+        if pub is not None and int(pub) == len(raw):
+            since = since or time.monotonic()
+            if time.monotonic() - since >= hold:
+                return len(raw)
+        else:
+            since = None
         time.sleep(0.05)
-        if len(raw) != n:
-            n, since = len(raw), time.monotonic()
-        elif time.monotonic() - since >= quiet:
-            return n
-    raise AssertionError(f'pulses still arriving after {timeout} s')
+    raise AssertionError(f'{len(raw)} received, driver says {pub} published after {timeout} s')
 
 
 def test_managed_driver_reads_only_while_active_and_publishes_what_it_read(tmp_path: Path):
     from lifecycle_msgs.msg import Transition
 
-    n_frames = 1200
+    n_frames = 2000  # 10 s at 200/s: still firing when the test re-activates
     with Graph() as g:
         driver, raw, diag, link = setup_graph(g, tmp_path, autostart=False)
         change, get = _clients(g)
@@ -78,7 +84,7 @@ def test_managed_driver_reads_only_while_active_and_publishes_what_it_read(tmp_p
         assert _state(g, get) == 'active'
         g.wait_for_count(raw, 200, timeout=30, processes=[driver, dev])
         assert _change(g, change, Transition.TRANSITION_DEACTIVATE)
-        n1 = _settled(raw)
+        n1 = _all_arrived(diag, raw, driver)
         first = [m.seq for m in raw.snapshot()]
         # everything read up to the deactivation was published, in order, nothing skipped
         assert first == list(range(n1))
@@ -92,13 +98,11 @@ def test_managed_driver_reads_only_while_active_and_publishes_what_it_read(tmp_p
 
         assert _change(g, change, Transition.TRANSITION_ACTIVATE)
         assert dev.wait_exit(30) == 0
-        total = _settled(raw)
+        total = _all_arrived(diag, raw, driver)
         seqs = [m.seq for m in raw.snapshot()]
         assert total > n1 + 10  # reading again
         assert all(b > a for a, b in zip(seqs, seqs[1:]))  # in order, no duplicates
         assert seqs[n1] > n1  # what fired while the port was closed is missing...
-        g.wait_until(lambda: (driver_values(diag) or {}).get('published') == str(total), 10,
-                     'diagnostics: published', processes=[driver])
         vals = driver_values(diag)
         # ...and counted as missed while stopped, not as a gap (nobody was reading)
         assert int(vals['serial.missed_stopped']) == seqs[n1] - n1
