@@ -2,7 +2,7 @@
 
     source scripts/env.sh && python bench/eraser_rules.py [--seeds 8] [--fixtures]
         [--protocol cross|copies] [--only 'shipped,lnf gated: less sure -> own a_i']
-        [--paired 'shipped,product lnf n 2 beta 1.0']
+        [--paired 'eq. 8 average,shipped'] [--first-seed 24]
 
 Not in ``make bench``; the table of docs/msm.md ("Twelfth session"). The eraser bag's one
 LNF + MBS miss is a scan point whose own a_i is right and which LNF moves across a medium
@@ -163,8 +163,7 @@ def paired(data: list, rule_a: dict, rule_b: dict, title: str, protocol: str,
     print(f'{title}, {protocol}: {len(d)} cases, {len(sims)} simulations')
     print(f'  LNF + MBS mean difference {d.mean():+.3f} points; cases B better / worse / same: '
           f'{int((d > 0).sum())} / {int((d < 0).sum())} / {int((d == 0).sum())}')
-    below_a = sa[:, 3] < sa[:, 1:3].max(axis=1) - 1e-12
-    below_b = sb[:, 3] < sb[:, 1:3].max(axis=1) - 1e-12
+    below_a, below_b = tune_mbs.below_mask(sa), tune_mbs.below_mask(sb)
     print(f'  below an ablation: A {int(below_a.sum())}, B {int(below_b.sum())} '
           f'(only A {int((below_a & ~below_b).sum())}, only B {int((below_b & ~below_a).sum())})')
     rng = np.random.default_rng(0)

@@ -99,9 +99,14 @@ def cases(seeds: int, protocol: str = 'cross', first_seed: int = 0
     return out
 
 
+def below_mask(rows: np.ndarray) -> np.ndarray:
+    """Per case (rows: initial, lnf, mbs, lnf_mbs): LNF + MBS is below an ablation."""
+    return rows[:, 3] < rows[:, 1:3].max(axis=1) - 1e-12
+
+
 def _below(rows: np.ndarray) -> int:
-    """Cases (rows: initial, lnf, mbs, lnf_mbs) where LNF + MBS is below an ablation."""
-    return int(np.sum(rows[:, 3] < rows[:, 1:3].max(axis=1) - 1e-12))
+    """Cases where LNF + MBS is below an ablation (:func:`below_mask`)."""
+    return int(np.sum(below_mask(rows)))
 
 
 def main(argv: list[str] | None = None) -> None:
